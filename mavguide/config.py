@@ -1,0 +1,141 @@
+"""Typed configuration (pydantic) and YAML loading with clear, traceback-free errors.
+
+``GuidanceConfig`` is the contract of the guidance core: its defaults are the paper's Table 2, with
+the paper's Z-up numbers converted once to MAVLink local NED (N = X_G, E = Y_G, D = -Z_G).
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Literal, TypeVar
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+Vec3 = tuple[float, float, float]
+
+GRAVITY_MPS2 = 9.81
+
+
+class ConfigError(Exception):
+    """A configuration or input file that cannot be used; the message names file, field and problem."""
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class GuidanceConfig(_Strict):
+    """Parameters of the MPC guidance (paper Table 2, in local NED, SI units).
+
+    With the defaults the controller is exactly the paper's (19)-(35); every improvement is opt-in.
+    """
+
+    horizon_n: int = Field(20, ge=1, le=200, description="prediction horizon N (steps)")
+    sample_time_s: float = Field(0.1, gt=0.0, le=1.0, description="sample time T")
+    rho: float = Field(5.0, gt=0.0, description="weight of ||dU||^2 in the cost (35)")
+    speed_mps: float = Field(3.0, gt=0.0, description="reference speed v-bar")
+    radius_m: float = Field(0.5, gt=0.0, description="waypoint detection radius lambda (24)")
+    perception_m: float = Field(1.5, ge=0.0, description="obstacle perception radius beta (14); 0 = off")
+    r_min_ned: Vec3 = Field((-5.0, -5.0, -4.0), description="position box (3), lower corner, NED m")
+    r_max_ned: Vec3 = Field((30.0, 30.0, 5.0), description="position box (3), upper corner, NED m")
+    f_min_ned: Vec3 = Field((-1.0, -1.0, -20.0), description="thrust box (5), lower corner, NED N")
+    f_max_ned: Vec3 = Field((1.0, 1.0, -2.0), description="thrust box (5), upper corner, NED N")
+    mass_kg: float = Field(1.0, gt=0.0)
+    gravity_mps2: float = Field(GRAVITY_MPS2, gt=0.0)
+    thrust_min_n: float | None = Field(
+        None, ge=0.0, description="F-bar min of the outgoing command; None: |f_max_ned[2]| (paper: 2 N)"
+    )
+    thrust_max_n: float | None = Field(
+        None, gt=0.0, description="F-bar max of the outgoing command; None: |f_min_ned[2]| (paper: 20 N)"
+    )
+    tilt_max_deg: float | None = Field(
+        None, gt=0.0, lt=90.0, description="tilt limit of the outgoing command; None: from the thrust box"
+    )
+    yaw_deg: float = Field(0.0, description="heading held by the attitude command (0 = North)")
+    hover_throttle: float = Field(0.4, gt=0.0, lt=1.0, description="normalized hover throttle")
+    reference_mode: Literal["paper", "hold_at_waypoint"] = Field(
+        "paper",
+        description="'paper': (20) literally, 'hold_at_waypoint': the decelerated reference stops at w_j",
+    )
+
+    @model_validator(mode="after")
+    def _check_boxes(self) -> GuidanceConfig:
+        for name_lo, name_hi in (("r_min_ned", "r_max_ned"), ("f_min_ned", "f_max_ned")):
+            lo, hi = getattr(self, name_lo), getattr(self, name_hi)
+            if any(not (math.isfinite(a) and math.isfinite(b)) for a, b in zip(lo, hi, strict=True)):
+                raise ValueError(f"{name_lo}/{name_hi} must be finite")
+            if any(a >= b for a, b in zip(lo, hi, strict=True)):
+                raise ValueError(f"{name_lo} must be below {name_hi} on every axis")
+        return self
+
+    @classmethod
+    def from_user_limits(
+        cls, *, tilt_max_deg: float, accel_max_horizontal_mps2: float, thrust_max_n: float,
+        thrust_min_n: float, mass_kg: float = 1.0, **kwargs: object
+    ) -> GuidanceConfig:
+        """Build the thrust box (5) from limits in user units instead of the paper's newtons.
+
+        The horizontal force bound is m * a_max per axis; the vertical bounds are the thrust limits
+        (NED: upward thrust is negative D). The tilt limit is carried as given.
+        """
+        fxy = mass_kg * accel_max_horizontal_mps2
+        return cls(
+            f_min_ned=(-fxy, -fxy, -thrust_max_n),
+            f_max_ned=(fxy, fxy, -thrust_min_n),
+            thrust_min_n=thrust_min_n,
+            thrust_max_n=thrust_max_n,
+            tilt_max_deg=tilt_max_deg,
+            mass_kg=mass_kg,
+            **kwargs,  # type: ignore[arg-type]
+        )
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def format_validation_error(path: str | Path, err: ValidationError) -> str:
+    """One line per problem: ``FILE: field.path: message``."""
+    lines = []
+    for e in err.errors():
+        loc = ".".join(str(p) for p in e["loc"]) or "(top level)"
+        lines.append(f"{path}: {loc}: {e['msg']}")
+    return "\n".join(lines)
+
+
+def load_yaml_file(path: str | Path) -> object:
+    """Read a YAML file; any failure becomes a ConfigError naming the file (and line when known)."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(f"{p}: file not found") from None
+    except IsADirectoryError:
+        raise ConfigError(f"{p}: is a directory, not a file") from None
+    except PermissionError:
+        raise ConfigError(f"{p}: permission denied") from None
+    except UnicodeDecodeError:
+        raise ConfigError(f"{p}: not a text file (not UTF-8)") from None
+    except OSError as e:
+        raise ConfigError(f"{p}: cannot read: {e.strerror}") from None
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        where = f" line {mark.line + 1}" if mark is not None else ""
+        problem = getattr(e, "problem", None) or str(e).splitlines()[0]
+        raise ConfigError(f"{p}:{where}: invalid YAML: {problem}") from None
+
+
+def load_model(path: str | Path, model: type[M], data: object | None = None) -> M:
+    """Validate YAML (read from ``path`` unless ``data`` is given) into ``model``, or raise ConfigError."""
+    raw = load_yaml_file(path) if data is None else data
+    if raw is None:
+        raw = {}
+    if not isinstance(raw, dict):
+        raise ConfigError(f"{path}: expected a mapping of settings at the top level, got {type(raw).__name__}")
+    try:
+        return model.model_validate(raw)
+    except ValidationError as e:
+        raise ConfigError(format_validation_error(path, e)) from None

@@ -1,0 +1,163 @@
+"""Polytopic obstacles (4): the obstacle's interior is {p : A p <= b}, in local NED metres."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from itertools import combinations
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+_TOL = 1e-9
+
+
+class PolytopeError(ValueError):
+    """A polytope that is empty, unbounded, flat or not finite."""
+
+
+class Polytope:
+    """A bounded, non-empty convex polytope ``{p : A p <= b}`` (the paper's (4), Theta p <= theta).
+
+    Rows are normalised to unit normals at construction (so ``b`` is a signed distance and a
+    safety margin is ``b + margin``); redundant rows are kept, as the paper's face selection (16)-(17)
+    works per row. Construction validates: finite, bounded and with a non-empty interior.
+    """
+
+    __slots__ = ("A", "b", "vertices", "name")
+
+    A: FloatArray
+    b: FloatArray
+    vertices: FloatArray
+    name: str
+
+    def __init__(self, A: npt.ArrayLike, b: npt.ArrayLike, name: str = "") -> None:
+        A_ = np.array(A, dtype=float)
+        b_ = np.array(b, dtype=float).reshape(-1)
+        if A_.ndim != 2 or A_.shape[1] != 3:
+            raise PolytopeError(f"A must be an (m, 3) array, got shape {A_.shape}")
+        if A_.shape[0] != b_.shape[0]:
+            raise PolytopeError(f"A has {A_.shape[0]} rows but b has {b_.shape[0]} entries")
+        if not (np.all(np.isfinite(A_)) and np.all(np.isfinite(b_))):
+            raise PolytopeError("A and b must be finite")
+        norms = np.linalg.norm(A_, axis=1)
+        if np.any(norms < 1e-12):
+            raise PolytopeError("a row of A is zero")
+        self.A = A_ / norms[:, None]
+        self.b = b_ / norms
+        self.A.setflags(write=False)
+        self.b.setflags(write=False)
+        self.name = name
+        if np.linalg.matrix_rank(self.A) < 3 or _has_recession_direction(self.A):
+            raise PolytopeError("the polytope is unbounded (its faces do not close it in every direction)")
+        verts = _vertices(self.A, self.b)
+        if verts.shape[0] < 4 or np.linalg.matrix_rank(verts[1:] - verts[0], tol=1e-9) < 3:
+            raise PolytopeError("the polytope is empty or flat (no interior)")
+        verts.setflags(write=False)
+        self.vertices = verts
+
+    # -- constructors ---------------------------------------------------------------------------------
+    @classmethod
+    def box(cls, lo_ned: npt.ArrayLike, hi_ned: npt.ArrayLike, name: str = "") -> Polytope:
+        """Axis-aligned box lo <= p <= hi (NED)."""
+        lo = np.asarray(lo_ned, dtype=float).reshape(3)
+        hi = np.asarray(hi_ned, dtype=float).reshape(3)
+        if np.any(hi <= lo):
+            raise PolytopeError(f"box corners must satisfy lo < hi on every axis, got lo={lo}, hi={hi}")
+        eye = np.eye(3)
+        return cls(np.vstack([eye, -eye]), np.concatenate([hi, -lo]), name=name)
+
+    @classmethod
+    def prism(
+        cls, polygon_ne: npt.ArrayLike | Sequence[Sequence[float]], d_min: float, d_max: float, name: str = ""
+    ) -> Polytope:
+        """Vertical prism over a convex polygon (N, E vertices, either winding) between D = d_min and d_max.
+
+        ``d_min < d_max`` in NED (d_min is the top, since D points down). Non-convex, degenerate or
+        self-intersecting polygons are refused.
+        """
+        poly = np.asarray(polygon_ne, dtype=float)
+        if poly.ndim != 2 or poly.shape[1] != 2 or poly.shape[0] < 3:
+            raise PolytopeError("a prism needs a polygon of at least 3 (north, east) vertices")
+        if not np.all(np.isfinite(poly)):
+            raise PolytopeError("polygon vertices must be finite")
+        if np.allclose(poly[0], poly[-1]) and poly.shape[0] > 3:
+            poly = poly[:-1]  # closed polygon given with the first vertex repeated
+        if not d_min < d_max:
+            raise PolytopeError(f"prism down-range must satisfy d_min < d_max, got {d_min}, {d_max}")
+        n = poly.shape[0]
+        edges = np.roll(poly, -1, axis=0) - poly
+        cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+        if np.any(np.abs(cross) < 1e-12) and np.sum(np.abs(cross) >= 1e-12) < 3:
+            raise PolytopeError("the polygon is degenerate (collinear vertices)")
+        nz = cross[np.abs(cross) >= 1e-12]
+        if not (np.all(nz > 0) or np.all(nz < 0)):
+            raise PolytopeError("the polygon is not convex")
+        sign = 1.0 if nz[0] > 0 else -1.0  # +1: counter-clockwise in (N, E) coordinates
+        # total turning must be one turn, else the polygon winds twice (self-intersecting star)
+        ang = np.arctan2(cross, np.sum(edges * np.roll(edges, -1, axis=0), axis=1))
+        if abs(abs(np.sum(ang)) - 2 * np.pi) > 1e-6:
+            raise PolytopeError("the polygon is self-intersecting")
+        rows: list[list[float]] = []
+        rhs: list[float] = []
+        for i in range(n):
+            en, ee = edges[i]
+            # outward normal of edge i: for CCW (sign +1) it is (ee, -en)
+            nn, ne = sign * ee, -sign * en
+            rows.append([nn, ne, 0.0])
+            rhs.append(nn * poly[i, 0] + ne * poly[i, 1])
+        rows += [[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]]
+        rhs += [d_max, -d_min]
+        return cls(np.array(rows), np.array(rhs), name=name)
+
+    # -- queries -------------------------------------------------------------------------------------
+    def contains(self, p_ned: npt.ArrayLike, strict: bool = True) -> bool:
+        """Whether p is inside (strictly: A p < b on every row)."""
+        s = self.A @ np.asarray(p_ned, dtype=float) - self.b
+        return bool(np.all(s < 0) if strict else np.all(s <= 0))
+
+    def penetration(self, p_ned: npt.ArrayLike) -> float:
+        """Depth of p inside the polytope (min over rows of b - A p); <= 0 when outside."""
+        return float(np.min(self.b - self.A @ np.asarray(p_ned, dtype=float)))
+
+    def expanded(self, margin_m: float) -> Polytope:
+        """The polytope grown by a safety margin (each face moved out by ``margin_m``)."""
+        return Polytope(self.A, self.b + float(margin_m), name=self.name)
+
+    def __repr__(self) -> str:
+        return f"Polytope(name={self.name!r}, faces={self.A.shape[0]})"
+
+
+def _has_recession_direction(A: FloatArray) -> bool:
+    """True when some d != 0 has A d <= 0 (then the polyhedron, if non-empty, is unbounded).
+
+    With rank(A) = 3 the recession cone {d : A d <= 0} is pointed, so if it is not {0} it has an
+    extreme ray on the intersection of two independent face planes: d = +-(a_i x a_j).
+    """
+    m = A.shape[0]
+    for i, j in combinations(range(m), 2):
+        d = np.cross(A[i], A[j])
+        nd = np.linalg.norm(d)
+        if nd < 1e-9:
+            continue
+        d /= nd
+        for s in (d, -d):
+            if np.all(A @ s <= 1e-9):
+                return True
+    return False
+
+
+def _vertices(A: FloatArray, b: FloatArray) -> FloatArray:
+    """Vertices by intersecting triples of face planes and keeping the feasible points (deduplicated)."""
+    pts: list[FloatArray] = []
+    m = A.shape[0]
+    for i, j, k in combinations(range(m), 3):
+        M = A[[i, j, k]]
+        if abs(np.linalg.det(M)) < 1e-10:
+            continue
+        p = np.linalg.solve(M, b[[i, j, k]])
+        if np.all(A @ p <= b + 1e-7 * (1.0 + np.abs(b))):
+            if not any(np.allclose(p, q, atol=1e-7) for q in pts):
+                pts.append(p)
+    return np.array(pts, dtype=float).reshape(-1, 3)

@@ -1,0 +1,1 @@
+"""Bundled missions and obstacles (shipped as the package data ``mavguide.missions``)."""

@@ -1,0 +1,55 @@
+import numpy as np
+import pytest
+
+from mavguide.guidance.polytope import Polytope, PolytopeError
+
+
+def test_box_contains_and_vertices():
+    box = Polytope.box([0, 0, -3], [1, 2, 0])
+    assert box.vertices.shape == (8, 3)
+    assert box.contains([0.5, 1.0, -1.0])
+    assert not box.contains([1.5, 1.0, -1.0])
+    assert not box.contains([1.0, 1.0, -1.0])  # on a face: not strictly inside
+    assert box.penetration([0.5, 1.0, -1.0]) == pytest.approx(0.5)
+
+
+def test_rows_are_unit_normals_and_margin_moves_faces():
+    p = Polytope([[2, 0, 0], [-3, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], [2, 0, 1, 0, 1, 0])
+    np.testing.assert_allclose(np.linalg.norm(p.A, axis=1), 1.0)
+    assert p.contains([0.99, 0.5, 0.5]) and not p.contains([1.01, 0.5, 0.5])
+    grown = p.expanded(0.5)
+    assert grown.contains([1.4, 0.5, 0.5]) and not grown.contains([1.6, 0.5, 0.5])
+
+
+@pytest.mark.parametrize("winding", [1, -1])
+def test_prism_either_winding(winding):
+    square = [[0, 0], [0, 2], [2, 2], [2, 0]][::winding]
+    p = Polytope.prism(square, -3.0, 0.0)
+    assert p.contains([1, 1, -1])
+    assert not p.contains([1, 1, -3.5])
+    assert not p.contains([3, 1, -1])
+
+
+@pytest.mark.parametrize(
+    "poly",
+    [
+        [[0, 0], [2, 2], [0, 2], [2, 0]],          # bow tie: self-intersecting
+        [[0, 0], [4, 0], [1, 1], [0, 4]],          # concave
+        [[0, 0], [1, 1], [2, 2]],                  # collinear
+    ],
+)
+def test_prism_refuses_bad_polygons(poly):
+    with pytest.raises(PolytopeError):
+        Polytope.prism(poly, -3, 0)
+
+
+def test_refuses_unbounded_empty_and_nonfinite():
+    with pytest.raises(PolytopeError, match="unbounded"):
+        Polytope([[1, 0, 0], [0, 1, 0], [0, 0, 1]], [1, 1, 1])
+    box = Polytope.box([0, 0, 0], [1, 1, 1])
+    with pytest.raises(PolytopeError, match="empty"):
+        Polytope(box.A, [-1, 1, 1, 1, 1, 1])  # x <= -1 and x >= 0
+    with pytest.raises(PolytopeError, match="finite"):
+        Polytope(box.A, [np.nan, 1, 1, 1, 1, 1])
+    with pytest.raises(PolytopeError):
+        Polytope.box([0, 0, 0], [1, 0, 1])
