@@ -1,4 +1,4 @@
-"""The prediction (27) equals stepping the incremental model (10)-(11) by hand; (8) is the double integrator."""
+"""The prediction (27) equals stepping the incremental model (10)-(11) by hand."""
 
 from __future__ import annotations
 
