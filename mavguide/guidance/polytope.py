@@ -25,12 +25,18 @@ class Polytope:
     works per row. Construction validates: finite, bounded and with a non-empty interior.
     """
 
-    __slots__ = ("A", "b", "vertices", "name")
+    __slots__ = ("A", "b", "vertices", "name", "edges", "box_lo", "box_hi")
 
     A: FloatArray
     b: FloatArray
     vertices: FloatArray
     name: str
+    #: (n_edges, 2, 3) end points of every edge (segment shared by two non-parallel faces), for the
+    #: exact distance (15) in :mod:`mavguide.guidance.obstacles`; computed once at construction.
+    edges: FloatArray
+    #: corners of the box when every row is axis-aligned (the closed-form distance applies), else None.
+    box_lo: FloatArray | None
+    box_hi: FloatArray | None
 
     def __init__(self, A: npt.ArrayLike, b: npt.ArrayLike, name: str = "") -> None:
         A_ = np.array(A, dtype=float)
@@ -56,6 +62,10 @@ class Polytope:
             raise PolytopeError("the polytope is empty or flat (no interior)")
         verts.setflags(write=False)
         self.vertices = verts
+        edges = _edges(self.A, self.b, verts)
+        edges.setflags(write=False)
+        self.edges = edges
+        self.box_lo, self.box_hi = _box_bounds(self.A, self.b)
 
     # -- constructors ---------------------------------------------------------------------------------
     @classmethod
@@ -88,7 +98,8 @@ class Polytope:
             raise PolytopeError(f"prism down-range must satisfy d_min < d_max, got {d_min}, {d_max}")
         n = poly.shape[0]
         edges = np.roll(poly, -1, axis=0) - poly
-        cross = edges[:, 0] * np.roll(edges, -1, axis=0)[:, 1] - edges[:, 1] * np.roll(edges, -1, axis=0)[:, 0]
+        nxt = np.roll(edges, -1, axis=0)
+        cross = edges[:, 0] * nxt[:, 1] - edges[:, 1] * nxt[:, 0]
         if np.any(np.abs(cross) < 1e-12) and np.sum(np.abs(cross) >= 1e-12) < 3:
             raise PolytopeError("the polygon is degenerate (collinear vertices)")
         nz = cross[np.abs(cross) >= 1e-12]
@@ -96,7 +107,7 @@ class Polytope:
             raise PolytopeError("the polygon is not convex")
         sign = 1.0 if nz[0] > 0 else -1.0  # +1: counter-clockwise in (N, E) coordinates
         # total turning must be one turn, else the polygon winds twice (self-intersecting star)
-        ang = np.arctan2(cross, np.sum(edges * np.roll(edges, -1, axis=0), axis=1))
+        ang = np.arctan2(cross, np.sum(edges * nxt, axis=1))
         if abs(abs(np.sum(ang)) - 2 * np.pi) > 1e-6:
             raise PolytopeError("the polygon is self-intersecting")
         rows: list[list[float]] = []
@@ -148,9 +159,57 @@ def _has_recession_direction(A: FloatArray) -> bool:
     return False
 
 
+def _on_face(A: FloatArray, b: FloatArray, verts: FloatArray) -> npt.NDArray[np.bool_]:
+    """(m, n_vertices) incidence: vertex v lies on the plane of face i (same tolerance as ``_vertices``)."""
+    return np.abs(A @ verts.T - b[:, None]) <= 1e-7 * (1.0 + np.abs(b))[:, None]
+
+
+def _edges(A: FloatArray, b: FloatArray, verts: FloatArray) -> FloatArray:
+    """Edges as (n, 2, 3) end points: for each pair of non-parallel faces sharing >= 2 vertices, the two
+    shared vertices furthest apart (more than two are collinear when several planes meet). Deduplicated,
+    so redundant or repeated rows do not duplicate edges."""
+    inc = _on_face(A, b, verts)
+    seen: set[tuple[int, int]] = set()
+    out: list[FloatArray] = []
+    for i, j in combinations(range(A.shape[0]), 2):
+        if np.linalg.norm(np.cross(A[i], A[j])) < 1e-9:
+            continue  # parallel or repeated planes meet in no edge
+        idx = np.flatnonzero(inc[i] & inc[j])
+        if idx.size < 2:
+            continue
+        pts = verts[idx]
+        dd = np.linalg.norm(pts[:, None, :] - pts[None, :, :], axis=2)
+        a, c = np.unravel_index(int(np.argmax(dd)), dd.shape)
+        key = (int(min(idx[a], idx[c])), int(max(idx[a], idx[c])))
+        if key in seen:
+            continue
+        seen.add(key)
+        out.append(np.array([verts[key[0]], verts[key[1]]]))
+    return np.array(out, dtype=float).reshape(-1, 2, 3)
+
+
+def _box_bounds(A: FloatArray, b: FloatArray) -> tuple[FloatArray | None, FloatArray | None]:
+    """(lo, hi) when every (unit) row is +-e_x, +-e_y or +-e_z, else (None, None)."""
+    axis = np.argmax(np.abs(A), axis=1)
+    sign = A[np.arange(A.shape[0]), axis]
+    if not np.all(np.abs(np.abs(sign) - 1.0) <= 1e-12):
+        return None, None
+    lo = np.full(3, -np.inf)
+    hi = np.full(3, np.inf)
+    for r in range(A.shape[0]):
+        k = int(axis[r])
+        if sign[r] > 0:
+            hi[k] = min(hi[k], b[r])
+        else:
+            lo[k] = max(lo[k], -b[r])
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
+
+
 def _vertices(A: FloatArray, b: FloatArray) -> FloatArray:
     """Vertices by intersecting triples of face planes and keeping the feasible points (deduplicated)."""
-    pts: list[FloatArray] = []
+    pts: list[npt.NDArray[np.floating]] = []
     m = A.shape[0]
     for i, j, k in combinations(range(m), 3):
         M = A[[i, j, k]]

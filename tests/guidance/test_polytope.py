@@ -53,3 +53,36 @@ def test_refuses_unbounded_empty_and_nonfinite():
         Polytope(box.A, [np.nan, 1, 1, 1, 1, 1])
     with pytest.raises(PolytopeError):
         Polytope.box([0, 0, 0], [1, 0, 1])
+
+
+def test_edges_and_box_bounds_of_a_box():
+    box = Polytope.box([0, 0, -3], [1, 2, 0])
+    np.testing.assert_array_equal(box.box_lo, [0, 0, -3])
+    np.testing.assert_array_equal(box.box_hi, [1, 2, 0])
+    assert box.edges.shape == (12, 2, 3)
+    lengths = sorted(np.linalg.norm(box.edges[:, 1] - box.edges[:, 0], axis=1).round(12))
+    assert lengths == [1.0] * 4 + [2.0] * 4 + [3.0] * 4      # 4 edges along each axis
+    # an edge's two ends differ in exactly one coordinate
+    assert np.all(np.sum(np.abs(box.edges[:, 1] - box.edges[:, 0]) > 1e-12, axis=1) == 1)
+
+
+def test_edges_of_a_pyramid_and_of_redundant_rows():
+    # square pyramid: apex where four faces meet; 8 edges (4 base, 4 lateral)
+    s = 1 / np.sqrt(2)
+    A = [[0, 0, 1], [s, 0, -s], [-s, 0, -s], [0, s, -s], [0, -s, -s]]
+    pyr = Polytope(A, [0, s, s, s, s])
+    assert pyr.vertices.shape == (5, 3)
+    assert pyr.edges.shape == (8, 2, 3)
+    assert pyr.box_lo is None
+    # a repeated row and a redundant far face add no edge
+    box = Polytope.box([0, 0, 0], [1, 1, 1])
+    dup = Polytope(np.vstack([box.A, box.A[:1], [[1, 1, 1]]]), np.concatenate([box.b, box.b[:1], [10.0]]))
+    assert dup.edges.shape == (12, 2, 3)
+    assert dup.box_lo is None
+
+
+def test_box_bounds_with_redundant_axis_rows_take_the_tightest():
+    eye = np.eye(3)
+    p = Polytope(np.vstack([eye, -eye, eye[:1]]), [2, 1, 1, 0, 0, 0, 1.5])
+    np.testing.assert_array_equal(p.box_hi, [1.5, 1, 1])
+    np.testing.assert_array_equal(p.box_lo, [0, 0, 0])

@@ -1,0 +1,150 @@
+"""Reference trajectory (19)-(23) and waypoint commutation (24), in local NED metres.
+
+Decisions the paper leaves open (tested in ``tests/guidance/test_reference.py``):
+
+* Commutation (24) is checked once per step, before the reference is built, and advances at most one
+  waypoint per step (the paper switches "as soon as" ``|y_k - w_j| <= lambda``; a ball reached in the
+  same step as the next one is handled on the next step).
+* Hold times (Mission Planner's hold, converted by the caller to steps): on reaching a waypoint with
+  ``hold_steps = h > 0`` the switcher reports ``holding`` for ``h`` update() calls (the reaching one
+  included), counted whatever the position does, and switches on the call after them. The caller
+  flies the (22)-style reference ``w_j`` meanwhile. ``h = 0``: switch immediately.
+* The last waypoint: once its ball is reached ``finished`` latches and the reference is (22) forever;
+  its hold time is irrelevant (the hover never ends) and ``holding`` stays False.
+* The vehicle exactly at the waypoint (``d = |w_j - y_k| < 1e-9`` m): ``n_k`` is undefined, the
+  reference is the waypoint itself (as (22)); this is the limit of the decelerated form (20)-(21).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import numpy.typing as npt
+
+FloatArray = npt.NDArray[np.float64]
+
+_D_EPS_M = 1e-9
+REFERENCE_MODES = ("paper", "hold_at_waypoint")
+
+
+class WaypointSwitcher:
+    """Waypoint commutation (24) with per-waypoint radius lambda and hold time (in steps).
+
+    ``update(p_ned)`` is called once per step before the reference is built and returns the 0-based
+    index of the waypoint being flown to. ``previous_ned`` is w_{j-1}, or for j = 0 the position
+    passed to the first update() (the start of the first leg, used by the face selection (16)-(17)).
+    """
+
+    __slots__ = ("_w", "_r", "_hold", "index", "finished", "holding", "previous_ned", "_left", "_started")
+
+    def __init__(self, waypoints_ned: npt.ArrayLike, radius_m: npt.ArrayLike,
+                 hold_steps: npt.ArrayLike) -> None:
+        w = np.array(waypoints_ned, dtype=float)
+        if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1:
+            raise ValueError(f"waypoints must be an (n >= 1, 3) NED array, got shape {w.shape}")
+        if not np.all(np.isfinite(w)):
+            raise ValueError("waypoints must be finite")
+        n = w.shape[0]
+        r = np.broadcast_to(np.asarray(radius_m, dtype=float), (n,)).copy()
+        if not np.all(np.isfinite(r)) or np.any(r <= 0.0):
+            raise ValueError("every waypoint radius must be finite and > 0")
+        h_raw = np.broadcast_to(np.asarray(hold_steps), (n,))
+        h = h_raw.astype(np.int64)
+        if np.any(h != h_raw) or np.any(h < 0):
+            raise ValueError("hold_steps must be non-negative integers")
+        w.setflags(write=False)
+        self._w = w
+        self._r = r
+        self._hold = h
+        self.index = 0
+        self.finished = False
+        self.holding = False
+        self.previous_ned: FloatArray = w[0].copy()  # replaced by the first update()'s position
+        self._left = 0
+        self._started = False
+
+    @property
+    def waypoints_ned(self) -> FloatArray:
+        return self._w
+
+    @property
+    def current_ned(self) -> FloatArray:
+        """w_j, the waypoint being flown to (the last one once finished)."""
+        return self._w[self.index]
+
+    def _advance(self) -> None:
+        self.previous_ned = self._w[self.index].copy()
+        self.index += 1
+        self.holding = False
+
+    def update(self, p_ned: npt.ArrayLike) -> int:
+        """Apply (24) at the position ``p_ned``; returns the index of the waypoint being flown to."""
+        p = np.asarray(p_ned, dtype=float).reshape(3)
+        if not self._started:
+            self._started = True
+            self.previous_ned = p.copy()
+        if self.finished:
+            return self.index
+        if self.holding:
+            if self._left <= 0:
+                self._advance()
+            else:
+                self._left -= 1
+            return self.index
+        j = self.index
+        dv = p - self._w[j]
+        if float(dv @ dv) <= self._r[j] * self._r[j]:
+            if j == self._w.shape[0] - 1:
+                self.finished = True
+            elif self._hold[j] > 0:
+                self.holding = True
+                self._left = int(self._hold[j]) - 1  # holding calls still to come after this one
+            else:
+                self._advance()
+        return self.index
+
+
+def reference_trajectory(
+    p_ned: npt.ArrayLike,
+    w_ned: npt.ArrayLike,
+    speed_mps: float,
+    horizon_n: int,
+    sample_time_s: float,
+    *,
+    decelerate: bool,
+    hold: bool,
+    mode: str = "paper",
+) -> FloatArray:
+    """The reference (23) as an (N, 3) array of y-bar_{k+i|k}, i = 1..N.
+
+    ``hold``: (22), every row is ``w_ned``. Otherwise, with ``n_k = (w - p)/|w - p|``:
+    ``decelerate=False``: (19) ``p + n v i T``;
+    ``decelerate=True``: (20) ``p + n (v t + a t^2/2)`` with t = iT and a = -v^2/(2|w - p|) (21).
+    ``mode="paper"`` takes (20) literally: the parabola's vertex is at the waypoint (t = 2d/v), after
+    which it turns back. ``mode="hold_at_waypoint"`` stops the decelerated reference at ``w_ned``
+    (t is capped at 2d/v). ``|w - p| < 1e-9`` m gives the waypoint itself on every row.
+    """
+    w = np.asarray(w_ned, dtype=float).reshape(3)
+    if mode not in REFERENCE_MODES:
+        raise ValueError(f"unknown reference mode {mode!r}, expected one of {REFERENCE_MODES}")
+    if horizon_n < 1:
+        raise ValueError("horizon_n must be >= 1")
+    if hold:
+        return np.tile(w, (horizon_n, 1))
+    p = np.asarray(p_ned, dtype=float).reshape(3)
+    dv = w - p
+    d = float(np.sqrt(dv @ dv))
+    if d < _D_EPS_M:
+        return np.tile(w, (horizon_n, 1))
+    v = float(speed_mps)
+    if not v > 0.0:
+        raise ValueError("speed_mps must be > 0")
+    n = dv / d
+    t = np.arange(1, horizon_n + 1, dtype=float) * sample_time_s
+    if decelerate:
+        a = -v * v / (2.0 * d)  # (21)
+        if mode == "hold_at_waypoint":
+            t = np.minimum(t, 2.0 * d / v)
+        s = v * t + 0.5 * a * t * t  # (20)
+    else:
+        s = v * t  # (19)
+    return p + s[:, None] * n

@@ -1,0 +1,169 @@
+"""Perception (14)-(15) and face selection (16)-(18). Expected values by hand or from scipy."""
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+from scipy.spatial import ConvexHull
+
+from mavguide.guidance.obstacles import ObstacleRows, distance, obstacle_constraints, perceived
+from mavguide.guidance.polytope import Polytope
+from mavguide.guidance.reference import WaypointSwitcher
+
+BOX = Polytope.box([0, 0, -3], [1, 2, 0])
+
+
+def _scipy_distance(poly: Polytope, p: np.ndarray) -> float:
+    """Independent solve of (15): min |r - p|^2 s.t. A r <= b (SLSQP, started at the centroid)."""
+    x0 = poly.vertices.mean(axis=0)
+    res = minimize(
+        lambda r: float(np.sum((r - p) ** 2)), x0, jac=lambda r: 2 * (r - p), method="SLSQP",
+        constraints=[{"type": "ineq", "fun": lambda r: poly.b - poly.A @ r, "jac": lambda r: -poly.A}],
+        options={"ftol": 1e-12, "maxiter": 500},
+    )
+    assert res.success, res.message
+    return math.sqrt(max(res.fun, 0.0))
+
+
+def _not_a_box(poly: Polytope) -> Polytope:
+    """The same set with a redundant diagonal face far away, so the general (non-box) path runs."""
+    n = np.array([1.0, 1.0, 1.0]) / math.sqrt(3)
+    far = float(np.max(poly.vertices @ n)) + 10.0
+    return Polytope(np.vstack([poly.A, n]), np.append(poly.b, far))
+
+
+@pytest.mark.parametrize(
+    ("p", "expected"),
+    [
+        ([0.5, 1.0, -1.0], 0.0),                      # inside
+        ([1.0, 1.0, -1.0], 0.0),                      # on a face
+        ([2.0, 1.0, -1.0], 1.0),                      # in front of the +N face
+        ([2.0, 3.0, -1.0], math.sqrt(2)),             # next to the (+N, +E) edge
+        ([2.0, 3.0, 1.0], math.sqrt(3)),              # next to the (+N, +E, +D) vertex
+        ([0.5, -0.5, -4.0], math.sqrt(0.25 + 1.0)),   # next to the (-E, -D) edge
+    ],
+)
+def test_box_distance_by_hand_both_paths(p, expected):
+    assert BOX.box_lo is not None
+    assert distance(BOX, p) == pytest.approx(expected, abs=1e-12)
+    general = _not_a_box(BOX)
+    assert general.box_lo is None
+    assert distance(general, p) == pytest.approx(expected, abs=1e-12)
+
+
+def test_rotated_cube_distance_equals_axis_aligned_one():
+    rng = np.random.default_rng(3)
+    q, _ = np.linalg.qr(rng.normal(size=(3, 3)))
+    eye = np.eye(3)
+    lo, hi = np.array([-1.0, -2.0, -0.5]), np.array([1.0, 2.0, 0.5])
+    A = np.vstack([eye, -eye]) @ q.T           # faces of {q x : lo <= x <= hi}
+    rotated = Polytope(A, np.concatenate([hi, -lo]))
+    assert rotated.box_lo is None
+    for p in rng.uniform(-4, 4, size=(200, 3)):
+        x = q.T @ p
+        expected = float(np.linalg.norm(np.maximum(np.maximum(lo - x, 0.0), x - hi)))
+        assert distance(rotated, p) == pytest.approx(expected, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_random_polytope_distance_matches_scipy(seed):
+    rng = np.random.default_rng(seed)
+    hull = ConvexHull(rng.normal(size=(12, 3)) * rng.uniform(0.5, 3.0, size=3))
+    poly = Polytope(hull.equations[:, :3], -hull.equations[:, 3])
+    for p in rng.normal(size=(25, 3)) * 4.0:
+        assert distance(poly, p) == pytest.approx(_scipy_distance(poly, p), abs=1e-6)
+
+
+def test_prism_distance_matches_scipy():
+    tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0)
+    rng = np.random.default_rng(7)
+    for p in rng.uniform(-3, 7, size=(40, 3)):
+        assert distance(tri, p) == pytest.approx(_scipy_distance(tri, p), abs=1e-6)
+
+
+def test_perceived_threshold_and_off():
+    far = Polytope.box([10, 10, -3], [11, 11, 0])
+    obstacles = [BOX, far]
+    p = [2.0, 1.0, -1.0]                       # 1.0 m from BOX, ~12 m from far
+    assert perceived(obstacles, p, 1.5) == [0]
+    assert perceived(obstacles, p, 1.0) == [0]  # (14) is d <= beta
+    assert perceived(obstacles, p, 0.99) == []
+    assert perceived(obstacles, p, 0.0) == []   # beta = 0: perception off, even inside
+    assert perceived(obstacles, [0.5, 1, -1], 0.0) == []
+    assert perceived(obstacles, [0.5, 1, -1], 0.1) == [0]  # inside: distance 0
+    # general path: same answers with the non-box copies
+    gen = [_not_a_box(o) for o in obstacles]
+    assert perceived(gen, p, 1.0) == [0] and perceived(gen, p, 0.99) == []
+    # a corner point: face residuals are 1 and 1 but the distance is sqrt(2)
+    corner = [2.0, 3.0, -1.0]
+    assert perceived(gen, corner, 1.2) == [] and perceived(gen, corner, 1.5) == [0]
+
+
+def test_leg_along_one_side_imposes_that_face():
+    # leg along the +N side of BOX (N = 2 for both waypoints), vehicle 0.5 m north of the face
+    rows = obstacle_constraints([BOX], [1.5, 1.0, -1.0], [2.0, -3.0, -1.0], [2.0, 5.0, -1.0], 1.5)
+    assert rows.count == 1
+    np.testing.assert_allclose(rows.normals, [[1.0, 0.0, 0.0]])
+    np.testing.assert_allclose(rows.offsets, [1.0])            # N >= 1
+    assert rows.obstacle_index.tolist() == [0] and rows.row_index.tolist() == [0]
+    assert not rows.fallback.any()
+
+
+def test_every_qualifying_face_is_imposed():
+    # both waypoints are north AND above the box: faces +N (row 0) and -D (row 5: -D <= 3 -> D >= ... )
+    w_prev, w_next = [2.0, -3.0, -4.0], [2.0, 5.0, -4.0]
+    rows = obstacle_constraints([BOX], [1.5, 1.0, -3.5], w_prev, w_next, 1.5)
+    assert sorted(rows.row_index.tolist()) == [0, 5]
+    # every imposed row holds at both waypoints: Theta w >= theta
+    for w in (w_prev, w_next):
+        assert np.all(rows.normals @ np.array(w) >= rows.offsets - 1e-12)
+
+
+def test_waypoint_on_a_face_plane_counts_as_outside():
+    rows = obstacle_constraints([BOX], [1.2, 1.0, -1.0], [1.0, -3.0, -1.0], [1.0, 5.0, -1.0], 1.5)
+    assert rows.row_index.tolist() == [0]
+
+
+def test_leg_through_obstacle_falls_back_to_the_furthest_outside_face():
+    # leg from south-west to north-east straight through BOX; vehicle west of it (E < 0), 0.4 m away,
+    # and 0.2 m south of the N range (N = -0.2): its largest residual is the -E face (row 4)
+    p = [-0.2, -0.4, -1.0]
+    rows = obstacle_constraints([BOX], p, [-2.0, -2.0, -1.0], [3.0, 4.0, -1.0], 1.5)
+    assert rows.count == 1 and rows.fallback.tolist() == [True]
+    assert rows.row_index.tolist() == [4]
+    np.testing.assert_allclose(rows.normals[0], [0.0, -1.0, 0.0])
+    assert rows.normals[0] @ np.array(p) >= rows.offsets[0]   # the vehicle satisfies the imposed row
+
+
+def test_inside_the_obstacle_imposes_the_nearest_exit():
+    p = [0.9, 1.0, -1.0]  # 0.1 m inside the +N face
+    rows = obstacle_constraints([BOX], p, [-2.0, -2.0, -1.0], [3.0, 4.0, -1.0], 1.5)
+    assert rows.row_index.tolist() == [0] and rows.fallback.tolist() == [True]
+
+
+def test_first_waypoint_uses_the_first_step_position():
+    # start north of the box and fly along its north side to w0: previous = start position
+    start = np.array([1.5, -2.0, -1.0])
+    sw = WaypointSwitcher([[1.5, 4.0, -1.0], [5.0, 4.0, -1.0]], 0.5, 0)
+    sw.update(start)
+    np.testing.assert_allclose(sw.previous_ned, start)
+    rows = obstacle_constraints([BOX], [1.5, 0.5, -1.0], sw.previous_ned, sw.current_ned, 1.5)
+    assert rows.row_index.tolist() == [0] and not rows.fallback.any()
+
+
+def test_several_obstacles_are_stacked_in_order():
+    other = Polytope.box([3, 0, -3], [4, 2, 0])
+    # between the boxes at N = 2, flying east: BOX's +N face and other's -N face both qualify
+    rows = obstacle_constraints([BOX, other], [2.0, 1.0, -1.0], [2.0, -3.0, -1.0], [2.0, 5.0, -1.0], 1.5)
+    assert rows.obstacle_index.tolist() == [0, 1]
+    np.testing.assert_allclose(rows.normals, [[1, 0, 0], [-1, 0, 0]])
+    np.testing.assert_allclose(rows.offsets, [1.0, -3.0])   # N >= 1 and -N >= -3 (N <= 3)
+
+
+def test_nothing_perceived_gives_empty_rows():
+    rows = obstacle_constraints([BOX], [10.0, 10.0, -1.0], [9, 9, -1], [12, 12, -1], 1.5)
+    assert isinstance(rows, ObstacleRows) and rows.count == 0
+    assert rows.normals.shape == (0, 3) and rows.offsets.shape == (0,)
+    assert rows.obstacle_index.dtype.kind == "i" and rows.row_index.shape == (0,)
+    assert obstacle_constraints([], [0, 0, 0], [0, 0, 0], [1, 1, 1], 1.5).count == 0
