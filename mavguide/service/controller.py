@@ -1,0 +1,528 @@
+"""The service: startup checks, the control loop and the failsafes, on one asyncio event loop.
+
+One guidance step per new LOCAL_POSITION_NED sample (paced at T on the vehicle's ``time_boot_ms``),
+one SET_ATTITUDE_TARGET per step, sent from the reader callback the moment the sample arrives.
+Thrust is only ever sent while the last heartbeat says armed and in the configured guided mode.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import os
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mavguide.guidance.types import Command
+from mavguide.service.config import ServiceConfig, mode_name
+from mavguide.service.failsafe import HeartbeatWatch, SolverWatch, StaleWatch
+from mavguide.service.flightlog import FlightLog, Tlog, new_flight_dir
+from mavguide.service.link import Link, LinkError, mavlink
+from mavguide.service.plan import FlightSetup, Refused, prepare_flight
+from mavguide.service.sdnotify import SdNotify
+from mavguide.service.vehicle import COMMANDING_PHASES, Phase, VehicleTracker
+
+# exit codes of `mavguide run`
+EXIT_OK, EXIT_REFUSED, EXIT_CONFIG, EXIT_INTERNAL = 0, 1, 2, 3
+
+MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION = 32, 30, 49, 242
+GUID_OPTIONS_THRUST_AS_THRUST = 8
+
+GuidanceFactory = Callable[[FlightSetup], Any]
+Printer = Callable[[str], None]
+
+
+def journal_printer(stream: Any = None) -> Printer:
+    """Lines on stdout; with a ``<N>`` syslog level prefix when stdout goes to journald."""
+    journald = bool(os.environ.get("JOURNAL_STREAM"))
+
+    def out(line: str) -> None:
+        level = 6
+        if line.startswith(("ERROR", "FAILSAFE")):
+            level = 3
+        elif line.startswith("WARNING"):
+            level = 4
+        print((f"<{level}>" if journald else "") + line, file=stream or sys.stdout, flush=True)
+
+    return out
+
+
+def default_guidance_factory(setup: FlightSetup) -> Any:
+    from mavguide.guidance.guidance import Guidance
+
+    return Guidance(setup.guidance_config, setup.waypoints_ned, setup.obstacles, radius_m=setup.radius_m,
+                    speed_mps=setup.speed_mps, hold_s=setup.hold_s)
+
+
+class Service:
+    """Flies one mission. ``await run()`` returns the exit code; ``request_stop()`` is the SIGTERM path."""
+
+    def __init__(self, cfg: ServiceConfig, *, guidance_factory: GuidanceFactory | None = None,
+                 out: Printer | None = None, notifier: SdNotify | None = None,
+                 startup_timeout_s: float | None = None) -> None:
+        self.cfg = cfg
+        self.out = out or journal_printer()
+        self.notifier = notifier or SdNotify()
+        self.guidance_factory = guidance_factory or default_guidance_factory
+        self.startup_timeout_s = startup_timeout_s
+        self.T = cfg.guidance.sample_time_s
+        scale = cfg.link.time_scale
+        self.tracker = VehicleTracker()
+        self.stale = StaleWatch(cfg.failsafe.stale_position_s, scale)
+        self.solver = SolverWatch(cfg.failsafe.max_solver_failures)
+        self.hb_watch = HeartbeatWatch(cfg.link.heartbeat_timeout_s, scale)
+        self.phase = Phase.CONNECTING
+        self.link_up = False
+        self.setup: FlightSetup | None = None
+        self.guidance: Any = None
+        self.folder: Path | None = None
+        self.flightlog: FlightLog | None = None
+        self.tlog: Tlog | None = None
+        self.link = Link(cfg.link, self._on_message, self._on_raw)
+        self.last_cmd: Command | None = None
+        self.latencies_s: list[float] = []
+        self.steps = 0
+        self.exit_code: int | None = None
+        self.failsafe_reason: str | None = None
+        self._failsafe_confirmed = False
+        self._last_step_ms = -1
+        self._last_failsafe_send = -1e9
+        self._hover_since_ms: int | None = None
+        self._handover_mode: int | None = None
+        self._stop_requested = False
+        self._done: asyncio.Event | None = None
+        self._fatal: BaseException | None = None
+        self._loop: asyncio.AbstractEventLoop | None = None
+
+    # -- public -------------------------------------------------------------------------------
+    def request_stop(self) -> None:
+        self._stop_requested = True
+        if self._done is not None:
+            self._done.set()
+
+    async def run(self) -> int:
+        self._loop = asyncio.get_running_loop()
+        self._done = asyncio.Event()
+        background: list[asyncio.Task[None]] = []
+        try:
+            self._open_logs()
+            self.link.open()
+            background = [asyncio.create_task(self._heartbeat_task()),
+                          asyncio.create_task(self._monitor_task())]
+            startup = asyncio.create_task(self._startup())
+            done_wait = asyncio.create_task(self._done.wait())
+            await asyncio.wait({startup, done_wait}, return_when=asyncio.FIRST_COMPLETED)
+            if not startup.done():
+                startup.cancel()
+                await asyncio.gather(startup, return_exceptions=True)
+            else:
+                startup.result()  # raises Refused
+                await self._done.wait()
+            done_wait.cancel()
+            if self._fatal is not None:
+                raise self._fatal
+            if self._stop_requested:
+                await self._on_sigterm()
+                return EXIT_OK
+            return self.exit_code if self.exit_code is not None else EXIT_OK
+        except Refused as e:
+            for line in str(e).splitlines():
+                self.out(f"ERROR: {line}" if not line.startswith(" ") else line)
+            self.out("not flying: nothing was commanded")
+            return EXIT_REFUSED
+        except LinkError as e:
+            self.out(f"ERROR: {e}")
+            return EXIT_REFUSED
+        except Exception as e:  # the loop must never die silently: failsafe, then non-zero
+            self.out(f"ERROR: internal error: {type(e).__name__}: {e}")
+            for line in traceback.format_exception(e):
+                for sub in line.rstrip().splitlines():
+                    self.out(f"ERROR:   {sub}")
+            await self._emergency_failsafe()
+            return EXIT_INTERNAL
+        finally:
+            for t in background:
+                t.cancel()
+            await asyncio.gather(*background, return_exceptions=True)
+            self.notifier.stopping()
+            self._close_logs()
+            self.link.close()
+
+    # -- startup ------------------------------------------------------------------------------
+    async def _startup(self) -> None:
+        c = self.cfg
+        self.out(f"connecting: {c.link.connection} as system {c.link.system_id} component "
+                 f"{c.link.component_id}, vehicle system {c.link.target_system}")
+        t0 = time.monotonic()
+        while self.tracker.state.heartbeat_wall_s < 0:
+            await self._sleep_progress(t0, "waiting for the vehicle's heartbeat")
+        self.link_up = True
+        s = self.tracker.state
+        self.out(f"vehicle found: mode {mode_name(s.custom_mode)}, {'armed' if s.armed else 'disarmed'}")
+        self.phase = Phase.PREFLIGHT
+        self._request_streams()
+        t0 = time.monotonic()
+        while self.tracker.state.p_ned is None:
+            await self._sleep_progress(t0, "waiting for LOCAL_POSITION_NED", resend=self._request_streams)
+        guid = await self.link.read_param("GUID_OPTIONS")
+        hover_param = await self.link.read_param("MOT_THST_HOVER")
+        if guid is None:
+            raise Refused("cannot read GUID_OPTIONS from the vehicle (no PARAM_VALUE answer)")
+        gi = int(guid)
+        if not gi & GUID_OPTIONS_THRUST_AS_THRUST:
+            if not c.behaviour.set_guid_options:
+                raise Refused(
+                    f"GUID_OPTIONS is {gi}: bit 3 (value 8, thrust as thrust) is not set, so the vehicle "
+                    f"would read our thrust as a climb rate. Set GUID_OPTIONS={gi | 8} on the vehicle, or "
+                    f"put 'behaviour: {{set_guid_options: true}}' in the config")
+            if not await self.link.set_param("GUID_OPTIONS", float(gi | 8)):
+                raise Refused(f"could not set GUID_OPTIONS to {gi | 8} (no confirmation from the vehicle)")
+            self.out(f"GUID_OPTIONS set to {gi | 8} (thrust as thrust)")
+        if c.vehicle.hover_throttle is not None:
+            hover = c.vehicle.hover_throttle
+        elif hover_param is not None and 0.05 < hover_param < 0.95:
+            hover = hover_param
+        else:
+            raise Refused("no hover throttle: MOT_THST_HOVER unreadable; give vehicle.hover_throttle")
+        src = " (MOT_THST_HOVER)" if c.vehicle.hover_throttle is None else ""
+        self.out(f"hover throttle {hover:.3f}{src}")
+        await self._get_origin_home()
+        s = self.tracker.state
+        assert s.p_ned is not None
+        self.setup = prepare_flight(c, origin=s.origin, home=s.home, start_ned=s.p_ned, hover_throttle=hover)
+        for w in self.setup.warnings:
+            self.out(f"WARNING: {w}")
+        self._describe_plan(self.setup)
+        self.guidance = self.guidance_factory(self.setup)
+        await self._take_control()
+
+    def _describe_plan(self, setup: FlightSetup) -> None:
+        self.out(f"mission: {len(setup.waypoints_ned)} waypoints, {len(setup.obstacles)} obstacles, "
+                 f"end: {setup.end_action}")
+        for i, w in enumerate(setup.waypoints_ned):
+            self.out(f"  w{i + 1} NED ({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f})")
+        g = setup.guidance_config
+        lo, hi = (tuple(round(x, 1) for x in b) for b in (g.r_min_ned, g.r_max_ned))
+        self.out(f"position box NED {lo}..{hi}")
+
+    async def _get_origin_home(self) -> None:
+        for _ in range(3):
+            if self.tracker.state.origin is None:
+                self.link.request_message(MSG_GPS_GLOBAL_ORIGIN)
+            if self.tracker.state.home is None:
+                self.link.request_message(MSG_HOME_POSITION)
+            if self.tracker.state.origin is not None and self.tracker.state.home is not None:
+                break
+            await asyncio.sleep(0.5)
+        if self.tracker.state.home is None:
+            self.link.command_long(mavlink.MAV_CMD_GET_HOME_POSITION)
+            await asyncio.sleep(0.5)
+        s = self.tracker.state
+        self.out(f"EKF origin: {s.origin or 'unknown'}; home: {s.home or 'unknown'}")
+
+    async def _take_control(self) -> None:
+        c, gm = self.cfg, self.cfg.guided_mode
+        s = self.tracker.state
+        if c.behaviour.arm == "auto" and not s.armed:
+            if not s.in_mode(gm):
+                self.out(f"switching to {c.behaviour.mode}")
+                self.link.set_mode(gm)
+                if not await self._wait_state(lambda st: st.in_mode(gm), 5.0, lambda: self.link.set_mode(gm)):
+                    raise Refused(f"the vehicle did not switch to {c.behaviour.mode}")
+            self.out("arming")
+            res = await self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            if res not in (None, mavlink.MAV_RESULT_ACCEPTED):
+                raise Refused(f"the vehicle refused to arm (MAV_RESULT {res})")
+            if not await self._wait_state(lambda st: st.armed, 5.0):
+                raise Refused("the vehicle did not arm")
+        else:
+            if c.behaviour.arm == "auto":
+                self.out("the vehicle is already armed: not taking it; select "
+                         f"{c.behaviour.mode} to hand it over")
+            self.phase = Phase.WAITING
+            self.out(f"waiting for the pilot: arm and select {c.behaviour.mode}")
+            self.notifier.status("waiting for the pilot")
+            while not (self.tracker.state.armed and self.tracker.state.in_mode(gm)):
+                await asyncio.sleep(0.05)
+            self.out("pilot handed over")
+        self._start_flying("flying the mission")
+
+    def _start_flying(self, why: str) -> None:
+        self._last_step_ms = -1
+        self.stale.feed(time.monotonic())
+        finished = self.last_cmd is not None and self.last_cmd.finished
+        self.phase = Phase.HOVERING if finished else Phase.FLYING
+        self.out(why)
+        self.link.statustext(f"mavguide: {why}")
+        self.notifier.ready(why)
+
+    async def _wait_state(self, pred: Callable[[Any], bool], timeout_s: float,
+                          resend: Callable[[], None] | None = None) -> bool:
+        t0 = time.monotonic()
+        last = t0
+        while time.monotonic() - t0 < timeout_s:
+            if pred(self.tracker.state):
+                return True
+            if resend is not None and time.monotonic() - last > 1.0:
+                resend()
+                last = time.monotonic()
+            await asyncio.sleep(0.02)
+        return pred(self.tracker.state)
+
+    async def _sleep_progress(self, t0: float, what: str, resend: Callable[[], None] | None = None) -> None:
+        waited = time.monotonic() - t0
+        if self.startup_timeout_s is not None and waited > self.startup_timeout_s:
+            raise Refused(f"{what}: nothing after {waited:.0f} s")
+        k = int(waited / 5.0)
+        if k > getattr(self, "_progress_k", -1) and waited >= 5.0:
+            self.out(f"{what} ({waited:.0f} s)")
+            if resend is not None:
+                resend()
+        self._progress_k = k if waited >= 5.0 else -1
+        await asyncio.sleep(0.05)
+
+    def _request_streams(self) -> None:
+        self.link.request_interval(MSG_LOCAL_POSITION_NED, self.T)
+        self.link.request_interval(MSG_ATTITUDE, self.T)
+
+    # -- messages and the control step ---------------------------------------------------------
+    def _on_raw(self, raw: bytes, outgoing: bool) -> None:
+        if self.tlog is not None:
+            self.tlog.write(raw, outgoing)
+
+    def _on_message(self, msg: Any, t_recv: float) -> None:
+        try:
+            now = time.monotonic()
+            reboots = self.tracker.reboots
+            new_pos = self.tracker.update(msg, now)
+            if self.tracker.reboots != reboots:
+                self.out("WARNING: the vehicle's time_boot_ms went back: vehicle restarted")
+                if self.phase in COMMANDING_PHASES:
+                    self._trip("vehicle restarted in flight")
+            mtype = msg.get_type()
+            if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                self._on_heartbeat()
+            elif mtype == "STATUSTEXT" and self.phase in COMMANDING_PHASES + (Phase.FAILSAFE,):
+                self.out(f"vehicle: {msg.text}")
+            if new_pos:
+                self.stale.feed(now)
+                if self.phase in COMMANDING_PHASES:
+                    self._step(t_recv)
+        except Exception as e:  # surfaces in run(): failsafe and exit non-zero
+            self._fatal = e
+            if self._done is not None:
+                self._done.set()
+
+    def _on_heartbeat(self) -> None:
+        s = self.tracker.state
+        gm, fm = self.cfg.guided_mode, self.cfg.failsafe_mode
+        if not self.link_up:
+            self.link_up = True
+            armed = 'armed' if s.armed else 'disarmed'
+            self.out(f"link back: vehicle in {mode_name(s.custom_mode)}, {armed}")
+            self._request_streams()
+        if self.phase in COMMANDING_PHASES and not (s.armed and s.in_mode(gm)):
+            if not s.armed:
+                self.out("vehicle disarmed: stopped commanding")
+            else:
+                self.out(f"pilot took over (mode {mode_name(s.custom_mode)}): stopped commanding")
+                self.link.statustext(f"mavguide: hands off ({mode_name(s.custom_mode)})")
+            self.phase = Phase.PILOT
+        elif self.phase == Phase.FAILSAFE and not self._failsafe_confirmed and s.in_mode(fm):
+            self._failsafe_confirmed = True
+            self.out(f"FAILSAFE: vehicle in {mode_name(s.custom_mode)}")
+        elif self.phase == Phase.HANDED_OVER and self._handover_mode is not None and \
+                s.in_mode(self._handover_mode):
+            self.out(f"handed over: vehicle in {mode_name(s.custom_mode)}")
+            self._finish(EXIT_OK)
+            return
+        if self.phase == Phase.FAILSAFE and self._failsafe_confirmed and not s.in_mode(fm):
+            self._left_failsafe = True  # the pilot chose another mode after the failsafe
+        fresh = not self.stale.stale(time.monotonic())
+        if self.cfg.behaviour.resume and s.armed and s.in_mode(gm) and fresh \
+                and (self.phase == Phase.PILOT or (self.phase == Phase.FAILSAFE and self._left_failsafe)):
+            self._start_flying(f"{mode_name(gm)} again: resuming")
+            return
+        if self.phase in (Phase.PILOT, Phase.FAILSAFE) and not s.armed:
+            self.out("vehicle disarmed: flight over")
+            self._finish(EXIT_OK if self.phase == Phase.PILOT else EXIT_REFUSED)
+
+    _left_failsafe = False
+
+    def _step(self, t_recv: float) -> None:
+        s = self.tracker.state
+        assert s.p_ned is not None and s.v_ned is not None
+        if self._last_step_ms >= 0 and s.time_boot_ms - self._last_step_ms < 0.75 * self.T * 1000:
+            return  # the stream is faster than T: keep the step period at T
+        self._last_step_ms = s.time_boot_ms
+        prev = self.last_cmd
+        cmd: Command = self.guidance.step(s.p_ned, s.v_ned)
+        ok = s.armed and s.in_mode(self.cfg.guided_mode)
+        sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
+        latency = time.perf_counter() - t_recv
+        if sent:
+            self.latencies_s.append(latency)
+        self.steps += 1
+        self.last_cmd = cmd
+        if self.flightlog is not None:
+            self.flightlog.write(time_boot_s=s.time_boot_ms / 1000.0, phase=self.phase.value, p_ned=s.p_ned,
+                                 v_ned=s.v_ned, cmd=cmd, sent=sent, latency_s=latency)
+        self._events(prev, cmd)
+        if self.solver.record(cmd.solver_status):
+            self._trip(f"{self.solver.consecutive} consecutive solver failures")
+
+    def _events(self, prev: Command | None, cmd: Command) -> None:
+        assert self.setup is not None
+        n = len(self.setup.waypoints_ned)
+        if prev is not None and cmd.waypoint_index != prev.waypoint_index:
+            self._say(f"waypoint {prev.waypoint_index + 1}/{n} reached")
+        if prev is not None and cmd.avoiding != prev.avoiding:
+            self._say("avoiding an obstacle" if cmd.avoiding else "obstacle cleared")
+        if cmd.finished and (prev is None or not prev.finished):
+            self._say(f"waypoint {n}/{n} reached: mission complete")
+            end = self.setup.end_action
+            if end in ("land", "rtl"):
+                self._handover(end)
+                return
+            self.phase = Phase.HOVERING
+            self._say("hovering at the last waypoint")
+        if self.phase == Phase.HOVERING and self.cfg.behaviour.exit_when_hovering_s is not None:
+            s = self.tracker.state
+            assert s.p_ned is not None and s.v_ned is not None
+            w = self.setup.waypoints_ned[-1]
+            still = float(np.linalg.norm(s.v_ned)) < 0.3 and float(np.linalg.norm(s.p_ned - w)) < max(
+                0.5, float(self.cfg.guidance.radius_m))
+            if not still:
+                self._hover_since_ms = None
+            elif self._hover_since_ms is None:
+                self._hover_since_ms = s.time_boot_ms
+            elif s.time_boot_ms - self._hover_since_ms >= 1000 * self.cfg.behaviour.exit_when_hovering_s:
+                self.out(f"hovered at the last waypoint for {self.cfg.behaviour.exit_when_hovering_s:g} s")
+                self._finish(EXIT_OK)
+
+    def _say(self, text: str) -> None:
+        self.out(text)
+        self.link.statustext(f"mavguide: {text}")
+
+    def _handover(self, end: str) -> None:
+        mode = 9 if end == "land" else 6
+        self._handover_mode = mode
+        self.phase = Phase.HANDED_OVER
+        self._say(f"handing over to {mode_name(mode)}")
+        self.link.set_mode(mode)
+        self._last_failsafe_send = time.monotonic()
+
+    def _finish(self, code: int) -> None:
+        self.exit_code = code
+        if self.phase not in (Phase.HANDED_OVER, Phase.FAILSAFE, Phase.PILOT):
+            self.phase = Phase.DONE
+        if self._done is not None:
+            self._done.set()
+
+    # -- failsafes ----------------------------------------------------------------------------
+    def _trip(self, reason: str) -> None:
+        if self.phase == Phase.FAILSAFE:
+            return
+        self.phase = Phase.FAILSAFE
+        self.failsafe_reason = reason
+        self._failsafe_confirmed = False
+        self._left_failsafe = False
+        fm = self.cfg.failsafe_mode
+        self.out(f"FAILSAFE: {reason}: stopped commanding, switching to {mode_name(fm)}")
+        self.link.statustext(f"mavguide failsafe: {reason}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
+        self.link.set_mode(fm)
+        self._last_failsafe_send = time.monotonic()
+        if self.flightlog is not None:
+            self.flightlog.flush()
+
+    async def _monitor_task(self) -> None:
+        last_reopen = time.monotonic()
+        while True:
+            await asyncio.sleep(0.02)
+            now = time.monotonic()
+            s = self.tracker.state
+            if self.phase in COMMANDING_PHASES and self.stale.stale(now):
+                self._trip(f"position stale for {self.stale.age_s(now):.2f} s")
+            if self.link_up and self.hb_watch.lost(s.heartbeat_wall_s, now):
+                self.link_up = False
+                self.out("WARNING: link lost: no heartbeat from the vehicle")
+                if self.phase in COMMANDING_PHASES:
+                    self._trip("link lost")
+            if not self.link_up and s.heartbeat_wall_s >= 0 and now - last_reopen > 2.0:
+                last_reopen = now
+                if not self.cfg.link.connection.startswith(("udp", "udpout", "udpin")):
+                    self.out("reconnecting")
+                    try:
+                        self.link.reopen()
+                    except LinkError as e:
+                        self.out(f"WARNING: {e}")
+            resend = (self.phase == Phase.FAILSAFE and not self._failsafe_confirmed) or (
+                self.phase == Phase.HANDED_OVER)
+            if resend and now - self._last_failsafe_send > 0.5:
+                mode = self.cfg.failsafe_mode if self.phase == Phase.FAILSAFE else self._handover_mode
+                assert mode is not None
+                self.link.set_mode(mode)
+                self._last_failsafe_send = now
+
+    async def _heartbeat_task(self) -> None:
+        while True:
+            self.link.send_heartbeat()
+            if self.notifier.watchdog_interval_s is not None and self._fatal is None:
+                self.notifier.watchdog()
+            await asyncio.sleep(min(1.0, self.notifier.watchdog_interval_s or 1.0))
+
+    async def _on_sigterm(self) -> None:
+        self.out("SIGTERM: stopping")
+        s = self.tracker.state
+        if self.phase in COMMANDING_PHASES or (s.armed and s.in_mode(self.cfg.guided_mode)
+                                               and self.phase != Phase.WAITING):
+            await self._emergency_failsafe("service stopping")
+
+    async def _emergency_failsafe(self, reason: str = "internal error") -> None:
+        if self.link.conn is None:
+            return
+        s = self.tracker.state
+        if not s.armed or s.in_mode(self.cfg.failsafe_mode):
+            return
+        self.phase = Phase.FAILSAFE
+        fm = self.cfg.failsafe_mode
+        self.out(f"FAILSAFE: {reason}: switching to {mode_name(fm)}")
+        self.link.statustext(f"mavguide failsafe: {reason}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
+        ok = await self._wait_state(lambda st: st.in_mode(fm), 3.0, lambda: self.link.set_mode(fm))
+        self.link.set_mode(fm)
+        self.out(f"vehicle in {mode_name(fm)}" if ok else f"WARNING: no confirmation of {mode_name(fm)}")
+
+    # -- logs ---------------------------------------------------------------------------------
+    def _open_logs(self) -> None:
+        d = self.cfg.log.directory
+        if d is None:
+            return
+        try:
+            self.folder = new_flight_dir(self.cfg.path(d))
+            self.flightlog = FlightLog(self.folder)
+            if self.cfg.log.tlog:
+                self.tlog = Tlog(self.folder / "mavlink.tlog")
+        except OSError as e:
+            where = self.cfg.path(d)
+            raise Refused(f"log.directory: cannot write flight logs in {where}: {e.strerror}") from None
+        self.out(f"flight log: {self.folder}")
+
+    def _close_logs(self) -> None:
+        if self.flightlog is not None:
+            self.flightlog.close()
+        if self.tlog is not None:
+            self.tlog.close()
+
+
+def latency_summary(latencies_s: list[float]) -> dict[str, float]:
+    if not latencies_s:
+        return {"samples": 0, "median_ms": math.nan, "p99_ms": math.nan}
+    a = np.sort(np.asarray(latencies_s)) * 1e3
+    return {"samples": len(a), "median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
+            "max_ms": float(a[-1])}

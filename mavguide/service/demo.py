@@ -1,0 +1,251 @@
+"""``mavguide demo``: start the bundled SITL on loopback and fly the bundled paper mission.
+
+The SITL runs as a separate process (``python -m sitl``) on free 127.0.0.1 ports and is talked to
+over UDP as a real vehicle would be; mavguide does not import it. The SITL is stopped on every
+exit path. Exit 0 once the vehicle hovers at the last waypoint, 1 when the mission failed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import socket
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from mavguide.config import ConfigError
+from mavguide.service.config import (
+    BehaviourConfig,
+    LinkConfig,
+    LogConfig,
+    MissionConfig,
+    ServiceConfig,
+)
+from mavguide.service.controller import EXIT_OK, EXIT_REFUSED, Service, latency_summary
+from mavguide.service.run import run_service
+
+SITL_READY = "SITL ready"
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--gcs", metavar="udp:HOST:PORT", help="also send the vehicle's telemetry to a GCS there")
+    p.add_argument("--speedup", type=float, default=5.0, help="simulation speed-up (default 5)")
+    p.add_argument("--out", metavar="DIR", help="output folder (default: ./mavguide-demo-<time>)")
+    p.add_argument("--timeout", type=float, default=180.0, help="give up after this many vehicle seconds")
+    p.add_argument("--mission", metavar="FILE", help="another mission file (default: the bundled paper one)")
+    p.add_argument("--obstacles", metavar="FILE", help="another obstacle file (default: the bundled one)")
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 that is free right now (bind port 0 and ask)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def bundled(name: str) -> Path:
+    try:
+        from mavguide.files import bundled_path
+
+        return Path(bundled_path(name))
+    except ImportError:
+        import mavguide.missions as m
+
+        return Path(m.__file__).parent / name
+
+
+class Sitl:
+    """The SITL subprocess: started, waited for, drained to a log file, always stopped."""
+
+    def __init__(self, args: list[str], log_path: Path) -> None:
+        self.args = args
+        self.log_path = log_path
+        self.proc: asyncio.subprocess.Process | None = None
+        self._drain: asyncio.Task[None] | None = None
+        self.lines: list[str] = []
+
+    async def start(self, timeout_s: float = 30.0) -> None:
+        self.proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "sitl", *self.args, stdout=asyncio.subprocess.PIPE,
+            stderr=asyncio.subprocess.STDOUT, stdin=asyncio.subprocess.DEVNULL)
+        ready = asyncio.get_running_loop().create_future()
+        self._drain = asyncio.create_task(self._read(ready))
+        try:
+            await asyncio.wait_for(asyncio.shield(ready), timeout_s)
+        except TimeoutError:
+            raise RuntimeError(f"the SITL did not start within {timeout_s:.0f} s; its output is in "
+                               f"{self.log_path}") from None
+        if not ready.result():
+            raise RuntimeError(f"the SITL exited at start; its output is in {self.log_path}")
+
+    async def _read(self, ready: asyncio.Future[bool]) -> None:
+        assert self.proc is not None and self.proc.stdout is not None
+        with open(self.log_path, "w", encoding="utf-8") as f:
+            while True:
+                raw = await self.proc.stdout.readline()
+                if not raw:
+                    break
+                line = raw.decode("utf-8", "replace").rstrip()
+                self.lines.append(line)
+                f.write(line + "\n")
+                f.flush()
+                if SITL_READY in line and not ready.done():
+                    ready.set_result(True)
+        if not ready.done():
+            ready.set_result(False)
+
+    async def stop(self) -> None:
+        if self.proc is not None and self.proc.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                self.proc.terminate()
+            try:
+                await asyncio.wait_for(self.proc.wait(), 5.0)
+            except TimeoutError:
+                with contextlib.suppress(ProcessLookupError):
+                    self.proc.kill()
+                await self.proc.wait()
+        if self._drain is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._drain, 2.0)
+
+
+def demo_config(port: int, out: Path, speedup: float, mission: Path, obstacles: Path | None) -> ServiceConfig:
+    return ServiceConfig(
+        link=LinkConfig(connection=f"udpout:127.0.0.1:{port}", time_scale=speedup),
+        mission=MissionConfig(file=str(mission), obstacles=str(obstacles) if obstacles else None),
+        behaviour=BehaviourConfig(set_guid_options=True, exit_when_hovering_s=2.0, end="hover"),
+        log=LogConfig(directory=str(out)),
+        base_dir=str(out),
+    )
+
+
+async def fly(cfg: ServiceConfig, sitl_args: list[str], out: Path, timeout_vehicle_s: float,
+              printer: Any = print) -> tuple[int, Service]:
+    """Start the SITL, fly with the service, stop the SITL. Returns (exit code, service)."""
+    sitl = Sitl(sitl_args, out / "sitl.log")
+    service = Service(cfg, out=printer, startup_timeout_s=30.0)
+    try:
+        await sitl.start()
+        printer(f"SITL started: {' '.join(sitl_args)}")
+        task = asyncio.create_task(run_service(service))
+        wall_limit = timeout_vehicle_s / cfg.link.time_scale + 30.0
+        try:
+            code = await asyncio.wait_for(asyncio.shield(task), wall_limit)
+        except TimeoutError:
+            printer(f"ERROR: the mission did not finish within {timeout_vehicle_s:.0f} vehicle seconds")
+            service.request_stop()
+            await task
+            code = EXIT_REFUSED
+        return code, service
+    finally:
+        await sitl.stop()
+
+
+def main(args: argparse.Namespace) -> int:
+    out = Path(args.out) if args.out else Path.cwd() / time.strftime("mavguide-demo-%Y%m%d-%H%M%S")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        print(f"error: cannot create the output folder {out}: {e.strerror}", file=sys.stderr)
+        return 2
+    mission = Path(args.mission) if args.mission else bundled("paper.waypoints")
+    obstacles = Path(args.obstacles) if args.obstacles else (None if args.mission else bundled(
+        "paper-obstacles.yaml"))
+    for p in (mission, obstacles):
+        if p is not None and not p.is_file():
+            print(f"error: {p}: file not found", file=sys.stderr)
+            return 2
+    port = free_udp_port()
+    sitl_args = ["--udp", f"127.0.0.1:{port}", "--speedup", f"{args.speedup:g}",
+                 "--log", str(out / "sitl-truth.csv")]
+    if obstacles is not None:
+        sitl_args += ["--obstacles", str(obstacles)]
+    if args.gcs:
+        sitl_args += ["--out", args.gcs]
+    try:
+        cfg = demo_config(port, out, args.speedup, mission, obstacles)
+    except (ConfigError, ValueError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print(f"mavguide demo: output in {out}")
+    gcs = f", telemetry to {args.gcs}" if args.gcs else ""
+    print(f"flying {mission.name} at speed-up {args.speedup:g}{gcs}")
+    t0 = time.monotonic()
+    try:
+        code, service = asyncio.run(fly(cfg, sitl_args, out, args.timeout))
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    lat = latency_summary(service.latencies_s)
+    print(f"{service.steps} guidance steps in {time.monotonic() - t0:.1f} s; latency median "
+          f"{lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms")
+    if service.folder is not None:
+        print(f"flight log: {service.folder / 'flight.csv'}")
+        png = plot_flight(service, out / "flight.png")
+        if png is not None:
+            print(f"plot: {png}")
+    print("mission complete: hovering at the last waypoint" if code == EXIT_OK else "mission FAILED")
+    return EXIT_OK if code == EXIT_OK else 1
+
+
+def _hull_2d(pts: np.ndarray) -> np.ndarray:
+    """Convex hull of 2-D points (monotone chain), counter-clockwise."""
+    p = sorted({(round(float(a), 9), round(float(b), 9)) for a, b in pts})
+    if len(p) < 3:
+        return np.array(p)
+
+    def cross(o: tuple[float, float], a: tuple[float, float], b: tuple[float, float]) -> float:
+        return (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+
+    lower: list[tuple[float, float]] = []
+    for q in p:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], q) <= 0:
+            lower.pop()
+        lower.append(q)
+    upper: list[tuple[float, float]] = []
+    for q in reversed(p):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], q) <= 0:
+            upper.pop()
+        upper.append(q)
+    return np.array(lower[:-1] + upper[:-1])
+
+
+def plot_flight(service: Service, path: Path) -> Path | None:
+    """Top view (N horizontal, E vertical, as the paper's figures) of the flight; None without matplotlib."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        return None
+    from mavguide.service.flightlog import read_flight_csv
+
+    assert service.folder is not None and service.setup is not None
+    try:
+        log = read_flight_csv(service.folder / "flight.csv")
+    except (OSError, IndexError, ValueError):
+        return None
+    fig, ax = plt.subplots(figsize=(6, 6))
+    for ob in service.setup.obstacles:
+        h = _hull_2d(np.asarray(ob.vertices)[:, :2])
+        if len(h) >= 3:
+            ax.fill(h[:, 0], h[:, 1], color="tab:green", alpha=0.5)
+    w = service.setup.waypoints_ned
+    ax.plot(w[:, 0], w[:, 1], "r--", lw=1, label="waypoints")
+    ax.plot(w[:, 0], w[:, 1], "k*")
+    if len(log.get("p_n", [])):
+        ax.plot(log["p_n"], log["p_e"], "b-", lw=1.5, label="flight")
+    ax.set_xlabel("N (m)")
+    ax.set_ylabel("E (m)")
+    ax.set_aspect("equal")
+    ax.legend()
+    ax.set_title("mavguide demo (top view)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

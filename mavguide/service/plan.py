@@ -1,0 +1,136 @@
+"""From the user's files and what the vehicle told us to what the guidance core takes.
+
+An adapter over ``mavguide.files`` (mission, obstacles, fence, planner): the result is one frozen
+``FlightSetup`` with NED waypoints, Polytopes and the GuidanceConfig the service flies with (its
+position box is the mission's bounding box plus a margin, or the inclusion fence).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from mavguide.config import ConfigError, GuidanceConfig
+from mavguide.frames import FloatArray
+from mavguide.guidance.polytope import Polytope
+from mavguide.service.config import ServiceConfig
+
+
+class Refused(Exception):
+    """The service will not fly: the message says why and what to do."""
+
+
+@dataclass(frozen=True)
+class FlightSetup:
+    guidance_config: GuidanceConfig
+    waypoints_ned: FloatArray
+    obstacles: list[Polytope]
+    obstacle_names: list[str]
+    radius_m: Any = None
+    speed_mps: Any = None
+    hold_s: Any = None
+    end_action: str = "hover"          # 'hover' | 'land' | 'rtl'
+    lines: list[int] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+
+def _geopoint(t: tuple[float, float, float] | None) -> Any:
+    if t is None:
+        return None
+    from mavguide.files.geodesy import GeoPoint
+
+    return GeoPoint(t[0], t[1], t[2])
+
+
+def _box_from_fence(fence: Any) -> tuple[FloatArray, FloatArray] | None:
+    """The inclusion fence's bounding box in NED, if the loaded fence has one."""
+    for name in ("inclusion_box_ned", "box_ned", "inclusion_box"):
+        box = getattr(fence, name, None)
+        if callable(box):
+            box = box()
+        if box is not None:
+            lo, hi = box
+            return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    return None
+
+
+def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | None,
+                   home: tuple[float, float, float] | None, start_ned: FloatArray,
+                   hover_throttle: float) -> FlightSetup:
+    """Load and check mission, obstacles and fence; raise Refused listing every problem."""
+    from mavguide.files import mission as mission_mod
+    from mavguide.files import plan as plan_mod
+
+    try:
+        mission = mission_mod.load_mission(cfg.path(cfg.mission.file))
+    except ConfigError as e:
+        raise Refused(str(e)) from None
+    geo_origin = _geopoint(origin)
+    obstacles: list[Polytope] = []
+    names: list[str] = []
+    if cfg.mission.obstacles:
+        from mavguide.files.obstacles import load_obstacles
+
+        try:
+            for ob in load_obstacles(cfg.path(cfg.mission.obstacles), origin=geo_origin):
+                obstacles.append(ob.polytope)
+                names.append(ob.name)
+        except ConfigError as e:
+            raise Refused(str(e)) from None
+    fence_box = None
+    if cfg.mission.fence:
+        from mavguide.files.fence import load_fence
+
+        try:
+            fence = load_fence(cfg.path(cfg.mission.fence), origin=geo_origin)
+        except ConfigError as e:
+            raise Refused(str(e)) from None
+        for ob in getattr(fence, "exclusions", []) or []:
+            obstacles.append(getattr(ob, "polytope", ob))
+            names.append(getattr(ob, "name", f"fence exclusion {len(names) + 1}"))
+        fence_box = _box_from_fence(fence)
+
+    mass = cfg.vehicle.mass_kg if cfg.vehicle.mass_kg is not None else cfg.guidance.mass_kg
+    base = GuidanceConfig.model_validate(
+        {**cfg.guidance.model_dump(), "mass_kg": mass, "hover_throttle": hover_throttle})
+    try:
+        fp = plan_mod.plan_mission(mission, origin=geo_origin, home=_geopoint(home),
+                                   start_ned=np.asarray(start_ned, dtype=float), config=base,
+                                   max_speed_mps=cfg.mission.max_speed_mps)
+    except ConfigError as e:
+        raise Refused(str(e)) from None
+    problems = [str(p) for p in (getattr(fp, "problems", None) or [])]
+    if problems:
+        raise Refused("the mission cannot be flown:\n  " + "\n  ".join(problems))
+    wps = np.asarray(fp.waypoints_ned, dtype=float).reshape(-1, 3)
+    if fence_box is not None:
+        lo, hi = fence_box
+    else:
+        pts = np.vstack([wps, np.asarray(start_ned, dtype=float).reshape(1, 3)])
+        lo, hi = mission_box_with_start(pts, cfg.mission.box_margin_m)
+    inside = [(i, w) for i, w in enumerate(wps) if np.any(w < lo) or np.any(w > hi)]
+    if inside:
+        raise Refused("waypoints outside the fence: " + ", ".join(f"#{i + 1}" for i, _ in inside))
+    gcfg = GuidanceConfig.model_validate(
+        {**base.model_dump(), "r_min_ned": tuple(map(float, lo)), "r_max_ned": tuple(map(float, hi))})
+    end = cfg.behaviour.end if cfg.behaviour.end != "mission" else str(getattr(fp, "end_action", "hover"))
+    return FlightSetup(
+        guidance_config=gcfg, waypoints_ned=wps, obstacles=obstacles, obstacle_names=names,
+        radius_m=getattr(fp, "radius_m", None), speed_mps=getattr(fp, "speed_mps", None),
+        hold_s=getattr(fp, "hold_s", None), end_action=end,
+        lines=[int(x) for x in (getattr(fp, "lines", None) or [])],
+        warnings=[str(w) for w in (getattr(fp, "warnings", None) or [])],
+    )
+
+
+def mission_box_with_start(points_ned: FloatArray, margin_m: float) -> tuple[FloatArray, FloatArray]:
+    """Bounding box of the points (waypoints and start) grown by ``margin_m`` on every side."""
+    try:
+        from mavguide.files.plan import mission_box
+
+        lo, hi = mission_box(points_ned, margin_m)
+        return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    except ImportError:
+        return points_ned.min(axis=0) - margin_m, points_ned.max(axis=0) + margin_m

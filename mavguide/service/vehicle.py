@@ -1,0 +1,98 @@
+"""What the service knows about the vehicle, and the phases of one flight.
+
+``VehicleTracker`` folds incoming messages into a ``VehicleState`` snapshot (frozen); it does no I/O.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from mavguide.frames import FloatArray
+from mavguide.service.config import GUIDED_MODES
+
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+_AUTOPILOT_TYPES_EXCLUDED = (6, 18)  # MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER
+
+
+class Phase(StrEnum):
+    CONNECTING = "connecting"        # waiting for the vehicle's heartbeat
+    PREFLIGHT = "preflight"          # reading parameters, origin, home; planning
+    WAITING = "waiting"              # waiting for the pilot to arm / select guided mode
+    FLYING = "flying"                # commanding the vehicle
+    HOVERING = "hovering"            # at the last waypoint, still commanding (hover)
+    PILOT = "pilot"                  # mode taken away by the pilot: hands off
+    FAILSAFE = "failsafe"            # failsafe mode commanded, hands off
+    HANDED_OVER = "handed_over"      # LAND/RTL at the end of the mission
+    LINK_LOST = "link_lost"          # no heartbeat: reconnecting
+    DONE = "done"
+
+
+COMMANDING_PHASES = (Phase.FLYING, Phase.HOVERING)
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    heartbeat_wall_s: float = -1.0       # time.monotonic() of the last heartbeat (-1: never)
+    custom_mode: int = -1
+    armed: bool = False
+    system_status: int = 0
+    time_boot_ms: int = -1               # of the last LOCAL_POSITION_NED
+    position_wall_s: float = -1.0        # time.monotonic() of the last LOCAL_POSITION_NED
+    p_ned: FloatArray | None = None
+    v_ned: FloatArray | None = None
+    attitude_rpy: tuple[float, float, float] | None = None
+    attitude_time_boot_ms: int = -1
+    origin: tuple[float, float, float] | None = None   # lat, lon deg; alt m AMSL
+    home: tuple[float, float, float] | None = None
+
+    @property
+    def guided(self) -> bool:
+        return self.custom_mode in GUIDED_MODES
+
+    def in_mode(self, mode: int) -> bool:
+        return self.custom_mode == mode
+
+
+class VehicleTracker:
+    """Updates a VehicleState from MAVLink messages; ``reboots`` counts time_boot_ms going back."""
+
+    def __init__(self) -> None:
+        self.state = VehicleState()
+        self.reboots = 0
+        self.position_samples = 0
+
+    def update(self, msg: Any, now_wall_s: float) -> bool:
+        """Fold one message in; True when it was a new position sample."""
+        s = self.state
+        t = msg.get_type()
+        if t == "HEARTBEAT":
+            if msg.type in _AUTOPILOT_TYPES_EXCLUDED or msg.get_srcComponent() != 1:
+                return False
+            self.state = replace(s, heartbeat_wall_s=now_wall_s, custom_mode=int(msg.custom_mode),
+                                 armed=bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
+                                 system_status=int(msg.system_status))
+        elif t == "LOCAL_POSITION_NED":
+            tb = int(msg.time_boot_ms)
+            if tb == s.time_boot_ms:
+                return False
+            if s.time_boot_ms >= 0 and tb < s.time_boot_ms - 1000:
+                self.reboots += 1
+            elif s.time_boot_ms >= 0 and tb < s.time_boot_ms:
+                return False  # reordered: older than what we have
+            self.position_samples += 1
+            self.state = replace(s, time_boot_ms=tb, position_wall_s=now_wall_s,
+                                 p_ned=np.array([msg.x, msg.y, msg.z], dtype=float),
+                                 v_ned=np.array([msg.vx, msg.vy, msg.vz], dtype=float))
+            return True
+        elif t == "ATTITUDE":
+            self.state = replace(s, attitude_rpy=(float(msg.roll), float(msg.pitch), float(msg.yaw)),
+                                 attitude_time_boot_ms=int(msg.time_boot_ms))
+        elif t == "GPS_GLOBAL_ORIGIN":
+            self.state = replace(s, origin=(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3))
+        elif t == "HOME_POSITION":
+            self.state = replace(s, home=(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3))
+        return False

@@ -1,0 +1,221 @@
+"""Test doubles for the service's unit tests: a scripted ArduCopter-like MAVLink peer and a toy guidance.
+
+The fake vehicle is a point mass flown by the attitude/thrust it receives, on its own thread, over
+UDP on 127.0.0.1 (port 0). It exists so the service's state machine and failsafes can be tested
+deterministically and fast; the end-to-end tests in tests/e2e use the real SITL.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink import mavutil
+
+from mavguide.guidance.types import Command, SolverStatus
+
+ml = mavutil.mavlink
+G = 9.81
+
+
+def q_from_euler(roll: float, pitch: float, yaw: float) -> np.ndarray:
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def body_z_in_ned(q: np.ndarray) -> np.ndarray:
+    """Third column of the rotation matrix of q (w, x, y, z): the body FRD z axis in NED."""
+    w, x, y, z = q
+    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), 1 - 2 * (x * x + y * y)])
+
+
+class ToyGuidance:
+    """A PD law toward the waypoints, returning real ``Command`` values; not the paper's MPC."""
+
+    def __init__(self, waypoints_ned: np.ndarray, hover_throttle: float, radius_m: float = 0.5,
+                 fail_from_step: int | None = None) -> None:
+        self.w = np.asarray(waypoints_ned, dtype=float)
+        self.j = 0
+        self.hover = hover_throttle
+        self.radius = radius_m
+        self.steps = 0
+        self.fail_from_step = fail_from_step
+
+    def step(self, p_ned: np.ndarray, v_ned: np.ndarray) -> Command:
+        self.steps += 1
+        if np.linalg.norm(p_ned - self.w[self.j]) < self.radius and self.j < len(self.w) - 1:
+            self.j += 1
+        finished = self.j == len(self.w) - 1 and np.linalg.norm(p_ned - self.w[self.j]) < self.radius
+        a = 1.5 * (self.w[self.j] - p_ned) - 2.0 * v_ned
+        a[:2] = np.clip(a[:2], -2, 2)
+        a[2] = np.clip(a[2], -3, 3)
+        failing = self.fail_from_step is not None and self.steps >= self.fail_from_step
+        if failing:
+            a = -1.0 * v_ned
+        f = a - np.array([0, 0, G])           # specific force the thrust must give (NED)
+        down = -f / np.linalg.norm(f)         # body z axis
+        roll, pitch = -math.asin(np.clip(down[1], -1, 1)), math.atan2(down[0], down[2])
+        thrust = self.hover * np.linalg.norm(f) / G
+        return Command(accel_ned=a, force_ned=f, q_frd2ned=q_from_euler(roll, pitch, 0.0),
+                       thrust=float(thrust), waypoint_index=self.j, avoiding=False, finished=bool(finished),
+                       solver_status=SolverStatus.BRAKING if failing else SolverStatus.SOLVED,
+                       solve_time_s=0.0, constraint_violation=0.0)
+
+
+@dataclass
+class Sent:
+    t: float
+    mode: int
+    armed: bool
+    thrust: float
+
+
+@dataclass
+class FakeVehicle:
+    """ArduCopter-like peer. ``speedup`` scales its clock; toggles model faults for the tests."""
+
+    speedup: float = 1.0
+    guid_options: int = 8
+    hover: float = 0.4
+    sysid: int = 1
+    mode: int = 0
+    armed: bool = False
+    freeze_position: bool = False
+    blackout: bool = False
+    targets: list[Sent] = field(default_factory=list)
+    modes_requested: list[int] = field(default_factory=list)
+
+    def __post_init__(self) -> None:
+        self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=self.sysid,
+                                               source_component=1, dialect="ardupilotmega")
+        self.port = self.conn.port.getsockname()[1]
+        self.p = np.zeros(3)
+        self.v = np.zeros(3)
+        self.q = np.array([1.0, 0, 0, 0])
+        self.thrust = 0.0
+        self.t = 0.0
+        self.intervals: dict[int, float] = {}
+        self.params = {"GUID_OPTIONS": float(self.guid_options), "MOT_THST_HOVER": self.hover}
+        self._stop = threading.Event()
+        self._th = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> FakeVehicle:
+        self._th.start()
+        return self
+
+    def __exit__(self, *a: object) -> None:
+        self._stop.set()
+        self._th.join(5)
+        self.conn.close()
+
+    @property
+    def max_tilt_deg(self) -> float:
+        z = body_z_in_ned(self.q)
+        return math.degrees(math.acos(np.clip(z[2], -1, 1)))
+
+    def _send(self, fn: str, *args: object) -> None:
+        if self.blackout or not self.conn.clients:
+            return
+        try:
+            getattr(self.conn.mav, fn)(*args)
+        except OSError:
+            pass
+
+    def _run(self) -> None:
+        dt = 0.01
+        last = {"hb": -1.0}
+        last_msg: dict[int, float] = {}
+        while not self._stop.is_set():
+            t_wall = time.monotonic()
+            while True:
+                m = self.conn.recv_msg()
+                if m is None:
+                    break
+                if not self.blackout:
+                    self._handle(m)
+            self._physics(dt)
+            if self.t - last["hb"] >= 1.0:
+                last["hb"] = self.t
+                armed = ml.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+                base = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
+                self._send("heartbeat_send", ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
+                           self.mode, ml.MAV_STATE_ACTIVE)
+            for mid, iv in self.intervals.items():
+                if self.t - last_msg.get(mid, -1e9) >= iv - 1e-9:
+                    last_msg[mid] = self.t
+                    tb = int(self.t * 1000)
+                    if mid == 32 and not self.freeze_position:
+                        self._send("local_position_ned_send", tb, *self.p, *self.v)
+                    elif mid == 30:
+                        self._send("attitude_send", tb, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+            time.sleep(max(0.0, dt / self.speedup - (time.monotonic() - t_wall)))
+
+    def _physics(self, dt: float) -> None:
+        self.t += dt
+        if self.armed and self.mode in (4, 20):
+            acc = body_z_in_ned(self.q) * (-self.thrust / self.hover * G) + np.array([0, 0, G])
+        elif self.armed and self.mode == 9:   # LAND: descend at 1 m/s
+            acc = 2.0 * (np.array([0, 0, 1.0]) - self.v)
+        else:
+            acc = -2.0 * self.v + np.array([0, 0, G if self.p[2] < 0 else 0.0])
+        self.v = self.v + acc * dt
+        self.p = self.p + self.v * dt
+        if self.p[2] > 0:                     # the ground
+            self.p[2] = 0.0
+            self.v = np.zeros(3)
+            if self.mode == 9 and self.armed:
+                self.armed = False
+
+    def _handle(self, m: object) -> None:
+        t = m.get_type()  # type: ignore[attr-defined]
+        if t == "SET_ATTITUDE_TARGET":
+            self.targets.append(Sent(self.t, self.mode, self.armed, float(m.thrust)))  # type: ignore[attr-defined]
+            if self.armed and self.mode in (4, 20):
+                self.q = np.array(m.q, dtype=float)  # type: ignore[attr-defined]
+                self.thrust = float(m.thrust)  # type: ignore[attr-defined]
+        elif t == "PARAM_REQUEST_READ":
+            name = m.param_id  # type: ignore[attr-defined]
+            if name in self.params:
+                self._send("param_value_send", name.encode(), self.params[name], ml.MAV_PARAM_TYPE_REAL32,
+                           len(self.params), 0)
+        elif t == "PARAM_SET":
+            name = m.param_id  # type: ignore[attr-defined]
+            self.params[name] = float(m.param_value)  # type: ignore[attr-defined]
+            self._send("param_value_send", name.encode(), self.params[name], ml.MAV_PARAM_TYPE_REAL32,
+                       len(self.params), 0)
+        elif t == "COMMAND_LONG":
+            c = int(m.command)  # type: ignore[attr-defined]
+            p = [m.param1, m.param2]  # type: ignore[attr-defined]
+            result = ml.MAV_RESULT_ACCEPTED
+            if c == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
+                self.intervals[int(p[0])] = p[1] / 1e6
+            elif c == ml.MAV_CMD_DO_SET_MODE:
+                self.mode = int(p[1])
+                self.modes_requested.append(self.mode)
+            elif c == ml.MAV_CMD_COMPONENT_ARM_DISARM:
+                self.armed = p[0] == 1.0
+            elif c == ml.MAV_CMD_REQUEST_MESSAGE:
+                if int(p[0]) == 49:
+                    self._send("gps_global_origin_send", -353632610, 1491652350, 584000, 0)
+                elif int(p[0]) == 242:
+                    self._send("home_position_send", -353632610, 1491652350, 584000, 0, 0, 0,
+                               [1, 0, 0, 0], 0, 0, 0)
+            self._send("command_ack_send", c, result)
+
+    # -- faults the tests inject ------------------------------------------------------------
+    def pilot_mode(self, mode: int) -> None:
+        self.mode = mode
+
+    def wait(self, pred: object, timeout_s: float = 10.0) -> bool:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            if pred():  # type: ignore[operator]
+                return True
+            time.sleep(0.01)
+        return False

@@ -1,0 +1,297 @@
+"""The service's state machine and failsafes against a scripted MAVLink peer (tests/service/service_fakes.py).
+
+Expectations come from the rules (issue 4), not from the service's code: e.g. "after the position
+freezes for longer than the bound, LAND (9) is requested and no attitude target arrives any more".
+"""
+
+from __future__ import annotations
+
+import asyncio
+from typing import Any
+
+import numpy as np
+import pytest
+from service_fakes import FakeVehicle, ToyGuidance
+
+import mavguide.service.controller as controller
+from mavguide.config import GuidanceConfig
+from mavguide.service.config import (
+    BehaviourConfig,
+    FailsafeConfig,
+    LinkConfig,
+    LogConfig,
+    MissionConfig,
+    ServiceConfig,
+)
+from mavguide.service.controller import EXIT_INTERNAL, EXIT_OK, EXIT_REFUSED, Service
+from mavguide.service.flightlog import read_flight_csv
+from mavguide.service.plan import FlightSetup
+
+SPEEDUP = 3.0
+WAYPOINTS = np.array([[0.0, 0.0, -2.0], [3.0, 0.0, -2.0]])
+LAND, LOITER, GUIDED_NOGPS = 9, 5, 20
+
+
+def make_cfg(port: int, tmp_path: Any, **behaviour: Any) -> ServiceConfig:
+    fs = behaviour.pop("failsafe", {})
+    return ServiceConfig(
+        link=LinkConfig(connection=f"udpout:127.0.0.1:{port}", time_scale=SPEEDUP),
+        mission=MissionConfig(file="unused.waypoints"),
+        behaviour=BehaviourConfig(**behaviour),
+        failsafe=FailsafeConfig(**fs),
+        log=LogConfig(directory=str(tmp_path / "logs")),
+    )
+
+
+@pytest.fixture
+def patched_plan(monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
+    """Skip the mission files: the flight is WAYPOINTS with the end action the test chooses."""
+    opts: dict[str, Any] = {"end": "hover"}
+
+    def fake_prepare(cfg: ServiceConfig, *, origin: Any, home: Any, start_ned: Any,
+                     hover_throttle: float) -> FlightSetup:
+        opts["hover_throttle"] = hover_throttle
+        return FlightSetup(guidance_config=GuidanceConfig(hover_throttle=hover_throttle),
+                           waypoints_ned=WAYPOINTS, obstacles=[], obstacle_names=[], end_action=opts["end"])
+
+    monkeypatch.setattr(controller, "prepare_flight", fake_prepare)
+    return opts
+
+
+def toy_factory(**kw: Any) -> Any:
+    return lambda setup: ToyGuidance(setup.waypoints_ned, setup.guidance_config.hover_throttle, **kw)
+
+
+async def run_with(service: Service, script: Any = None, timeout_s: float = 40.0) -> int:
+    task = asyncio.create_task(service.run())
+    if script is not None:
+        await script()
+    return await asyncio.wait_for(task, timeout_s)
+
+
+async def until(pred: Any, timeout_s: float = 20.0) -> None:
+    t0 = asyncio.get_running_loop().time()
+    while not pred():
+        if asyncio.get_running_loop().time() - t0 > timeout_s:
+            raise AssertionError("condition not reached in time")
+        await asyncio.sleep(0.01)
+
+
+def commanded_while_not_guided(v: FakeVehicle, grace_s: float = 1.2) -> list[Any]:
+    """Targets that reached the vehicle while disarmed or not guided, more than grace_s after a change.
+
+    The service learns the mode from the 1 Hz heartbeat, so targets in the second after a pilot's
+    switch are expected (ArduCopter ignores them outside guided)."""
+    bad = []
+    last_ok_t = -1e9
+    for s in v.targets:
+        if s.armed and s.mode in (4, 20):
+            last_ok_t = s.t
+        elif s.t - last_ok_t > grace_s:
+            bad.append(s)
+    return bad
+
+
+def test_flies_to_the_last_waypoint_and_hovers(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP, hover=0.45) as v:
+        cfg = make_cfg(v.port, tmp_path, exit_when_hovering_s=1.0)
+        svc = Service(cfg, guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+        code = asyncio.run(run_with(svc))
+        p = v.p.copy()
+    assert code == EXIT_OK, lines
+    assert np.linalg.norm(p - WAYPOINTS[-1]) < 0.5
+    assert patched_plan["hover_throttle"] == pytest.approx(0.45)     # read from MOT_THST_HOVER
+    assert v.targets and not commanded_while_not_guided(v, grace_s=0.0)
+    assert GUIDED_NOGPS in v.modes_requested
+    assert any("waypoint 1/2 reached" in ln for ln in lines)
+    log = read_flight_csv(svc.folder / "flight.csv")                 # one row per step, positions logged
+    assert len(log["p_n"]) == svc.steps > 10
+    assert log["p_d"].min() < -1.5                                   # it took off (D up is negative)
+    assert (svc.folder / "flight.npz").is_file() and (svc.folder / "mavlink.tlog").stat().st_size > 0
+
+
+def test_refuses_when_guid_options_bit_3_is_not_set(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP, guid_options=2) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+        code = asyncio.run(run_with(svc))
+    assert code == EXIT_REFUSED
+    text = "\n".join(lines)
+    assert "GUID_OPTIONS=10" in text and "set_guid_options" in text   # 2 | 8 = 10, and how to fix it
+    assert not v.targets and not v.armed
+
+
+def test_sets_guid_options_when_configured(tmp_path: Any, patched_plan: Any) -> None:
+    with FakeVehicle(speedup=SPEEDUP, guid_options=1) as v:
+        cfg = make_cfg(v.port, tmp_path, set_guid_options=True, exit_when_hovering_s=0.5)
+        code = asyncio.run(run_with(Service(cfg, guidance_factory=toy_factory(), out=lambda s: None,
+                                            startup_timeout_s=10)))
+    assert code == EXIT_OK
+    assert v.params["GUID_OPTIONS"] == 9.0
+
+
+def test_pilot_takeover_stops_commanding_and_exits_on_disarm(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)          # airborne
+            v.pilot_mode(LOITER)
+            n = len(v.targets)
+            await until(lambda: svc.phase.value == "pilot")
+            await asyncio.sleep(1.5 / SPEEDUP)
+            assert len(v.targets) - n <= 12               # at most ~1 s of targets before the heartbeat
+            m = len(v.targets)
+            await asyncio.sleep(1.0)
+            assert len(v.targets) == m                    # hands off
+            v.armed = False
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_OK
+    assert not commanded_while_not_guided(v)
+    assert any("pilot took over" in ln for ln in lines)
+
+
+def test_pilot_takeover_resumes_when_configured(tmp_path: Any, patched_plan: Any) -> None:
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path, resume=True, exit_when_hovering_s=1.0),
+                      guidance_factory=toy_factory(), out=lambda s: None, startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            v.pilot_mode(LOITER)
+            await until(lambda: svc.phase.value == "pilot")
+            v.pilot_mode(GUIDED_NOGPS)
+
+        code = asyncio.run(run_with(svc, script))
+        p = v.p.copy()
+    assert code == EXIT_OK and np.linalg.norm(p - WAYPOINTS[-1]) < 0.5
+
+
+def test_stale_position_commands_land_and_stops(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path, failsafe={"stale_position_s": 0.5}),
+                      guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+        t_freeze: list[float] = []
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            v.freeze_position = True
+            t_freeze.append(v.t)
+            await until(lambda: LAND in v.modes_requested)
+            assert v.t - t_freeze[0] < 0.5 + 0.5           # within 0.5 s (vehicle) of the bound
+            n = len(v.targets)
+            await asyncio.sleep(0.5)
+            assert len(v.targets) == n                     # streaming stopped
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_REFUSED                            # landed and disarmed by LAND: mission failed
+    assert any("position stale" in ln for ln in lines)
+
+
+def test_link_loss_commands_failsafe_and_does_not_resume(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            v.blackout = True
+            await until(lambda: svc.phase.value == "failsafe")
+            await asyncio.sleep(3.0)                      # longer than a heartbeat timeout
+            assert not svc.link_up
+            n = len(v.targets)
+            v.blackout = False
+            await until(lambda: v.mode == LAND)           # re-sent after the link came back
+            await asyncio.sleep(0.5)
+            assert len(v.targets) == n                    # nothing commanded after the link came back
+
+        code = asyncio.run(run_with(svc, script, timeout_s=60))
+    assert code == EXIT_REFUSED
+    text = "\n".join(lines)
+    assert "link lost" in text and "link back" in text
+
+
+def test_solver_failures_lead_to_the_failsafe_mode(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        cfg = make_cfg(v.port, tmp_path, failsafe={"max_solver_failures": 5, "mode": "BRAKE"})
+        svc = Service(cfg, guidance_factory=toy_factory(fail_from_step=15), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: 17 in v.modes_requested)  # BRAKE
+            assert svc.steps == 15 + 5 - 1               # 5 braking steps: steps 15..19
+            v.armed = False
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_REFUSED
+    assert any("5 consecutive solver failures" in ln for ln in lines)
+
+
+def test_sigterm_hands_over_to_the_failsafe_mode_then_exits_0(tmp_path: Any, patched_plan: Any) -> None:
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lambda s: None,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            svc.request_stop()
+
+        code = asyncio.run(run_with(svc, script))
+        assert v.mode == LAND
+    assert code == EXIT_OK
+
+
+class Exploding(ToyGuidance):
+    def step(self, p_ned: Any, v_ned: Any) -> Any:
+        if self.steps >= 10:
+            raise ZeroDivisionError("boom")
+        return super().step(p_ned, v_ned)
+
+
+def test_unexpected_exception_commands_failsafe_and_exits_non_zero(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path),
+                      guidance_factory=lambda s: Exploding(s.waypoints_ned, s.guidance_config.hover_throttle),
+                      out=lines.append, startup_timeout_s=10)
+        code = asyncio.run(run_with(svc))
+        assert v.mode == LAND
+    assert code == EXIT_INTERNAL
+    assert any("ZeroDivisionError: boom" in ln for ln in lines)
+
+
+def test_end_of_mission_hands_over_to_land(tmp_path: Any, patched_plan: Any) -> None:
+    patched_plan["end"] = "land"
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+        code = asyncio.run(run_with(svc))
+        p = v.p.copy()
+    assert code == EXIT_OK
+    assert v.modes_requested[-1] == LAND
+    assert np.linalg.norm(p[:2] - WAYPOINTS[-1][:2]) < 0.5     # handed over at the last waypoint
+    assert any("handing over to LAND" in ln for ln in lines)
+
+
+def test_waits_for_the_pilot_when_configured(tmp_path: Any, patched_plan: Any) -> None:
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path, arm="pilot", exit_when_hovering_s=0.5),
+                      guidance_factory=toy_factory(), out=lambda s: None, startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: svc.phase.value == "waiting")
+            await asyncio.sleep(0.5)
+            assert not v.armed and not v.targets and not v.modes_requested   # nothing done by itself
+            v.mode, v.armed = GUIDED_NOGPS, True
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_OK
