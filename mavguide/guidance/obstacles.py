@@ -29,8 +29,9 @@ Decisions the paper leaves open (all tested in ``tests/guidance/test_obstacles.p
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
+from typing import overload
 
 import numpy as np
 import numpy.typing as npt
@@ -48,62 +49,123 @@ _SIDE_TOL = 1e-9  # a waypoint on a face plane counts as inside that face's exte
 def distance(poly: Polytope, p_ned: npt.ArrayLike) -> float:
     """Exact Euclidean distance (15) from ``p_ned`` to the closed polytope; 0 inside or on the boundary.
 
-    ``d = min_{A r <= b} |r - p|``. Boxes use the closed form; other polytopes the minimum over the
-    feasible face projections, the edges (clamped segment projections) and the vertices.
+    ``d = min_{A r <= b} |r - p|``. Boxes use the closed form; other polytopes the face / edge
+    candidates of :func:`_distance_outside`.
     """
     p = np.asarray(p_ned, dtype=float).reshape(3)
-    if poly.box_lo is not None and poly.box_hi is not None:
-        lo, hi = poly.box_lo, poly.box_hi
-        dx = max(lo[0] - p[0], 0.0, p[0] - hi[0])
-        dy = max(lo[1] - p[1], 0.0, p[1] - hi[1])
-        dz = max(lo[2] - p[2], 0.0, p[2] - hi[2])
-        return math.sqrt(dx * dx + dy * dy + dz * dz)
-    A, b = poly.A, poly.b
-    s = A @ p - b
+    if poly.box_lo is not None:
+        return _box_distance(poly, p)
+    s = poly.A @ p - poly.b
     if s.max() <= 0.0:
         return 0.0
     return _distance_outside(poly, p, s)
 
 
+def _box_distance(poly: Polytope, p: FloatArray) -> float:
+    lo, hi = poly.box_lo, poly.box_hi
+    assert lo is not None and hi is not None
+    x, y, z = float(p[0]), float(p[1]), float(p[2])
+    dx = max(float(lo[0]) - x, 0.0, x - float(hi[0]))
+    dy = max(float(lo[1]) - y, 0.0, y - float(hi[1]))
+    dz = max(float(lo[2]) - z, 0.0, z - float(hi[2]))
+    return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
 def _distance_outside(poly: Polytope, p: FloatArray, s: FloatArray) -> float:
-    """The general exact distance for a point outside (``s = A p - b`` has a positive entry)."""
-    A, b = poly.A, poly.b
-    best = float(np.min(np.sum((poly.vertices - p) ** 2, axis=1)))
-    # face planes: only faces the point is outside of can hold the projection
-    out = s > 0.0
-    if np.any(out):
-        q = p - s[out, None] * A[out]  # (k, 3) projections onto the face planes
-        feasible = np.all(A @ q.T <= (b + _FACE_TOL * (1.0 + np.abs(b)))[:, None], axis=0)
-        if np.any(feasible):
-            best = min(best, float(np.min(s[out][feasible] ** 2)))
-    e = poly.edges
-    if e.shape[0]:
-        a = e[:, 0, :]
-        d = e[:, 1, :] - a
-        t = np.clip(np.sum((p - a) * d, axis=1) / np.sum(d * d, axis=1), 0.0, 1.0)
-        r = a + t[:, None] * d - p
-        best = min(best, float(np.min(np.sum(r * r, axis=1))))
-    return math.sqrt(best)
+    """The general exact distance for a point outside (``s = A p - b`` has a positive entry).
+
+    If the projection lies inside a facet j, then ``p - proj = s_j A_j`` and every other row has
+    ``s_i <= s_j A_i.A_j <= s_j``: facet j has the largest residual. So: project onto the plane of the
+    largest residual; if that point is feasible (its residuals are ``s - s_i (A A^T)[:, i]``) the
+    distance is ``s_i``. Otherwise the projection is on an edge or a vertex, and the distance is the
+    smallest clamped projection onto the edges (the vertices are edge ends). Every candidate is a
+    point of the polytope, so the minimum is exact.
+    """
+    dd = poly.distance_data
+    i = int(s.argmax())
+    si = float(s[i])
+    if np.all(s - si * dd.gram[:, i] <= dd.face_tol):
+        return si
+    pc = p - dd.center
+    g = dd.stack @ pc
+    ne = dd.d_dot_d.shape[0]
+    u = g[:ne] - dd.a_dot_d                             # (p - e0).d
+    t = np.minimum(np.maximum(u / dd.d_dot_d, 0.0), 1.0)
+    # |p - e0 - t d|^2 = |p - e0|^2 - t (2 u - t |d|^2), with p - e0 = (p - c) - (e0 - c)
+    r2 = (float(pc @ pc) + dd.a_dot_a - 2.0 * g[ne:]) - t * (2.0 * u - t * dd.d_dot_d)
+    return math.sqrt(max(float(r2.min()), 0.0))
+
+
+class ObstacleSet(Sequence[Polytope]):
+    """An immutable sequence of polytopes with all their rows stacked (built once, e.g. per mission).
+
+    Perception and face selection then cost one matrix product per step whatever the number of
+    obstacles. The functions below accept any sequence of polytopes and wrap it on the fly; pass an
+    ObstacleSet to skip that. Indices are those of the sequence given.
+    """
+
+    __slots__ = ("_polys", "A", "b", "starts", "stops", "is_box", "_tol")
+
+    def __init__(self, obstacles: Iterable[Polytope]) -> None:
+        self._polys = tuple(obstacles)
+        for o in self._polys:
+            if not isinstance(o, Polytope):
+                raise TypeError(f"obstacles must be Polytope instances, got {type(o).__name__}")
+        counts = np.array([o.A.shape[0] for o in self._polys], dtype=np.int64)
+        self.stops = np.cumsum(counts)
+        self.starts = self.stops - counts
+        self.A = np.vstack([o.A for o in self._polys]) if self._polys else np.zeros((0, 3))
+        self.b = np.concatenate([o.b for o in self._polys]) if self._polys else np.zeros(0)
+        self.is_box = [o.box_lo is not None for o in self._polys]
+        self._tol = _SIDE_TOL * (1.0 + np.abs(self.b))
+        for arr in (self.A, self.b, self.starts, self.stops, self._tol):
+            arr.setflags(write=False)
+
+    @overload
+    def __getitem__(self, i: int) -> Polytope: ...
+    @overload
+    def __getitem__(self, i: slice) -> Sequence[Polytope]: ...
+    def __getitem__(self, i: int | slice) -> Polytope | Sequence[Polytope]:
+        return self._polys[i]
+
+    def __len__(self) -> int:
+        return len(self._polys)
+
+    def __repr__(self) -> str:
+        return f"ObstacleSet({len(self._polys)} polytopes, {self.b.shape[0]} faces)"
+
+
+def as_obstacle_set(obstacles: Sequence[Polytope]) -> ObstacleSet:
+    """``obstacles`` itself if it is already an ObstacleSet, else a new one."""
+    return obstacles if isinstance(obstacles, ObstacleSet) else ObstacleSet(obstacles)
+
+
+def _perceived(obs: ObstacleSet, p: FloatArray, s_all: FloatArray, beta_m: float) -> list[int]:
+    if not beta_m > 0.0 or not len(obs):
+        return []
+    smax = np.maximum.reduceat(s_all, obs.starts)  # largest face residual: a lower bound of (15)
+    found: list[int] = []
+    for i in np.flatnonzero(smax <= beta_m).tolist():
+        if smax[i] <= 0.0:
+            found.append(i)          # inside or on the boundary: distance 0
+            continue
+        poly = obs[i]
+        if obs.is_box[i]:
+            d = _box_distance(poly, p)
+        else:
+            d = _distance_outside(poly, p, s_all[obs.starts[i]:obs.stops[i]])
+        if d <= beta_m:
+            found.append(i)
+    return found
 
 
 def perceived(obstacles: Sequence[Polytope], p_ned: npt.ArrayLike, beta_m: float) -> list[int]:
     """Indices of the obstacles perceived at ``p_ned``: distance (15) <= beta (14). ``beta <= 0``: none."""
     if not beta_m > 0.0:
         return []
+    obs = as_obstacle_set(obstacles)
     p = np.asarray(p_ned, dtype=float).reshape(3)
-    found: list[int] = []
-    for i, poly in enumerate(obstacles):
-        if poly.box_lo is not None:
-            if distance(poly, p) <= beta_m:
-                found.append(i)
-            continue
-        s = poly.A @ p - poly.b
-        smax = float(s.max())
-        if smax > beta_m:  # the largest face residual is a lower bound of the distance
-            continue
-        if smax <= 0.0 or _distance_outside(poly, p, s) <= beta_m:
-            found.append(i)
-    return found
+    return _perceived(obs, p, obs.A @ p - obs.b, beta_m)
 
 
 def _empty_int() -> IntArray:
@@ -138,22 +200,6 @@ class ObstacleRows:
         return cls(np.zeros((0, 3)), np.zeros(0), _empty_int(), _empty_int(), np.zeros(0, dtype=bool))
 
 
-def select_faces(poly: Polytope, p_ned: FloatArray, w_prev_ned: FloatArray, w_next_ned: FloatArray
-                 ) -> tuple[IntArray, bool]:
-    """Face selection (16)-(17) for one obstacle: the rows whose external halfspace holds both waypoints.
-
-    Returns (row indices, fallback). When no row qualifies, the single row the vehicle is furthest
-    outside of (largest ``A_s p - b_s``) with ``fallback = True``.
-    """
-    A, b = poly.A, poly.b
-    tol = _SIDE_TOL * (1.0 + np.abs(b))
-    ok = (A @ w_prev_ned >= b - tol) & (A @ w_next_ned >= b - tol)
-    rows = np.flatnonzero(ok)
-    if rows.size:
-        return rows.astype(np.int64), False
-    return np.array([int(np.argmax(A @ p_ned - b))], dtype=np.int64), True
-
-
 def obstacle_constraints(
     obstacles: Sequence[Polytope],
     p_ned: npt.ArrayLike,
@@ -164,28 +210,44 @@ def obstacle_constraints(
     """The rows (18) for the obstacles perceived at ``p_ned`` (14)-(15), faces chosen by (16)-(17).
 
     ``w_prev_ned`` is w_{j-1} (for the first waypoint: the position of the first step) and
-    ``w_next_ned`` is w_j, the waypoint being flown to. Rows are ordered by obstacle, then by face.
+    ``w_next_ned`` is w_j, the waypoint being flown to. For each perceived obstacle every row whose
+    closed external halfspace ``A_s r >= b_s`` holds both waypoints is imposed; when none does, the
+    row with the largest ``A_s p - b_s`` (flagged ``fallback``). Rows are ordered by obstacle, then
+    by face. Pass an :class:`ObstacleSet` to avoid re-stacking the rows every call.
     """
+    if not beta_m > 0.0:
+        return ObstacleRows.empty()
+    obs = as_obstacle_set(obstacles)
+    if not len(obs):
+        return ObstacleRows.empty()
     p = np.asarray(p_ned, dtype=float).reshape(3)
-    idx = perceived(obstacles, p, beta_m)
+    pts = np.empty((3, 3))
+    pts[:, 0] = p
+    pts[:, 1] = np.asarray(w_prev_ned, dtype=float).reshape(3)
+    pts[:, 2] = np.asarray(w_next_ned, dtype=float).reshape(3)
+    r = obs.A @ pts                                  # (rows, 3): A p, A w_prev, A w_next
+    s_all = r[:, 0] - obs.b
+    idx = _perceived(obs, p, s_all, beta_m)
     if not idx:
         return ObstacleRows.empty()
-    wp = np.asarray(w_prev_ned, dtype=float).reshape(3)
-    wn = np.asarray(w_next_ned, dtype=float).reshape(3)
-    normals: list[FloatArray] = []
-    offsets: list[FloatArray] = []
-    oi: list[IntArray] = []
-    ri: list[IntArray] = []
-    fb: list[BoolArray] = []
+    lim = obs.b - obs._tol
+    both = (r[:, 1] >= lim) & (r[:, 2] >= lim)
+    rows: list[int] = []
+    owner: list[int] = []
+    local: list[int] = []
+    fallback: list[bool] = []
     for i in idx:
-        poly = obstacles[i]
-        rows, fallback = select_faces(poly, p, wp, wn)
-        normals.append(poly.A[rows])
-        offsets.append(poly.b[rows])
-        oi.append(np.full(rows.size, i, dtype=np.int64))
-        ri.append(rows)
-        fb.append(np.full(rows.size, fallback, dtype=bool))
+        a, z = int(obs.starts[i]), int(obs.stops[i])
+        sel = np.flatnonzero(both[a:z]).tolist()
+        fb = not sel
+        if fb:
+            sel = [int(np.argmax(s_all[a:z]))]
+        rows += [a + k for k in sel]
+        local += sel
+        owner += [i] * len(sel)
+        fallback += [fb] * len(sel)
+    ri = np.array(rows, dtype=np.int64)
     return ObstacleRows(
-        np.concatenate(normals), np.concatenate(offsets), np.concatenate(oi), np.concatenate(ri),
-        np.concatenate(fb),
+        obs.A[ri], obs.b[ri], np.array(owner, dtype=np.int64), np.array(local, dtype=np.int64),
+        np.array(fallback, dtype=bool),
     )

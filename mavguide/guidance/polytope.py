@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from itertools import combinations
+from typing import NamedTuple
 
 import numpy as np
 import numpy.typing as npt
@@ -17,6 +18,25 @@ class PolytopeError(ValueError):
     """A polytope that is empty, unbounded, flat or not finite."""
 
 
+class DistanceData(NamedTuple):
+    """Per-polytope arrays for the exact distance (15), precomputed so a query is one matmul.
+
+    Edge starts are relative to ``center`` (the vertex centroid) to avoid cancellation far from 0.
+    stack: (2 n_e, 3) the edge directions d = e1 - e0, then the edge starts e0 - c.
+    gram: (m, m) A A^T (the residuals of a point projected onto face i are s - s_i gram[:, i]).
+    face_tol: (m,) feasibility tolerance of those residuals.
+    a_dot_d, d_dot_d, a_dot_a: (n_e,) (e0 - c).d, |d|^2, |e0 - c|^2.
+    """
+
+    center: FloatArray
+    stack: FloatArray
+    gram: FloatArray
+    face_tol: FloatArray
+    a_dot_d: FloatArray
+    d_dot_d: FloatArray
+    a_dot_a: FloatArray
+
+
 class Polytope:
     """A bounded, non-empty convex polytope ``{p : A p <= b}`` (the paper's (4), Theta p <= theta).
 
@@ -25,7 +45,7 @@ class Polytope:
     works per row. Construction validates: finite, bounded and with a non-empty interior.
     """
 
-    __slots__ = ("A", "b", "vertices", "name", "edges", "box_lo", "box_hi")
+    __slots__ = ("A", "b", "vertices", "name", "edges", "box_lo", "box_hi", "distance_data")
 
     A: FloatArray
     b: FloatArray
@@ -37,6 +57,7 @@ class Polytope:
     #: corners of the box when every row is axis-aligned (the closed-form distance applies), else None.
     box_lo: FloatArray | None
     box_hi: FloatArray | None
+    distance_data: DistanceData
 
     def __init__(self, A: npt.ArrayLike, b: npt.ArrayLike, name: str = "") -> None:
         A_ = np.array(A, dtype=float)
@@ -66,6 +87,7 @@ class Polytope:
         edges.setflags(write=False)
         self.edges = edges
         self.box_lo, self.box_hi = _box_bounds(self.A, self.b)
+        self.distance_data = _distance_data(self.A, self.b, verts, edges)
 
     # -- constructors ---------------------------------------------------------------------------------
     @classmethod
@@ -186,6 +208,24 @@ def _edges(A: FloatArray, b: FloatArray, verts: FloatArray) -> FloatArray:
         seen.add(key)
         out.append(np.array([verts[key[0]], verts[key[1]]]))
     return np.array(out, dtype=float).reshape(-1, 2, 3)
+
+
+def _distance_data(A: FloatArray, b: FloatArray, verts: FloatArray, edges: FloatArray) -> DistanceData:
+    c = verts.mean(axis=0)
+    a = edges[:, 0, :] - c
+    d = edges[:, 1, :] - edges[:, 0, :]
+    out = DistanceData(
+        center=c,
+        stack=np.vstack([d, a]),
+        gram=A @ A.T,
+        face_tol=1e-9 * (1.0 + np.abs(b)),
+        a_dot_d=np.sum(a * d, axis=1),
+        d_dot_d=np.sum(d * d, axis=1),
+        a_dot_a=np.sum(a * a, axis=1),
+    )
+    for arr in out:
+        arr.setflags(write=False)
+    return out
 
 
 def _box_bounds(A: FloatArray, b: FloatArray) -> tuple[FloatArray | None, FloatArray | None]:
