@@ -1,0 +1,46 @@
+# mavguide service configuration (mavguide run --config FILE). Paths are relative to this file.
+# Installed as /etc/mavguide/config.yaml by the systemd unit (see the README, "systemd").
+
+link:
+  # pymavlink connection string: a serial device ("/dev/ttyAMA0" with baud), "udpout:HOST:PORT",
+  # "udpin:127.0.0.1:PORT", "tcp:HOST:PORT". Listening on 0.0.0.0 is refused.
+  connection: udpout:127.0.0.1:14550
+  baud: 921600
+  system_id: 1            # our system id (a companion usually shares the vehicle's)
+  component_id: 191       # MAV_COMP_ID_ONBOARD_COMPUTER
+  target_system: 1        # the vehicle; messages from any other system are ignored
+  heartbeat_timeout_s: 3.0
+
+mission:
+  file: paper.waypoints
+  obstacles: paper-obstacles.yaml
+  # fence: fence.waypoints      # inclusion fence = position box; exclusions = obstacles
+  box_margin_m: 5.0             # position box = mission bounding box + this margin
+  # max_speed_mps: 3.0          # cap on the mission's speeds
+
+guidance:                 # a GuidanceConfig: defaults are the paper's Table 2
+  horizon_n: 20
+  sample_time_s: 0.1
+  speed_mps: 3.0
+  radius_m: 0.5
+  perception_m: 1.5
+
+vehicle:
+  mass_kg: 1.0
+  # hover_throttle: 0.39        # default: read MOT_THST_HOVER from the vehicle
+
+behaviour:
+  mode: GUIDED_NOGPS      # or GUIDED
+  arm: auto               # auto: switch mode and arm ourselves (only a disarmed vehicle); pilot: wait
+  end: mission            # mission (what the file says) | hover | land | rtl
+  set_guid_options: false # true: set GUID_OPTIONS bit 3 (thrust as thrust) if it is not set
+  resume: false           # resume commanding when the pilot selects guided mode again
+
+failsafe:
+  mode: LAND              # LAND, or LOITER / BRAKE / RTL with GPS
+  stale_position_s: 0.5   # no LOCAL_POSITION_NED for this long -> failsafe mode
+  max_solver_failures: 10 # consecutive braking fallbacks -> failsafe mode
+
+log:
+  directory: /var/log/mavguide   # one folder per flight: flight.csv, flight.npz, mavlink.tlog
+  tlog: true

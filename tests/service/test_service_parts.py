@@ -1,0 +1,212 @@
+"""Unit tests of the service's parts: configuration, sd_notify, logs, failsafe monitors, systemd unit."""
+
+from __future__ import annotations
+
+import shutil
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from pymavlink import mavutil
+
+from mavguide.config import ConfigError, load_model
+from mavguide.guidance.types import Command, SolverStatus
+from mavguide.service.config import ServiceConfig, load_service_config
+from mavguide.service.failsafe import HeartbeatWatch, SolverWatch, StaleWatch
+from mavguide.service.flightlog import FlightLog, Tlog, new_flight_dir, read_flight_csv
+from mavguide.service.sdnotify import SdNotify
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def run_cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "mavguide", *args], capture_output=True, text=True,
+                          timeout=60, cwd=cwd)
+
+
+# -- configuration ----------------------------------------------------------------------------
+def test_bad_field_names_file_and_field(tmp_path: Path) -> None:
+    f = tmp_path / "c.yaml"
+    f.write_text("mission: {file: m.waypoints}\nfailsafe:\n  mode: SPIN\n  stale_position_s: -1\n")
+    with pytest.raises(ConfigError) as e:
+        load_service_config(f)
+    msg = str(e.value)
+    assert str(f) in msg and "failsafe.mode" in msg and "failsafe.stale_position_s" in msg
+
+
+def test_unknown_key_and_missing_mission_are_reported(tmp_path: Path) -> None:
+    f = tmp_path / "c.yaml"
+    f.write_text("link: {conection: udpout:127.0.0.1:1}\n")
+    with pytest.raises(ConfigError) as e:
+        load_service_config(f)
+    assert "link.conection" in str(e.value) and "mission" in str(e.value)
+
+
+def test_missing_mission_file_is_named(tmp_path: Path) -> None:
+    f = tmp_path / "c.yaml"
+    f.write_text("mission: {file: nowhere.waypoints}\n")
+    with pytest.raises(ConfigError) as e:
+        load_service_config(f)
+    assert "mission.file" in str(e.value) and "nowhere.waypoints" in str(e.value)
+
+
+def test_paths_are_relative_to_the_config_file(tmp_path: Path) -> None:
+    (tmp_path / "m.waypoints").write_text("QGC WPL 110\n")
+    f = tmp_path / "c.yaml"
+    f.write_text("mission: {file: m.waypoints}\n")
+    cfg = load_service_config(f)
+    assert cfg.path(cfg.mission.file) == tmp_path / "m.waypoints"
+
+
+def test_listening_on_every_interface_is_refused(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError) as e:
+        load_model("c.yaml", ServiceConfig, data={"mission": {"file": "m"},
+                                                  "link": {"connection": "udpin:0.0.0.0:14550"}})
+    assert "link.connection" in str(e.value) and "0.0.0.0" in str(e.value)
+
+
+def test_example_config_validates() -> None:
+    cfg = load_model("example-config.yaml", ServiceConfig,
+                     data=__import__("yaml").safe_load((ROOT / "missions/example-config.yaml").read_text()))
+    assert cfg.link.component_id == 191 and cfg.failsafe.mode == "LAND"
+    assert cfg.guided_mode == 20 and cfg.failsafe_mode == 9         # ArduCopter mode numbers
+
+
+def test_run_with_a_bad_config_exits_2_without_traceback(tmp_path: Path) -> None:
+    f = tmp_path / "c.yaml"
+    f.write_text("mission: {file: m.waypoints\n")   # broken YAML
+    r = run_cli("run", "--config", str(f))
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr + r.stdout
+    assert str(f) in r.stderr and "line" in r.stderr
+
+
+# -- sd_notify --------------------------------------------------------------------------------
+def test_sdnotify_sends_ready_watchdog_stopping(tmp_path: Path) -> None:
+    path = tmp_path / "notify.sock"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(str(path))
+    srv.settimeout(2)
+    try:
+        n = SdNotify({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "4000000"})
+        assert n.enabled and n.watchdog_interval_s == pytest.approx(2.0)  # ping at half the period
+        assert n.ready("flying")
+        assert srv.recv(100) == b"READY=1\nSTATUS=flying"
+        n.watchdog()
+        assert srv.recv(100) == b"WATCHDOG=1"
+        n.stopping()
+        assert srv.recv(100) == b"STOPPING=1"
+        n.close()
+    finally:
+        srv.close()
+
+
+def test_sdnotify_without_systemd_does_nothing() -> None:
+    n = SdNotify({})
+    assert not n.enabled and n.watchdog_interval_s is None and not n.ready()
+
+
+# -- logs -------------------------------------------------------------------------------------
+def _cmd(i: int) -> Command:
+    return Command(accel_ned=np.array([0.1, 0.0, 0.0]), force_ned=np.array([0.1, 0, -9.81]),
+                   q_frd2ned=np.array([1.0, 0, 0, 0]), thrust=0.4, waypoint_index=i, avoiding=i == 1,
+                   finished=False, solver_status=SolverStatus.SOLVED, solve_time_s=0.001,
+                   constraint_violation=0.0)
+
+
+def test_flight_log_csv_and_npz_round_trip(tmp_path: Path) -> None:
+    d = new_flight_dir(tmp_path)
+    d2 = new_flight_dir(tmp_path)
+    assert d != d2                                           # never reuses a folder
+    log = FlightLog(d)
+    for k in range(3):
+        log.write(time_boot_s=0.1 * k, phase="flying", p_ned=[k, 2 * k, -1], v_ned=[1, 0, 0], cmd=_cmd(k),
+                  sent=True, latency_s=0.0005)
+    log.close()
+    csv = read_flight_csv(d / "flight.csv")
+    np.testing.assert_allclose(csv["p_e"], [0, 2, 4])
+    np.testing.assert_allclose(csv["avoiding"], [0, 1, 0])
+    npz = np.load(d / "flight.npz")
+    np.testing.assert_allclose(npz["waypoint_index"], [0, 1, 2])
+    assert list(npz["solver_status"]) == ["solved"] * 3
+
+
+def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
+    mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    path = tmp_path / "x.tlog"
+    t = Tlog(path)
+    msgs = [mav.heartbeat_encode(2, 3, 0, 20, 4),
+            mav.local_position_ned_encode(1234, 1.0, 2.0, -3.0, 0, 0, 0)]
+    for m in msgs:
+        t.write(bytes(m.pack(mav)))
+    t.close()
+    r = mavutil.mavlink_connection(str(path))
+    got = [r.recv_match(blocking=False) for _ in range(2)]
+    r.close()
+    assert [g.get_type() for g in got] == ["HEARTBEAT", "LOCAL_POSITION_NED"]
+    assert got[1].z == pytest.approx(-3.0) and got[0].custom_mode == 20
+
+
+# -- failsafe monitors ------------------------------------------------------------------------
+def test_stale_watch_scales_with_the_simulation_speed() -> None:
+    w = StaleWatch(bound_s=0.5, time_scale=5.0)
+    assert not w.stale(100.0)                                 # nothing seen yet: not stale
+    w.feed(100.0)
+    assert not w.stale(100.09)                                # 0.45 vehicle s
+    assert w.stale(100.11)                                    # 0.55 vehicle s
+
+
+def test_solver_watch_counts_consecutive_failures_only() -> None:
+    w = SolverWatch(max_failures=3)
+    seq = [SolverStatus.BRAKING, SolverStatus.BRAKING, SolverStatus.SOLVED, SolverStatus.BRAKING,
+           SolverStatus.BRAKING]
+    assert not any(w.record(s) for s in seq)
+    assert w.record(SolverStatus.BRAKING) and w.total == 5
+
+
+def test_heartbeat_watch() -> None:
+    w = HeartbeatWatch(timeout_s=3.0)
+    assert not w.lost(-1.0, 50.0)                             # never seen: not "lost"
+    assert not w.lost(10.0, 12.9) and w.lost(10.0, 13.1)
+
+
+# -- systemd ----------------------------------------------------------------------------------
+def _unit_copy(tmp_path: Path) -> Path:
+    """The unit with ExecStart pointed at an executable that exists here (verify checks it)."""
+    text = (ROOT / "systemd/mavguide.service").read_text()
+    exe = shutil.which("mavguide") or sys.executable
+    out = tmp_path / "mavguide.service"
+    out.write_text(text.replace("/opt/mavguide/venv/bin/mavguide", exe))
+    return out
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_unit_verifies(tmp_path: Path) -> None:
+    r = subprocess.run(["systemd-analyze", "verify", str(_unit_copy(tmp_path))], capture_output=True,
+                       text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "mavguide.service" not in r.stderr                 # no warnings about our unit
+
+
+@pytest.mark.skipif(shutil.which("systemd-analyze") is None, reason="systemd-analyze not installed")
+def test_systemd_unit_exposure_score_is_at_most_2_5(tmp_path: Path) -> None:
+    r = subprocess.run(["systemd-analyze", "security", "--offline=yes", str(_unit_copy(tmp_path))],
+                       capture_output=True, text=True, timeout=60)
+    if "--offline" in r.stderr and r.returncode != 0:
+        pytest.skip("systemd-analyze security --offline not supported here")
+    line = [ln for ln in r.stdout.splitlines() if "Overall exposure level" in ln]
+    assert line, r.stdout + r.stderr
+    score = float(line[0].split(":")[1].split()[0])
+    assert score <= 2.5
+
+
+def test_unit_has_the_required_settings() -> None:
+    text = (ROOT / "systemd/mavguide.service").read_text()
+    for key in ("Type=notify", "Restart=on-failure", "WatchdogSec=", "/etc/mavguide/config.yaml", "User=",
+                "NoNewPrivileges=yes", "ProtectSystem=strict", "PrivateTmp=yes", "LogsDirectory=mavguide"):
+        assert key in text, key
+
+
