@@ -1,0 +1,776 @@
+"""Monte Carlo evaluation of the guidance on the SITL's physics, in-process (the paper's Section 4).
+
+One *campaign* flies ``runs`` realisations of one scenario (waypoints + obstacles) with one
+``GuidanceConfig`` (so one perception radius beta). Each run is a closed loop:
+
+* the real :class:`mavguide.Guidance` steps every ``T = config.sample_time_s`` on the TRUE state of the
+  simulated vehicle (no estimator, no network);
+* its ``q_frd2ned`` and normalized ``thrust`` go to :class:`sitl.physics.QuadBatch` exactly as
+  SET_ATTITUDE_TARGET with GUID_OPTIONS = 8 (thrust as throttle) would deliver them, held for the
+  ``T / dt`` physics steps until the next command;
+* the disturbance is the SITL's :class:`sitl.world.Disturbance`: a constant wind force plus the
+  paper's Gaussian force N(0, diag(0.10^2, 0.10^2, 0.07^2)) N.
+
+Reproducibility: run ``i`` of a campaign with seed ``s`` draws its vehicle (Table 1) and its wind from
+generators derived from ``numpy.random.SeedSequence(s, spawn_key=(i,))`` only. Its result therefore
+does not depend on how runs are grouped into chunks, on the executor or on the number of cores.
+
+Start: every run starts hovering (level, at rest, rotors at the hover speed) at the scenario's start
+point, by default the first waypoint, as the paper's Figures 3-4 (all trajectories leave from w1).
+It ends ``settle_s`` after the guidance reports ``finished`` (the last waypoint's ball reached) or at
+``max_time_s``.
+
+Parallelism: the runs of a chunk are stepped together as arrays (one ``QuadBatch`` of the chunk's
+vehicles; one ``Guidance`` per run, called in turn at each sample time). Chunks go to any
+``concurrent.futures.Executor``: by default a local process pool over the CPU cores; a Dask cluster
+works through ``distributed.Client(...).get_executor()``.
+
+Outputs (``write_campaign``): ``summary.json`` and ``runs.npz``, each written to a temporary file in
+the output directory and renamed into place, so a failure never leaves a half-written file.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import numpy.typing as npt
+
+from mavguide.config import GuidanceConfig
+from mavguide.guidance.polytope import Polytope
+
+FloatArray = npt.NDArray[np.float64]
+
+LIMIT_TOL = 1e-6
+"""Tolerance of the input-limit and position-box checks (issue 5)."""
+
+GainsName = Literal["arducopter", "paper"]
+HoverThrottleSource = Literal["true", "nominal"]
+
+
+class MonteCarloError(Exception):
+    """A campaign that cannot be run or read; the message says why (no traceback for users)."""
+
+
+# --------------------------------------------------------------------------------------------------
+# Inputs
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Scenario:
+    """What is flown: waypoints (n, 3) NED, the obstacles (margin applied) and optional per-waypoint data.
+
+    ``obstacles`` are given to the guidance AND are the ones collisions are counted against.
+    ``start_ned`` defaults to the first waypoint.
+    """
+
+    waypoints_ned: FloatArray
+    obstacles: tuple[Polytope, ...] = ()
+    obstacle_names: tuple[str, ...] = ()
+    radius_m: FloatArray | None = None
+    speed_mps: FloatArray | None = None
+    hold_s: FloatArray | None = None
+    start_ned: FloatArray | None = None
+    mission_path: str = ""
+    obstacles_path: str = ""
+
+    def start(self) -> FloatArray:
+        s = self.waypoints_ned[0] if self.start_ned is None else self.start_ned
+        return np.asarray(s, dtype=float).reshape(3)
+
+
+@dataclass(frozen=True)
+class CampaignSettings:
+    """How the runs are drawn and flown (everything except the scenario).
+
+    hover_throttle: the hover throttle the guidance converts force to throttle with: ``"true"`` (each
+    drawn vehicle's own, as ArduCopter's learned MOT_THST_HOVER gives it) or ``"nominal"``
+    (``guidance.hover_throttle`` for every vehicle, i.e. an unlearned parameter).
+    """
+
+    runs: int = 100
+    seed: int = 0
+    guidance: GuidanceConfig = field(default_factory=GuidanceConfig)
+    gains: GainsName = "arducopter"
+    uncertainty: bool = True
+    gusts: bool = True
+    wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    hover_throttle: HoverThrottleSource = "true"
+    physics_dt_s: float = 0.002
+    store_hz: float = 50.0
+    max_time_s: float = 60.0
+    settle_s: float = 2.0
+
+    def validate(self) -> None:
+        if self.runs < 1:
+            raise MonteCarloError(f"runs must be at least 1, got {self.runs}")
+        if not (self.physics_dt_s > 0 and math.isfinite(self.physics_dt_s)):
+            raise MonteCarloError(f"physics dt must be positive, got {self.physics_dt_s}")
+        ratio = self.guidance.sample_time_s / self.physics_dt_s
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise MonteCarloError(
+                f"the guidance sample time {self.guidance.sample_time_s} s must be a whole number of "
+                f"physics steps of {self.physics_dt_s} s")
+        every = 1.0 / (self.store_hz * self.physics_dt_s)
+        if self.store_hz < 50.0 - 1e-9 or abs(every - round(every)) > 1e-6 or round(every) < 1:
+            raise MonteCarloError(
+                f"store rate {self.store_hz} Hz must be at least 50 Hz and divide the physics rate "
+                f"{1.0 / self.physics_dt_s:g} Hz")
+        if not self.max_time_s > 0:
+            raise MonteCarloError(f"max time must be positive, got {self.max_time_s}")
+        if self.settle_s < 0:
+            raise MonteCarloError(f"settle time must be >= 0, got {self.settle_s}")
+        if self.gains not in ("arducopter", "paper"):
+            raise MonteCarloError(f"unknown attitude gains {self.gains!r} (arducopter or paper)")
+
+    def as_json(self) -> dict[str, Any]:
+        return {
+            "runs": self.runs,
+            "seed": self.seed,
+            "guidance": self.guidance.model_dump(mode="json"),
+            "attitude_gains": self.gains,
+            "uncertainty": self.uncertainty,
+            "gusts": self.gusts,
+            "wind_ned": list(self.wind_ned),
+            "hover_throttle": self.hover_throttle,
+            "physics_dt_s": self.physics_dt_s,
+            "store_hz": self.store_hz,
+            "max_time_s": self.max_time_s,
+            "settle_s": self.settle_s,
+        }
+
+
+def run_seed_sequence(seed: int, index: int) -> np.random.SeedSequence:
+    """The seed sequence of run ``index`` of a campaign: depends on (seed, index) only."""
+    return np.random.SeedSequence(int(seed), spawn_key=(int(index),))
+
+
+# --------------------------------------------------------------------------------------------------
+# Results
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class RunResult:
+    """One run: its stored samples (one time base, ``store_hz``) and what was measured on it."""
+
+    index: int
+    t_s: FloatArray
+    p_ned: FloatArray
+    v_ned: FloatArray
+    u_ned: FloatArray
+    completed: bool
+    mission_time_s: float | None
+    solve_time_s: FloatArray
+    status_counts: dict[str, int]
+    input_limit_violations: int
+    box_violation: bool
+    collided: bool
+    max_penetration_m: float
+    min_clearance_m: float
+    hover_throttle: float
+    hover_throttle_commanded: float
+
+    def brief(self) -> dict[str, Any]:
+        return {
+            "index": self.index,
+            "completed": self.completed,
+            "mission_time_s": self.mission_time_s,
+            "collided": self.collided,
+            "max_penetration_m": self.max_penetration_m,
+            "min_clearance_m": self.min_clearance_m,
+            "input_limit_violations": self.input_limit_violations,
+            "position_box_violation": self.box_violation,
+            "solver_status": dict(self.status_counts),
+            "hover_throttle": self.hover_throttle,
+            "hover_throttle_commanded": self.hover_throttle_commanded,
+        }
+
+
+@dataclass
+class CampaignResult:
+    settings: CampaignSettings
+    scenario: Scenario
+    runs: list[RunResult]
+    wall_s: float
+    workers: int
+    chunks: int
+    executor: str
+
+    def summary(self, wall_s: float | None = None) -> dict[str, Any]:
+        return summarize(self, wall_s=self.wall_s if wall_s is None else wall_s)
+
+
+# --------------------------------------------------------------------------------------------------
+# Geometry of the stored samples
+# --------------------------------------------------------------------------------------------------
+def obstacle_stats(points_ned: FloatArray, obstacles: Sequence[Polytope]) -> tuple[bool, float, float]:
+    """(collided, max_penetration_m, min_clearance_m) of a set of points against the obstacles.
+
+    collided: some point strictly inside some obstacle (A p < b on every row). Penetration: the
+    largest depth min(b - A p) of an inside point (0 if none). Clearance: the smallest exact
+    Euclidean distance (15) from an outside point to an obstacle; if some point is strictly inside,
+    the clearance is minus the penetration (negative). With no obstacles: (False, 0, inf).
+    """
+    if not obstacles or points_ned.shape[0] == 0:
+        return False, 0.0, math.inf
+    from mavguide.guidance.obstacles import distance
+
+    collided = False
+    max_pen = 0.0
+    min_clear = math.inf
+    for poly in obstacles:
+        s = points_ned @ poly.A.T - poly.b  # (n, m): > 0 outside that face
+        worst = s.max(axis=1)  # max_i (a_i p - b_i): a lower bound of the distance (unit normals)
+        inside = worst < 0.0
+        if np.any(inside):
+            collided = True
+            max_pen = max(max_pen, float(-worst[inside].min()))
+            continue
+        # exact distance only where the lower bound could still beat the best found
+        order = np.argsort(worst)
+        for k in order:
+            if worst[k] >= min_clear:
+                break
+            min_clear = min(min_clear, float(distance(poly, points_ned[k])))
+    if collided:
+        min_clear = -max_pen
+    return collided, max_pen, min_clear
+
+
+def outside_box(points_ned: FloatArray, lo: Sequence[float], hi: Sequence[float],
+                tol: float = LIMIT_TOL) -> bool:
+    """Whether some point lies outside the box [lo, hi] by more than ``tol``."""
+    lo_ = np.asarray(lo, dtype=float)
+    hi_ = np.asarray(hi, dtype=float)
+    return bool(np.any(points_ned < lo_ - tol) or np.any(points_ned > hi_ + tol))
+
+
+def count_outside(values: FloatArray, lo: Sequence[float], hi: Sequence[float],
+                  tol: float = LIMIT_TOL) -> int:
+    """Number of rows of ``values`` (k, 3) with some entry outside [lo, hi] by more than ``tol``."""
+    if values.shape[0] == 0:
+        return 0
+    lo_ = np.asarray(lo, dtype=float)
+    hi_ = np.asarray(hi, dtype=float)
+    bad = np.any((values < lo_ - tol) | (values > hi_ + tol), axis=1)
+    return int(np.count_nonzero(bad))
+
+
+# --------------------------------------------------------------------------------------------------
+# One chunk of runs, stepped together (runs in a worker process)
+# --------------------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class ChunkTask:
+    """Everything a worker needs, as plain picklable data (polytopes travel as A, b)."""
+
+    run_indices: tuple[int, ...]
+    settings: CampaignSettings
+    waypoints_ned: FloatArray
+    obstacles_ab: tuple[tuple[FloatArray, FloatArray, str], ...]
+    radius_m: FloatArray | None
+    speed_mps: FloatArray | None
+    hold_s: FloatArray | None
+    start_ned: FloatArray
+
+
+def _make_task(scenario: Scenario, settings: CampaignSettings, indices: Sequence[int]) -> ChunkTask:
+    return ChunkTask(
+        run_indices=tuple(int(i) for i in indices),
+        settings=settings,
+        waypoints_ned=np.asarray(scenario.waypoints_ned, dtype=float),
+        obstacles_ab=tuple((np.array(o.A), np.array(o.b), o.name) for o in scenario.obstacles),
+        radius_m=scenario.radius_m,
+        speed_mps=scenario.speed_mps,
+        hold_s=scenario.hold_s,
+        start_ned=scenario.start(),
+    )
+
+
+def _gains(name: str) -> Any:
+    from sitl import attitude_control
+
+    return attitude_control.PAPER if name == "paper" else attitude_control.ARDUCOPTER_LIKE
+
+
+RunHook = Callable[[int, bool], None]
+"""on_run_done(run_index, collided): called as soon as a run has ended (for the progress line)."""
+
+_RUN_HOOK: RunHook | None = None
+"""Set in the parent before its own process pool forks; the forked workers inherit it (a queue's put)."""
+
+
+def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[RunResult]:
+    """Fly the runs of one chunk together; a pure function of ``task`` (used by every executor)."""
+    from mavguide.guidance.guidance import Guidance
+    from sitl.params import nominal_params, sample_params
+    from sitl.physics import QuadBatch
+
+    hook = on_run_done if on_run_done is not None else _RUN_HOOK
+    st = task.settings
+    cfg0 = st.guidance
+    n = len(task.run_indices)
+    obstacles = [Polytope(A, b, name=name) for A, b, name in task.obstacles_ab]
+    dt = st.physics_dt_s
+    steps_per_control = int(round(cfg0.sample_time_s / dt))
+    store_every = int(round(1.0 / (st.store_hz * dt)))
+    max_steps = int(math.floor(st.max_time_s / dt + 1e-9))
+
+    params = []
+    wind_rngs = []
+    for i in task.run_indices:
+        vehicle_ss, wind_ss = run_seed_sequence(st.seed, i).spawn(2)
+        vehicle_rng = np.random.default_rng(vehicle_ss)
+        params.append(sample_params(vehicle_rng) if st.uncertainty else nominal_params())
+        wind_rngs.append(np.random.default_rng(wind_ss))
+    disturbance = BatchDisturbance(st, wind_rngs, max_steps)
+
+    guidances = []
+    commanded_hover = []
+    for p in params:
+        ht = float(p.hover_throttle) if st.hover_throttle == "true" else cfg0.hover_throttle
+        ht = min(max(ht, 1e-3), 0.999)
+        commanded_hover.append(ht)
+        cfg = cfg0 if ht == cfg0.hover_throttle else cfg0.model_copy(update={"hover_throttle": ht})
+        guidances.append(Guidance(cfg, task.waypoints_ned, obstacles, radius_m=task.radius_m,
+                                  speed_mps=task.speed_mps, hold_s=task.hold_s))
+
+    p0 = np.repeat(task.start_ned.reshape(1, 3), n, axis=0)
+    hover_true = np.array([p.hover_throttle for p in params], dtype=float)
+    batch = QuadBatch(params, _gains(st.gains), dt_s=dt, p0_ned=p0, throttle0=np.clip(hover_true, 0.0, 1.0))
+
+    max_samples = max_steps // store_every + 2
+    P = np.zeros((n, max_samples, 3))
+    V = np.zeros((n, max_samples, 3))
+    U = np.zeros((n, max_samples, 3))
+    n_samples = np.zeros(n, dtype=int)
+    active = np.ones(n, dtype=bool)
+    finish_t = np.full(n, np.nan)
+    end_step = np.full(n, max_steps, dtype=int)
+    solve: list[list[float]] = [[] for _ in range(n)]
+    forces: list[list[FloatArray]] = [[] for _ in range(n)]
+    status: list[dict[str, int]] = [{} for _ in range(n)]
+    results: list[RunResult | None] = [None] * n
+
+    q_cmd = np.tile(np.array([1.0, 0.0, 0.0, 0.0]), (n, 1))
+    thr_cmd = np.array(commanded_hover, dtype=float)
+    u_cmd = np.zeros((n, 3))
+    u_cmd[:, 2] = -cfg0.mass_kg * cfg0.gravity_mps2
+
+    def finish(j: int) -> None:
+        m = int(n_samples[j])
+        pj = P[j, :m].copy()
+        collided, pen, clear = obstacle_stats(pj, obstacles)
+        fj = np.array(forces[j]).reshape(-1, 3)
+        results[j] = RunResult(
+            index=task.run_indices[j],
+            t_s=np.arange(m) * (store_every * dt),
+            p_ned=pj,
+            v_ned=V[j, :m].copy(),
+            u_ned=U[j, :m].copy(),
+            completed=not math.isnan(finish_t[j]),
+            mission_time_s=None if math.isnan(finish_t[j]) else float(finish_t[j]),
+            solve_time_s=np.array(solve[j]),
+            status_counts=status[j],
+            input_limit_violations=count_outside(fj, cfg0.f_min_ned, cfg0.f_max_ned),
+            box_violation=outside_box(pj, cfg0.r_min_ned, cfg0.r_max_ned),
+            collided=collided,
+            max_penetration_m=pen,
+            min_clearance_m=clear,
+            hover_throttle=float(params[j].hover_throttle),
+            hover_throttle_commanded=commanded_hover[j],
+        )
+        if hook is not None:
+            hook(task.run_indices[j], collided)
+
+    for k in range(max_steps + 1):
+        t = k * dt
+        if k % steps_per_control == 0:
+            for j in np.flatnonzero(active):
+                cmd = guidances[j].step(batch.p_ned[j].copy(), batch.v_ned[j].copy())
+                q_cmd[j] = cmd.q_frd2ned
+                thr_cmd[j] = cmd.thrust
+                u_cmd[j] = cmd.force_ned
+                solve[j].append(float(cmd.solve_time_s))
+                forces[j].append(np.asarray(cmd.force_ned, dtype=float))
+                key = getattr(cmd.solver_status, "value", str(cmd.solver_status))
+                status[j][key] = status[j].get(key, 0) + 1
+                if cmd.finished and math.isnan(finish_t[j]):
+                    finish_t[j] = t
+                    end_step[j] = min(max_steps, k + int(round(st.settle_s / dt)))
+        if k % store_every == 0:
+            idx = np.flatnonzero(active)
+            s = n_samples[idx]
+            P[idx, s] = batch.p_ned[idx]
+            V[idx, s] = batch.v_ned[idx]
+            U[idx, s] = u_cmd[idx]
+            n_samples[idx] += 1
+        ending = np.flatnonzero(active & (k >= end_step))
+        for j in ending:
+            active[j] = False
+            finish(int(j))
+        if not np.any(active):
+            break
+        batch.step(q_cmd, thr_cmd, disturbance.force_ned(k))
+    return [r for r in results if r is not None]
+
+
+class BatchDisturbance:
+    """The disturbance force of every vehicle of a chunk at physics step k, (n, 3) N (see :mod:`sitl.world`).
+
+    Each vehicle's force comes from its own generator only (so from its run's seed), drawn up front.
+    """
+
+    def __init__(self, st: CampaignSettings, rngs: Sequence[np.random.Generator], max_steps: int) -> None:
+        from sitl.world import Disturbance
+
+        self._ds = [Disturbance(wind_ned=np.asarray(st.wind_ned, dtype=float), gusts=st.gusts, rng=r)
+                    for r in rngs]
+        self._dt = st.physics_dt_s
+        self._out = np.zeros((len(self._ds), 3))
+
+    def force_ned(self, k: int) -> FloatArray:
+        t = k * self._dt
+        for j, d in enumerate(self._ds):
+            self._out[j] = d.force_ned(t)
+        return self._out
+
+
+# --------------------------------------------------------------------------------------------------
+# The campaign: chunks over an executor
+# --------------------------------------------------------------------------------------------------
+ProgressFn = Callable[[int, int, int, float], None]
+"""progress(runs_done, runs_total, collided_so_far, elapsed_s)."""
+
+
+def chunk_indices(runs: int, chunk_size: int) -> list[list[int]]:
+    """Split run indices 0..runs-1 into consecutive chunks of at most ``chunk_size``."""
+    size = max(1, int(chunk_size))
+    return [list(range(a, min(runs, a + size))) for a in range(0, runs, size)]
+
+
+def default_workers() -> int:
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def run_campaign(
+    scenario: Scenario,
+    settings: CampaignSettings,
+    *,
+    executor: Executor | None = None,
+    workers: int | None = None,
+    chunk_size: int | None = None,
+    progress: ProgressFn | None = None,
+) -> CampaignResult:
+    """Fly a campaign and return every run (sorted by index).
+
+    executor: any ``concurrent.futures.Executor`` (its ``submit`` is called once per chunk with
+    :func:`simulate_chunk`); e.g. ``distributed.Client(address).get_executor()`` for a Dask cluster.
+    Without one: ``workers`` processes (default: the CPU cores available; 1 runs in this process).
+    chunk_size: runs stepped together in one QuadBatch (default: about 2 chunks per worker).
+    """
+    settings.validate()
+    t0 = time.monotonic()
+    n_workers = default_workers() if workers is None else max(1, int(workers))
+    in_process = executor is None and (n_workers <= 1 or settings.runs == 1)
+    if chunk_size is None:
+        # the physics step costs about the same for 1 or 50 vehicles: few, large chunks are fastest
+        parts = 1 if in_process else (n_workers if executor is None else 2 * n_workers)
+        chunk_size = max(1, math.ceil(settings.runs / parts))
+    chunks = chunk_indices(settings.runs, chunk_size)
+    tasks = [_make_task(scenario, settings, c) for c in chunks]
+    results: list[RunResult] = []
+    counts = {"done": 0, "collided": 0}
+
+    def on_run(_index: int, collided: bool) -> None:
+        counts["done"] += 1
+        counts["collided"] += int(collided)
+        if progress is not None:
+            progress(counts["done"], settings.runs, counts["collided"], time.monotonic() - t0)
+
+    if in_process or (executor is None and len(tasks) == 1):
+        name = "in-process"
+        for task in tasks:
+            results.extend(simulate_chunk(task, on_run_done=on_run))
+    else:
+        name, results = _run_on_executor(tasks, executor, min(n_workers, len(tasks)), on_run)
+    results.sort(key=lambda r: r.index)
+    return CampaignResult(settings=settings, scenario=scenario, runs=results, wall_s=time.monotonic() - t0,
+                          workers=n_workers, chunks=len(tasks), executor=name)
+
+
+def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, workers: int,
+                     on_run: RunHook) -> tuple[str, list[RunResult]]:
+    """Chunks on the given executor (progress per chunk) or on our own fork pool (progress per run)."""
+    global _RUN_HOOK
+    results: list[RunResult] = []
+    queue = None
+    if executor is None:
+        ex, queue = _process_pool(workers)
+        if queue is not None:
+            put = queue.put
+            _RUN_HOOK = lambda i, c: put((i, c))  # noqa: E731 - inherited by the workers forked below
+    else:
+        ex = executor
+    name = type(ex).__name__
+    try:
+        futures: set[Future[list[RunResult]]] = {ex.submit(simulate_chunk, task) for task in tasks}
+        _RUN_HOOK = None
+        try:
+            pending = futures
+            while pending:
+                done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
+                while queue is not None and not queue.empty():
+                    on_run(*queue.get())
+                for fut in done:
+                    rs = fut.result()
+                    results.extend(rs)
+                    if queue is None:
+                        for r in rs:
+                            on_run(r.index, r.collided)
+        except BaseException:
+            for fut in futures:
+                fut.cancel()
+            raise
+    finally:
+        _RUN_HOOK = None
+        if executor is None:
+            ex.shutdown(wait=True, cancel_futures=True)
+    return name, results
+
+
+def _process_pool(workers: int) -> tuple[ProcessPoolExecutor, Any]:
+    """Our own pool: fork (workers inherit the imported modules and the progress queue) where possible."""
+    import multiprocessing as mp
+
+    if "fork" in mp.get_all_start_methods():
+        ctx = mp.get_context("fork")
+        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx), ctx.SimpleQueue()
+    return ProcessPoolExecutor(max_workers=workers), None  # pragma: no cover - not Linux
+
+
+# --------------------------------------------------------------------------------------------------
+# Summary and files
+# --------------------------------------------------------------------------------------------------
+def _finite_or_none(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
+def summarize(result: CampaignResult, *, wall_s: float) -> dict[str, Any]:
+    """The ``summary.json`` content (issue 5's keys, then details)."""
+    runs = result.runs
+    times = [r.mission_time_s for r in runs if r.mission_time_s is not None]
+    solve = np.concatenate([r.solve_time_s for r in runs]) if runs else np.zeros(0)
+    status: dict[str, int] = {}
+    for r in runs:
+        for k, v in r.status_counts.items():
+            status[k] = status.get(k, 0) + v
+    sc = result.scenario
+    return {
+        "runs": len(runs),
+        "completed": sum(r.completed for r in runs),
+        "collided_runs": sum(r.collided for r in runs),
+        "max_penetration_m": max((r.max_penetration_m for r in runs), default=0.0),
+        "min_clearance_m": _finite_or_none(min((r.min_clearance_m for r in runs), default=math.inf)),
+        "input_limit_violations": sum(r.input_limit_violations for r in runs),
+        "position_box_violations": sum(r.box_violation for r in runs),
+        "mission_time_s": {
+            "median": float(np.median(times)) if times else None,
+            "max": float(np.max(times)) if times else None,
+        },
+        "solve_us": {
+            "median": float(np.median(solve) * 1e6) if solve.size else None,
+            "p99": float(np.percentile(solve, 99) * 1e6) if solve.size else None,
+        },
+        "wall_s": float(wall_s),
+        "simulate_s": float(result.wall_s),
+        "beta_m": result.settings.guidance.perception_m,
+        "collided_run_indices": [r.index for r in runs if r.collided],
+        "incomplete_run_indices": [r.index for r in runs if not r.completed],
+        "guidance_steps": int(solve.size),
+        "solver_status": status,
+        "definitions": {
+            "collided_runs": "runs with a stored sample strictly inside an obstacle (A p < b)",
+            "input_limit_violations":
+                "guidance steps whose force_ned leaves [f_min_ned, f_max_ned] by > 1e-6 N",
+            "position_box_violations": "runs with a stored sample outside [r_min_ned, r_max_ned] by > 1e-6 m",
+            "min_clearance_m":
+                "smallest Euclidean distance of a stored sample to an obstacle (negative: inside)",
+            "mission_time_s": "time from the start to reaching the last waypoint's ball, completed runs",
+        },
+        "config": {
+            **result.settings.as_json(),
+            "mission": sc.mission_path,
+            "obstacles_file": sc.obstacles_path,
+            "waypoints_ned": np.asarray(sc.waypoints_ned).tolist(),
+            "start_ned": sc.start().tolist(),
+            "obstacles": [
+                {"name": name, "A": np.asarray(o.A).tolist(), "b": np.asarray(o.b).tolist()}
+                for o, name in zip(sc.obstacles, _names(sc), strict=True)
+            ],
+            "workers": result.workers,
+            "chunks": result.chunks,
+            "executor": result.executor,
+        },
+        "per_run": [r.brief() for r in runs],
+    }
+
+
+def _names(sc: Scenario) -> list[str]:
+    names = list(sc.obstacle_names)
+    return [names[i] if i < len(names) and names[i] else (o.name or f"obstacle{i}")
+            for i, o in enumerate(sc.obstacles)]
+
+
+def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") -> None:
+    """Write via a temporary file in the same directory, then rename: never a half-written ``path``."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode) as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+
+
+def prepare_out_dir(out: str | Path) -> Path:
+    """Create the output directory (parents too); a clear MonteCarloError if that is impossible."""
+    p = Path(out)
+    if p.exists() and not p.is_dir():
+        raise MonteCarloError(f"{p}: exists and is not a directory")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise MonteCarloError(f"{p}: cannot create the output directory: {e.strerror}") from None
+    if not os.access(p, os.W_OK):
+        raise MonteCarloError(f"{p}: the output directory is not writable")
+    return p
+
+
+def write_runs_npz(result: CampaignResult, out_dir: Path) -> Path:
+    arrays: dict[str, FloatArray] = {}
+    for r in result.runs:
+        arrays[f"run{r.index}_t"] = r.t_s
+        arrays[f"run{r.index}_p_ned"] = r.p_ned
+        arrays[f"run{r.index}_v_ned"] = r.v_ned
+        arrays[f"run{r.index}_u_ned"] = r.u_ned
+    path = out_dir / "runs.npz"
+    _atomic_write(path, lambda f: np.savez(f, **arrays))
+    return path
+
+
+def write_summary(summary: dict[str, Any], out_dir: Path) -> Path:
+    path = out_dir / "summary.json"
+    text = json.dumps(summary, indent=2, allow_nan=False) + "\n"
+    _atomic_write(path, lambda f: f.write(text), mode="w")
+    return path
+
+
+# --------------------------------------------------------------------------------------------------
+# Reading a campaign back (for the report)
+# --------------------------------------------------------------------------------------------------
+@dataclass
+class Campaign:
+    """A campaign read from its directory: summary and the per-run arrays (sorted by run index)."""
+
+    path: Path
+    summary: dict[str, Any]
+    t_s: list[FloatArray]
+    p_ned: list[FloatArray]
+    v_ned: list[FloatArray]
+    u_ned: list[FloatArray]
+
+    @property
+    def beta_m(self) -> float:
+        return float(self.summary["config"]["guidance"]["perception_m"])
+
+    @property
+    def config(self) -> GuidanceConfig:
+        return GuidanceConfig.model_validate(self.summary["config"]["guidance"])
+
+    def obstacles(self) -> list[Polytope]:
+        return [Polytope(o["A"], o["b"], name=o["name"]) for o in self.summary["config"]["obstacles"]]
+
+    @property
+    def waypoints_ned(self) -> FloatArray:
+        return np.asarray(self.summary["config"]["waypoints_ned"], dtype=float)
+
+
+def load_campaign(path: str | Path) -> Campaign:
+    """Read ``DIR/summary.json`` and ``DIR/runs.npz``; MonteCarloError naming the file if unusable."""
+    d = Path(path)
+    sp, rp = d / "summary.json", d / "runs.npz"
+    for f in (sp, rp):
+        if not f.is_file():
+            raise MonteCarloError(f"{f}: not found (is {d} the output directory of a montecarlo campaign?)")
+    try:
+        summary = json.loads(sp.read_text(encoding="utf-8"))
+        _ = summary["config"]["guidance"], summary["config"]["obstacles"], summary["runs"]
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
+        raise MonteCarloError(f"{sp}: not a montecarlo summary ({type(e).__name__}: {e})") from None
+    try:
+        with np.load(rp) as z:
+            idx = sorted(int(k[3:-2]) for k in z.files if k.endswith("_t") and k.startswith("run"))
+            t = [z[f"run{i}_t"] for i in idx]
+            p = [z[f"run{i}_p_ned"] for i in idx]
+            v = [z[f"run{i}_v_ned"] for i in idx]
+            u = [z[f"run{i}_u_ned"] for i in idx]
+    except (OSError, ValueError, KeyError) as e:
+        raise MonteCarloError(f"{rp}: not a montecarlo runs file ({type(e).__name__}: {e})") from None
+    return Campaign(path=d, summary=summary, t_s=t, p_ned=p, v_ned=v, u_ned=u)
+
+
+# --------------------------------------------------------------------------------------------------
+# Progress line
+# --------------------------------------------------------------------------------------------------
+class ProgressLine:
+    """``runs done, collisions so far, time left`` on stderr (rewritten in place on a terminal)."""
+
+    def __init__(self, label: str, stream: Any = None) -> None:
+        self.label = label
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+
+    def __call__(self, done: int, total: int, collided: int, elapsed_s: float) -> None:
+        left = elapsed_s / done * (total - done) if done else float("nan")
+        left_txt = f"~{left:.0f} s left" if done < total else f"done in {elapsed_s:.1f} s"
+        line = f"{self.label}: {done}/{total} runs, {collided} collided, {left_txt}"
+        if self.tty:
+            self.stream.write("\r" + line + ("\n" if done >= total else ""))
+        else:
+            self.stream.write(line + "\n")
+        self.stream.flush()
+
+
+def process_start_monotonic() -> float:
+    """``time.monotonic()`` of this process's start (Linux /proc), else of this call.
+
+    The speed target of issue 5 is counted from the command's start, imports included.
+    """
+    try:
+        with open("/proc/self/stat", encoding="ascii") as f:
+            fields = f.read().rsplit(")", 1)[1].split()
+        start_ticks = int(fields[19])  # field 22 (starttime), counted after the ")"
+        hz = os.sysconf("SC_CLK_TCK")
+        with open("/proc/uptime", encoding="ascii") as f:
+            uptime = float(f.read().split()[0])
+        age = max(0.0, uptime - start_ticks / hz)
+        return time.monotonic() - age
+    except (OSError, ValueError, IndexError):
+        return time.monotonic()
