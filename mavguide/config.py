@@ -55,6 +55,12 @@ class GuidanceConfig(_Strict):
     )
     yaw_deg: float = Field(0.0, description="heading held by the attitude command (0 = North)")
     hover_throttle: float = Field(0.4, gt=0.0, lt=1.0, description="normalized hover throttle")
+    slack_penalty: float = Field(
+        1.0e4, gt=0.0,
+        description="exact-penalty weight of the slacks softening the position and obstacle rows "
+        "(per metre of violation); large enough that a feasible QP keeps the paper's hard solution",
+    )
+    qp_max_iter: int = Field(100, ge=1, le=10000, description="PIQP iteration limit; beyond it: braking")
     reference_mode: Literal["paper", "hold_at_waypoint"] = Field(
         "paper",
         description="'paper': (20) literally, 'hold_at_waypoint': the decelerated reference stops at w_j",

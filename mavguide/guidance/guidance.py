@@ -1,8 +1,213 @@
-"""Guidance.step: ties model, reference, obstacles, QP and attitude together (being written)."""
+"""Guidance.step: one MPC step of the paper's Section 3, from a position/velocity sample to a Command.
+
+Order of one step (k):
+
+1. waypoint commutation (24) at y_k = p_k, before anything else;
+2. perception (14)-(15) and face selection (16)-(18) for the leg w_{j-1} -> w_j;
+3. the reference (19)-(22): (22) once the last waypoint is reached or while holding at a waypoint,
+   else decelerated (20)-(21) while some obstacle is perceived, else (19);
+4. z_k = [x_k - x_{k-1}; y_k] (dx = 0 on the first step) and the QP (28)-(35) with u_{k-1} the
+   previous step's u* (0 on the first step);
+5. F = m (u* - g) (7) becomes the attitude quaternion and normalized thrust.
+
+The core has no clock that influences behaviour; ``solve_time_s`` is measured with
+``time.perf_counter()`` around the QP for reporting only. A non-finite position or velocity never
+raises: it gives the braking command (status BRAKING) and the next step starts again with dx = 0.
+"""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+import numpy.typing as npt
+
+from mavguide.config import GuidanceConfig
+from mavguide.guidance.attitude import command_limits, force_to_attitude
+from mavguide.guidance.model import Prediction, augmented_state
+from mavguide.guidance.obstacles import obstacle_constraints
+from mavguide.guidance.polytope import Polytope
+from mavguide.guidance.qp import MpcQp, QpSolution, braking_accel
+from mavguide.guidance.reference import WaypointSwitcher, reference_trajectory
+from mavguide.guidance.types import Command, SolverStatus
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@lru_cache(maxsize=16)
+def _prediction(sample_time_s: float, horizon_n: int) -> Prediction:
+    return Prediction.build(sample_time_s, horizon_n)  # immutable: shared by every Guidance
+
+
+@dataclass(frozen=True)
+class QpProblem:
+    """The inputs of the last QP solve (for the benchmark's naive re-solve and for diagnostics)."""
+
+    z: FloatArray
+    u_prev: FloatArray
+    y_ref: FloatArray
+    normals: FloatArray
+    offsets: FloatArray
+    v_ned: FloatArray
+
+
+def _per_waypoint(value: npt.ArrayLike | None, default: float, n: int, name: str, *,
+                  positive: bool) -> FloatArray:
+    if value is None:
+        return np.full(n, float(default))
+    a = np.asarray(value, dtype=float)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    if a.shape != (n,):
+        raise ValueError(f"{name} must be a number or one value per waypoint ({n}), got shape {a.shape}")
+    if not np.all(np.isfinite(a)) or (np.any(a <= 0.0) if positive else np.any(a < 0.0)):
+        raise ValueError(f"every {name} must be finite and {'> 0' if positive else '>= 0'}")
+    return a
+
 
 class Guidance:
-    def __init__(self, *args: object, **kwargs: object) -> None:
-        raise NotImplementedError("Guidance is not implemented yet")
+    """The paper's MPC waypoint guidance with polytopic obstacle avoidance, one call per sample time.
+
+    ``waypoints_ned``: (n, 3) local NED metres; ``obstacles``: Polytopes (NED). ``radius_m``,
+    ``speed_mps``, ``hold_s``: optional per-waypoint lambda (24), v-bar (19)-(21) and hold time (s),
+    a number or one value per waypoint; defaults come from the config (no hold).
+    """
+
+    def __init__(
+        self,
+        config: GuidanceConfig,
+        waypoints_ned: npt.ArrayLike,
+        obstacles: Sequence[Polytope] = (),
+        radius_m: npt.ArrayLike | None = None,
+        speed_mps: npt.ArrayLike | None = None,
+        hold_s: npt.ArrayLike | None = None,
+    ) -> None:
+        w = np.array(waypoints_ned, dtype=float)
+        if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1:
+            raise ValueError(f"waypoints_ned must be an (n >= 1, 3) array, got shape {w.shape}")
+        if not np.all(np.isfinite(w)):
+            raise ValueError("waypoints_ned must be finite")
+        n = w.shape[0]
+        obs = tuple(obstacles)
+        for i, o in enumerate(obs):
+            if not isinstance(o, Polytope):
+                raise TypeError(f"obstacle {i} is a {type(o).__name__}, expected a Polytope")
+        self._config = config
+        self._w = w
+        self._w.setflags(write=False)
+        self._obstacles = obs
+        self._radius = _per_waypoint(radius_m, config.radius_m, n, "radius_m", positive=True)
+        self._speed = _per_waypoint(speed_mps, config.speed_mps, n, "speed_mps", positive=True)
+        hold = _per_waypoint(hold_s, 0.0, n, "hold_s", positive=False)
+        hold_steps = np.rint(hold / config.sample_time_s).astype(np.int64)
+        self._switcher = WaypointSwitcher(w, self._radius, hold_steps)
+        self._qp = MpcQp(config, _prediction(config.sample_time_s, config.horizon_n))
+        self._t_min, self._t_max, self._tilt_max = command_limits(config)
+        self._yaw_rad = math.radians(config.yaw_deg)
+        self._g = np.array([0.0, 0.0, config.gravity_mps2])
+        self._x_prev: FloatArray | None = None
+        self._u_prev = np.zeros(3)
+        self._last_solution: QpSolution | None = None
+        self._last_problem: QpProblem | None = None
+
+    # -- read-only state -----------------------------------------------------------------------------
+    @property
+    def config(self) -> GuidanceConfig:
+        return self._config
+
+    @property
+    def waypoints_ned(self) -> FloatArray:
+        return self._w
+
+    @property
+    def obstacles(self) -> tuple[Polytope, ...]:
+        return self._obstacles
+
+    @property
+    def waypoint_index(self) -> int:
+        """0-based index of the waypoint being flown to (the last one once finished)."""
+        return int(self._switcher.index)
+
+    @property
+    def finished(self) -> bool:
+        """Latched once the last waypoint's ball (24) has been reached."""
+        return bool(self._switcher.finished)
+
+    @property
+    def holding(self) -> bool:
+        """True while holding at a waypoint with a hold time."""
+        return bool(self._switcher.holding)
+
+    @property
+    def u_prev_ned(self) -> FloatArray:
+        """u_{k-1}: the last step's u* (zeros before the first step)."""
+        return self._u_prev.copy()
+
+    @property
+    def qp(self) -> MpcQp:
+        return self._qp
+
+    @property
+    def last_solution(self) -> QpSolution | None:
+        """The QP answer of the last step (planned inputs and predicted positions), None before."""
+        return self._last_solution
+
+    @property
+    def last_problem(self) -> QpProblem | None:
+        """The QP inputs of the last step, None before the first step or after a non-finite sample."""
+        return self._last_problem
+
+    # -- one step ------------------------------------------------------------------------------------
+    def step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike) -> Command:
+        """One guidance step at sample k from the NED position (m) and velocity (m/s)."""
+        cfg = self._config
+        p = np.asarray(p_ned, dtype=float).reshape(3)
+        v = np.asarray(v_ned, dtype=float).reshape(3)
+        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+            u = braking_accel(v, self._qp.u_min, self._qp.u_max)
+            self._x_prev = None
+            self._last_problem = None
+            return self._command(u, SolverStatus.BRAKING, 0.0, 0.0, avoiding=False)
+        j = self._switcher.update(p)                                        # (24) first
+        w_j = self._w[j]
+        rows = obstacle_constraints(self._obstacles, p, self._switcher.previous_ned, w_j,
+                                    cfg.perception_m)                       # (14)-(18)
+        avoiding = rows.count > 0
+        y_ref = reference_trajectory(
+            p, w_j, float(self._speed[j]), cfg.horizon_n, cfg.sample_time_s,
+            decelerate=avoiding, hold=self._switcher.finished or self._switcher.holding,
+            mode=cfg.reference_mode,
+        )                                                                   # (19)-(22)
+        x = np.concatenate([p, v])
+        z = augmented_state(x, self._x_prev)
+        sol = self._qp.solve(z, self._u_prev, y_ref, rows.normals, rows.offsets, v)
+        self._last_problem = QpProblem(z, self._u_prev.copy(), y_ref, rows.normals, rows.offsets, v)
+        self._last_solution = sol
+        self._x_prev = x
+        status = sol.status
+        if self._switcher.finished and status in (SolverStatus.SOLVED, SolverStatus.UNCONSTRAINED):
+            status = SolverStatus.FINISHED
+        return self._command(sol.accel_ned, status, sol.solve_time_s, sol.violation_m, avoiding=avoiding)
+
+    def _command(self, u: FloatArray, status: SolverStatus, solve_time_s: float, violation: float, *,
+                 avoiding: bool) -> Command:
+        cfg = self._config
+        u = np.array(u, dtype=float)
+        self._u_prev = u.copy()
+        force = cfg.mass_kg * (u - self._g)                                 # (7)
+        att = force_to_attitude(
+            force, yaw_rad=self._yaw_rad, thrust_min_n=self._t_min, thrust_max_n=self._t_max,
+            tilt_max_rad=self._tilt_max, mass_kg=cfg.mass_kg, gravity_mps2=cfg.gravity_mps2,
+            hover_throttle=cfg.hover_throttle,
+        )
+        u.setflags(write=False)
+        force.setflags(write=False)
+        return Command(
+            accel_ned=u, force_ned=force, q_frd2ned=att.q_frd2ned, thrust=float(att.thrust),
+            waypoint_index=self.waypoint_index, avoiding=avoiding, finished=self.finished,
+            solver_status=status, solve_time_s=float(solve_time_s), constraint_violation=float(violation),
+            clipped=bool(att.clipped),
+        )

@@ -67,7 +67,7 @@ def prediction_matrices(sample_time_s: float, horizon_n: int) -> tuple[FloatArra
 def accumulation_matrix(horizon_n: int) -> FloatArray:
     """(32): U_k = [u_{k-1}]_N + T_N dU_k, T_N block lower triangular with I_3 blocks."""
     n = int(horizon_n)
-    return np.kron(np.tril(np.ones((n, n))), np.eye(3))
+    return np.kron(np.tril(np.ones((n, n))), np.eye(3)).astype(np.float64)
 
 
 def augmented_state(x_ned: npt.ArrayLike, x_prev_ned: npt.ArrayLike | None) -> FloatArray:

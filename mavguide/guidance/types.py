@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import StrEnum
 
 import numpy as np
 import numpy.typing as npt
@@ -11,7 +11,7 @@ import numpy.typing as npt
 FloatArray = npt.NDArray[np.float64]
 
 
-class SolverStatus(str, Enum):
+class SolverStatus(StrEnum):
     """How the command of one step was obtained."""
 
     SOLVED = "solved"                  # the QP was solved (hard constraints all satisfied)

@@ -1,0 +1,448 @@
+"""The MPC quadratic program (28)-(35), softened, solved with PIQP.
+
+Formulation (the paper's problem, rewritten exactly; see the README section "Guidance core"):
+
+* Variables are the planned inputs ``U = [u_{k|k} ... u_{k+N-1|k}]`` per axis instead of the
+  increments dU (32): ``dU = D (U - [u_{k-1}]_N)`` with ``D = T_N^{-1}`` (first differences). The cost
+  (35) keeps a constant Hessian ``2 (W'W + rho D'D)`` with ``W = G D`` and the input box (13)/(33)
+  becomes a plain variable box, which PIQP treats without constraint rows.
+* The dynamics and the cost are the same on each axis, so the Hessian is block diagonal per axis. The
+  position box (28)/(30) and every axis-aligned obstacle face (17)/(31) are bounds on one axis; when
+  no other face row is needed the QP splits exactly into three N-variable problems, solved one by one.
+* Redundant rows are dropped exactly: with ``U`` inside its hard box, the reachable interval of every
+  predicted position is known in closed form (W >= 0), and a row that no admissible ``U`` can violate
+  changes nothing and is left out.
+* Unconstrained fast path: the unconstrained optimum ``-H^{-1} c`` (H factored once) is checked
+  against every row and the box first; on an axis where it is feasible it is the solution.
+* Softening (issue item 7): the position rows and the axis-aligned face rows of one axis and one side
+  share a slack ``s >= 0`` (an L-infinity slack over the horizon), the other face rows one more slack;
+  each slack costs ``slack_penalty * s``. This is an exact penalty: whenever the hard QP is feasible
+  and the penalty exceeds the sum of the multipliers of the rows sharing a slack, the softened QP has
+  the same solution. The input box stays hard (it is always feasible).
+* PIQP is set up once per (size, row-count bucket) and afterwards only updated (cost vector, rows,
+  bounds); the Hessian never changes. Rows are one-sided ``G x <= h`` with a finite ``h`` and unused
+  rows of a bucket are padded as ``0 x <= 1``, which cannot bind. That sidesteps the PIQP 0.7.0
+  pitfall where a row with two infinite bounds is zeroed internally and stays zero after an update.
+* Failure (solver status not solved, or a non-finite answer): a braking command ``u = clip(-v/tau)``
+  inside the input box, with status BRAKING. Nothing here raises on bad numbers.
+
+:func:`solve_naive` is the straightforward way, kept for the benchmark and the tests: the condensed QP
+(34)-(35) in dU with every row, handed to a fresh dense PIQP solver on every call.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+import piqp
+
+from mavguide.config import GuidanceConfig
+from mavguide.guidance.model import Prediction
+from mavguide.guidance.types import SolverStatus
+
+FloatArray = npt.NDArray[np.float64]
+
+_ALIGN_TOL = 1e-9       # a unit normal within this of +-e_a is axis-aligned
+_FEAS_TOL = 1e-9        # the unconstrained optimum may violate a row by this much (m, m/s^2)
+_SOFT_TOL = 1e-6        # a plan violating a row by more than this is reported SOFTENED (m)
+_BRAKE_TAU_S = 1.0      # braking fallback: u = -v / tau, clipped to the input box
+_PAD_H = 1.0            # padding row 0 x <= 1: finite bound that cannot bind
+_BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
+
+
+def input_bounds(config: GuidanceConfig) -> tuple[FloatArray, FloatArray]:
+    """(13): u_min, u_max from the thrust box (5) through (7), u = F/m + g with g = (0, 0, +g) in NED."""
+    g = np.array([0.0, 0.0, config.gravity_mps2])
+    u_min = np.asarray(config.f_min_ned, dtype=float) / config.mass_kg + g
+    u_max = np.asarray(config.f_max_ned, dtype=float) / config.mass_kg + g
+    return u_min, u_max
+
+
+@dataclass(frozen=True)
+class QpSolution:
+    """The answer of one QP solve.
+
+    accel_ned: u*_k (NED m/s^2), inside the input box.
+    U_ned: (N, 3) the planned inputs u_{k+i|k}; Y_ned: (N, 3) the predicted positions y_{k+i+1|k}.
+    status: UNCONSTRAINED (fast path on every axis), SOLVED, SOFTENED (the plan violates a position
+        or obstacle row by ``violation_m``) or BRAKING (solver failure: braking command).
+    violation_m: largest violation of a position or obstacle row by the plan (0 when none).
+    solver_calls: PIQP solves used; iterations: their total iterations; formulation: what was solved
+        ("unconstrained", "per-axis", "full", "naive", "braking").
+    """
+
+    accel_ned: FloatArray
+    U_ned: FloatArray
+    Y_ned: FloatArray
+    status: SolverStatus
+    violation_m: float
+    solver_calls: int
+    iterations: int
+    formulation: str
+    solve_time_s: float
+
+
+@dataclass(frozen=True)
+class _Rows:
+    """The per-step row data shared by both formulations (all arrays (N, 3) unless noted)."""
+
+    base: FloatArray      # F z - W 1 u_{k-1}: predicted positions for U = 0
+    lo: FloatArray        # position lower bounds: r_min and axis-aligned faces (+e_a: y_a >= theta)
+    hi: FloatArray        # position upper bounds: r_max and axis-aligned faces (-e_a: y_a <= -theta)
+    face_n: FloatArray    # (k, 3) the other face normals: face_n y >= face_t
+    face_t: FloatArray    # (k,)
+
+
+def _key_bucket(m: int) -> int:
+    for b in _BUCKETS:
+        if m <= b:
+            return b
+    return 32 * math.ceil(m / 32)
+
+
+def braking_accel(v_ned: npt.ArrayLike, u_min: FloatArray, u_max: FloatArray) -> FloatArray:
+    """The fallback command: decelerate, u = clip(-v / tau, u_min, u_max); hover for a non-finite v."""
+    v = np.asarray(v_ned, dtype=float).reshape(3)
+    if not np.all(np.isfinite(v)):
+        v = np.zeros(3)
+    return np.clip(-v / _BRAKE_TAU_S, u_min, u_max)
+
+
+class MpcQp:
+    """The softened QP (28)-(35) with PIQP set up once; call :meth:`solve` once per step."""
+
+    def __init__(self, config: GuidanceConfig, prediction: Prediction | None = None) -> None:
+        self.config = config
+        pr = prediction or Prediction.build(config.sample_time_s, config.horizon_n)
+        self.prediction = pr
+        n = pr.horizon_n
+        self.n = n
+        D = np.linalg.inv(pr.T1)                      # first differences: dU = D (U - u_{k-1})
+        W = pr.G1 @ D                                 # Y_a = base_a + W U_a
+        self._W = W
+        self._D = D
+        self._rowsum = W.sum(axis=1)                  # W >= 0, so reach = base + [u_min, u_max] * rowsum
+        H = 2.0 * (W.T @ W + config.rho * D.T @ D)
+        H = 0.5 * (H + H.T)
+        self._H = H
+        L = np.linalg.cholesky(H)
+        self._Hinv = np.linalg.solve(L.T, np.linalg.solve(L, np.eye(n)))
+        self.u_min, self.u_max = input_bounds(config)
+        self.penalty = float(config.slack_penalty)
+        self._max_iter = int(config.qp_max_iter)
+        self._solvers: dict[tuple[int, int], piqp.DenseSolver] = {}
+        self._P_axis = self._block_hessian(1, 2)
+        self._P_full = self._block_hessian(3, 7)
+
+    # -- construction helpers ------------------------------------------------------------------------
+    def _block_hessian(self, axes: int, slacks: int) -> FloatArray:
+        n = self.n
+        P = np.zeros((axes * n + slacks, axes * n + slacks))
+        for a in range(axes):
+            P[a * n : (a + 1) * n, a * n : (a + 1) * n] = self._H
+        return np.asfortranarray(P)
+
+    def _solver(self, nvar: int, m: int, P: FloatArray) -> piqp.DenseSolver:
+        """The PIQP solver for nvar variables and a bucket of >= m rows, set up on first use."""
+        key = (nvar, m)
+        s = self._solvers.get(key)
+        if s is None:
+            s = piqp.DenseSolver()
+            s.settings.max_iter = self._max_iter
+            s.settings.verbose = False
+            c = np.zeros(nvar)
+            xl = np.full(nvar, -1.0)
+            xu = np.full(nvar, 1.0)
+            if m:
+                s.setup(P, c, None, None, np.zeros((m, nvar), order="F"), None, np.full(m, _PAD_H), xl, xu)
+            else:
+                s.setup(P, c, None, None, None, None, None, xl, xu)
+            self._solvers[key] = s
+        return s
+
+    # -- per-step data -------------------------------------------------------------------------------
+    def rows(self, z: FloatArray, u_prev: FloatArray, normals: FloatArray, offsets: FloatArray) -> _Rows:
+        """Bounds of (28)-(31) for this step; axis-aligned faces become position bounds on their axis."""
+        cfg = self.config
+        n = self.n
+        base = self.prediction.free_response_axes(z) - self._rowsum[:, None] * u_prev[None, :]
+        lo = np.tile(np.asarray(cfg.r_min_ned, dtype=float), (n, 1))
+        hi = np.tile(np.asarray(cfg.r_max_ned, dtype=float), (n, 1))
+        other: list[int] = []
+        for f in range(normals.shape[0]):
+            nf, tf = normals[f], float(offsets[f])
+            a = int(np.argmax(np.abs(nf)))
+            if abs(abs(nf[a]) - 1.0) <= _ALIGN_TOL and np.sum(np.abs(nf)) - abs(nf[a]) <= _ALIGN_TOL:
+                if nf[a] > 0:                      # y_a >= theta
+                    np.maximum(lo[:, a], tf, out=lo[:, a])
+                else:                              # -y_a >= theta
+                    np.minimum(hi[:, a], -tf, out=hi[:, a])
+            else:
+                other.append(f)
+        return _Rows(base, lo, hi, normals[other].reshape(-1, 3), offsets[other].reshape(-1))
+
+    def gradient(self, rows: _Rows, u_prev: FloatArray, y_ref: FloatArray) -> FloatArray:
+        """Linear term of (35) per axis, (N, 3): 2 W'(base - Y_ref) - 2 rho D' e_0 u_{k-1}."""
+        c = 2.0 * self._W.T @ (rows.base - y_ref)
+        c -= 2.0 * self.config.rho * np.outer(self._D[0], u_prev)
+        return c
+
+    def violation(self, rows: _Rows, Y: FloatArray) -> float:
+        """Largest violation (m) of a position or obstacle row by the predicted positions Y (N, 3)."""
+        v = max(float(np.max(Y - rows.hi)), float(np.max(rows.lo - Y)), 0.0)
+        if rows.face_t.size:
+            v = max(v, float(np.max(rows.face_t[None, :] - Y @ rows.face_n.T)))
+        return v
+
+    # -- the solve -----------------------------------------------------------------------------------
+    def solve(
+        self,
+        z: npt.ArrayLike,
+        u_prev: npt.ArrayLike,
+        y_ref: npt.ArrayLike,
+        normals: npt.ArrayLike,
+        offsets: npt.ArrayLike,
+        v_ned: npt.ArrayLike,
+    ) -> QpSolution:
+        """Minimize (35) subject to the softened (34) for z_k, u_{k-1}, the reference (23) as (N, 3)
+        and the face rows (18) ``normals y >= offsets``. ``v_ned`` is only used by the braking fallback.
+        Never raises on non-finite numbers: they give the braking command."""
+        t0 = time.perf_counter()
+        zz = np.asarray(z, dtype=float).reshape(9)
+        up = np.asarray(u_prev, dtype=float).reshape(3)
+        yr = np.asarray(y_ref, dtype=float).reshape(self.n, 3)
+        nn = np.asarray(normals, dtype=float).reshape(-1, 3)
+        oo = np.asarray(offsets, dtype=float).reshape(-1)
+        if not (np.all(np.isfinite(zz)) and np.all(np.isfinite(up)) and np.all(np.isfinite(yr))
+                and np.all(np.isfinite(nn)) and np.all(np.isfinite(oo))):
+            return self._braking(v_ned, None, t0, 0, 0)
+        rows = self.rows(zz, up, nn, oo)
+        c = self.gradient(rows, up, yr)
+        umin, umax = self.u_min, self.u_max
+        # unconstrained optimum, per axis
+        Uu = -self._Hinv @ c
+        Yu = rows.base + self._W @ Uu
+        ok_axis = (np.all(Uu >= umin - _FEAS_TOL, axis=0) & np.all(Uu <= umax + _FEAS_TOL, axis=0)
+                   & np.all(Yu <= rows.hi + _FEAS_TOL, axis=0) & np.all(Yu >= rows.lo - _FEAS_TOL, axis=0))
+        faces_ok = True
+        need_face = np.zeros((self.n, 0), dtype=bool)
+        if rows.face_t.size:
+            faces_ok = bool(np.all(Yu @ rows.face_n.T >= rows.face_t[None, :] - _FEAS_TOL))
+            # reach: min over the input box of face_n . Y_i
+            lo_gain = np.minimum(rows.face_n * umin, rows.face_n * umax).sum(axis=1)  # (k,)
+            reach_min = rows.base @ rows.face_n.T + self._rowsum[:, None] * lo_gain[None, :]
+            need_face = reach_min < rows.face_t[None, :]
+        if bool(np.all(ok_axis)) and faces_ok:
+            return QpSolution(np.clip(Uu[0], umin, umax), Uu, Yu, SolverStatus.UNCONSTRAINED, 0.0, 0, 0,
+                              "unconstrained", time.perf_counter() - t0)
+        # exact pruning: rows an admissible U cannot violate are left out
+        need_hi = rows.base + self._rowsum[:, None] * umax[None, :] > rows.hi
+        need_lo = rows.base + self._rowsum[:, None] * umin[None, :] < rows.lo
+        if need_face.any():
+            result = self._solve_full(rows, c, need_lo, need_hi, need_face)
+            formulation = "full"
+        else:
+            result = self._solve_axes(rows, c, need_lo, need_hi, ok_axis, Uu)
+            formulation = "per-axis"
+        U, calls, iters = result
+        if U is None:
+            return self._braking(v_ned, rows, t0, calls, iters)
+        U = np.clip(U, umin, umax)
+        Y = rows.base + self._W @ U
+        viol = self.violation(rows, Y)
+        status = SolverStatus.SOFTENED if viol > _SOFT_TOL else SolverStatus.SOLVED
+        return QpSolution(U[0].copy(), U, Y, status, viol, calls, iters, formulation,
+                          time.perf_counter() - t0)
+
+    def _braking(self, v_ned: npt.ArrayLike, rows: _Rows | None, t0: float, calls: int,
+                 iters: int) -> QpSolution:
+        u = braking_accel(v_ned, self.u_min, self.u_max)
+        U = np.tile(u, (self.n, 1))
+        if rows is None:        # no usable state: no prediction either
+            Y, viol = np.zeros((self.n, 3)), 0.0
+        else:
+            Y = rows.base + self._W @ U
+            viol = self.violation(rows, Y)
+        return QpSolution(u, U, Y, SolverStatus.BRAKING, viol, calls, iters, "braking",
+                          time.perf_counter() - t0)
+
+    def _run(self, s: piqp.DenseSolver, c: FloatArray, Gm: FloatArray | None, h: FloatArray | None,
+             xl: FloatArray, xu: FloatArray) -> FloatArray | None:
+        if Gm is None:
+            s.update(c=c, x_l=xl, x_u=xu)
+        else:
+            s.update(c=c, G=Gm, h_u=h, x_l=xl, x_u=xu)
+        status = s.solve()
+        x = np.asarray(s.result.x)
+        if status != piqp.PIQP_SOLVED or not np.all(np.isfinite(x)):
+            return None
+        return x
+
+    def _solve_axes(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
+                    need_hi: npt.NDArray[np.bool_], ok_axis: npt.NDArray[np.bool_], Uu: FloatArray
+                    ) -> tuple[FloatArray | None, int, int]:
+        n = self.n
+        U = Uu.copy()
+        calls = iters = 0
+        for a in range(3):
+            if ok_axis[a]:
+                continue
+            ih = np.flatnonzero(need_hi[:, a])
+            il = np.flatnonzero(need_lo[:, a])
+            m = ih.size + il.size
+            if m == 0:
+                s = self._solver(n, 0, self._P_axis[:n, :n].copy(order="F"))
+                xl = np.full(n, self.u_min[a])
+                xu = np.full(n, self.u_max[a])
+                x = self._run(s, c[:, a].copy(), None, None, xl, xu)
+            else:
+                mb = _key_bucket(m)
+                s = self._solver(n + 2, mb, self._P_axis)
+                Gm = np.zeros((mb, n + 2), order="F")
+                h = np.full(mb, _PAD_H)
+                k = ih.size
+                Gm[:k, :n] = self._W[ih]
+                Gm[:k, n + 1] = -1.0                                   # s_hi
+                h[:k] = rows.hi[ih, a] - rows.base[ih, a]
+                Gm[k:m, :n] = -self._W[il]
+                Gm[k:m, n] = -1.0                                      # s_lo
+                h[k:m] = rows.base[il, a] - rows.lo[il, a]
+                cc = np.concatenate([c[:, a], [self.penalty, self.penalty]])
+                xl = np.concatenate([np.full(n, self.u_min[a]), [0.0, 0.0]])
+                xu = np.concatenate([np.full(n, self.u_max[a]), [np.inf, np.inf]])
+                x = self._run(s, cc, Gm, h, xl, xu)
+            calls += 1
+            iters += int(s.result.info.iter)
+            if x is None:
+                return None, calls, iters
+            U[:, a] = x[:n]
+        return U, calls, iters
+
+    def _solve_full(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
+                    need_hi: npt.NDArray[np.bool_], need_face: npt.NDArray[np.bool_]
+                    ) -> tuple[FloatArray | None, int, int]:
+        """All axes together (a face row couples them); x = [U_n, U_e, U_d, s_lo(3), s_hi(3), s_f]."""
+        n = self.n
+        nv = 3 * n + 7
+        m = int(need_lo.sum() + need_hi.sum() + need_face.sum())
+        mb = _key_bucket(m)
+        s = self._solver(nv, mb, self._P_full)
+        Gm = np.zeros((mb, nv), order="F")
+        h = np.full(mb, _PAD_H)
+        r = 0
+        for a in range(3):
+            ih = np.flatnonzero(need_hi[:, a])
+            k = ih.size
+            Gm[r : r + k, a * n : (a + 1) * n] = self._W[ih]
+            Gm[r : r + k, 3 * n + 3 + a] = -1.0
+            h[r : r + k] = rows.hi[ih, a] - rows.base[ih, a]
+            r += k
+            il = np.flatnonzero(need_lo[:, a])
+            k = il.size
+            Gm[r : r + k, a * n : (a + 1) * n] = -self._W[il]
+            Gm[r : r + k, 3 * n + a] = -1.0
+            h[r : r + k] = rows.base[il, a] - rows.lo[il, a]
+            r += k
+        for f in range(rows.face_t.size):
+            it = np.flatnonzero(need_face[:, f])
+            k = it.size
+            nf = rows.face_n[f]
+            for a in range(3):                      # -(n_f . W_i U) - s_f <= n_f . base_i - theta_f
+                Gm[r : r + k, a * n : (a + 1) * n] = -nf[a] * self._W[it]
+            Gm[r : r + k, nv - 1] = -1.0
+            h[r : r + k] = rows.base[it] @ nf - rows.face_t[f]
+            r += k
+        cc = np.concatenate([c.T.reshape(-1), np.full(7, self.penalty)])
+        xl = np.concatenate([np.repeat(self.u_min, n), np.zeros(7)])
+        xu = np.concatenate([np.repeat(self.u_max, n), np.full(7, np.inf)])
+        x = self._run(s, cc, Gm, h, xl, xu)
+        it_ = int(s.result.info.iter)
+        if x is None:
+            return None, 1, it_
+        return x[: 3 * n].reshape(3, n).T.copy(), 1, it_
+
+
+def solve_naive(
+    qp: MpcQp,
+    z: npt.ArrayLike,
+    u_prev: npt.ArrayLike,
+    y_ref: npt.ArrayLike,
+    normals: npt.ArrayLike,
+    offsets: npt.ArrayLike,
+    v_ned: npt.ArrayLike,
+) -> QpSolution:
+    """The naive way: the condensed QP (34)-(35) in dU, every row of Xi, a fresh dense PIQP each call.
+
+    Same softened problem as :meth:`MpcQp.solve` (same slacks and penalty), so the answers agree;
+    ``qp`` only provides the configuration and the prediction matrices.
+    """
+    t0 = time.perf_counter()
+    cfg = qp.config
+    pr = qp.prediction
+    n = pr.horizon_n
+    zz = np.asarray(z, dtype=float).reshape(9)
+    up = np.asarray(u_prev, dtype=float).reshape(3)
+    yr = np.asarray(y_ref, dtype=float).reshape(-1)           # time-major, as (23)
+    nn = np.asarray(normals, dtype=float).reshape(-1, 3)
+    oo = np.asarray(offsets, dtype=float).reshape(-1)
+    F, G, T_N = pr.F, pr.G, pr.T_N
+    Fz = F @ zz
+    nd = 3 * n
+    nv = nd + 7
+    P = np.zeros((nv, nv))
+    P[:nd, :nd] = 2.0 * (G.T @ G + cfg.rho * np.eye(nd))
+    c = np.concatenate([2.0 * G.T @ (Fz - yr), np.full(7, qp.penalty)])
+    rmin = np.tile(np.asarray(cfg.r_min_ned, dtype=float), n)
+    rmax = np.tile(np.asarray(cfg.r_max_ned, dtype=float), n)
+    axis_of = np.tile(np.arange(3), n)
+    blocks: list[FloatArray] = []
+    rhs: list[FloatArray] = []
+    # (30) upper and lower, slack s_hi[a] / s_lo[a]
+    S = np.zeros((nd, 7))
+    S[np.arange(nd), 3 + axis_of] = -1.0
+    blocks.append(np.hstack([G, S]))
+    rhs.append(rmax - Fz)
+    S = np.zeros((nd, 7))
+    S[np.arange(nd), axis_of] = -1.0
+    blocks.append(np.hstack([-G, S]))
+    rhs.append(-rmin + Fz)
+    # (31): -O G dU <= -theta + O F z, one block of N rows per face
+    for f in range(nn.shape[0]):
+        nf = nn[f]
+        O = np.kron(np.eye(n), nf[None, :])                   # (N, 3N)
+        S = np.zeros((n, 7))
+        a = int(np.argmax(np.abs(nf)))
+        aligned = abs(abs(nf[a]) - 1.0) <= _ALIGN_TOL and np.sum(np.abs(nf)) - abs(nf[a]) <= _ALIGN_TOL
+        S[:, (a if nf[a] > 0 else 3 + a) if aligned else 6] = -1.0
+        blocks.append(np.hstack([-O @ G, S]))
+        rhs.append(-np.full(n, oo[f]) + O @ Fz)
+    # (33) as two one-sided blocks
+    Z = np.zeros((nd, 7))
+    blocks.append(np.hstack([T_N, Z]))
+    rhs.append(np.tile(qp.u_max - up, n))
+    blocks.append(np.hstack([-T_N, Z]))
+    rhs.append(-np.tile(qp.u_min - up, n))
+    Xi = np.vstack(blocks)
+    xi = np.concatenate(rhs)
+    xl = np.concatenate([np.full(nd, -np.inf), np.zeros(7)])
+    xu = np.full(nv, np.inf)
+    s = piqp.DenseSolver()
+    s.settings.max_iter = qp._max_iter
+    s.setup(np.asfortranarray(P), c, None, None, np.asfortranarray(Xi), None, xi, xl, xu)
+    status = s.solve()
+    x = np.asarray(s.result.x)
+    iters = int(s.result.info.iter)
+    if status != piqp.PIQP_SOLVED or not np.all(np.isfinite(x)):
+        return qp._braking(v_ned, None, t0, 1, iters)
+    dU = x[:nd]
+    U = (np.tile(up, n) + T_N @ dU).reshape(n, 3)
+    Y = (Fz + G @ dU).reshape(n, 3)
+    rows = qp.rows(zz, up, nn, oo)
+    viol = qp.violation(rows, Y)
+    status_ = SolverStatus.SOFTENED if viol > _SOFT_TOL else SolverStatus.SOLVED
+    u0 = np.clip(U[0], qp.u_min, qp.u_max)
+    return QpSolution(u0, U, Y, status_, viol, 1, iters, "naive", time.perf_counter() - t0)

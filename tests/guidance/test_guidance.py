@@ -1,0 +1,142 @@
+"""Guidance.step end to end on the design model (8): semantics of the public API and a full flight."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mavguide import Guidance, GuidanceConfig, Polytope, SolverStatus
+from mavguide.guidance.model import design_model
+from mavguide.guidance.obstacles import distance
+
+CFG = GuidanceConfig()
+G_NED = np.array([0.0, 0.0, 9.81])
+PAPER_WPS = np.array([(1, 1, -1), (12.5, 1, -1), (12.5, 13, -1), (1, 13, -1)], dtype=float)
+
+
+def fly(g: Guidance, x0: np.ndarray, steps: int, stop_when_finished: bool = True):
+    A, B, _ = design_model(g.config.sample_time_s)
+    x = np.array(x0, dtype=float)
+    cmds, xs = [], [x.copy()]
+    for _ in range(steps):
+        cmd = g.step(x[:3], x[3:])
+        cmds.append(cmd)
+        x = A @ x + B @ cmd.accel_ned
+        xs.append(x.copy())
+        if stop_when_finished and cmd.finished and np.linalg.norm(x[3:]) < 0.05:
+            break
+    return cmds, np.array(xs)
+
+
+def test_hover_at_the_only_waypoint() -> None:
+    w = np.array([[3.0, -2.0, -3.0]])
+    g = Guidance(CFG, w, [])
+    cmd = g.step(w[0], np.zeros(3))
+    assert cmd.finished and g.finished and cmd.waypoint_index == 0
+    assert cmd.solver_status == SolverStatus.FINISHED
+    np.testing.assert_allclose(cmd.accel_ned, 0.0, atol=1e-6)             # u = 0 is hover (7)
+    np.testing.assert_allclose(cmd.force_ned, [0.0, 0.0, -9.81], atol=1e-6)  # F = m (u - g)
+    assert cmd.thrust == pytest.approx(CFG.hover_throttle, abs=1e-6)
+    np.testing.assert_allclose(cmd.q_frd2ned, [1.0, 0.0, 0.0, 0.0], atol=1e-6)  # level, yaw 0
+    assert not cmd.avoiding and cmd.constraint_violation == 0.0
+
+
+def test_first_step_has_zero_dx_and_u_prev_then_uses_the_last_command() -> None:
+    g = Guidance(CFG, PAPER_WPS, [])
+    assert g.last_problem is None and np.all(g.u_prev_ned == 0.0)
+    p0, v0 = np.array([1.0, 1.0, -1.0]), np.array([0.5, 0.0, 0.0])
+    c0 = g.step(p0, v0)
+    prob = g.last_problem
+    assert prob is not None
+    np.testing.assert_array_equal(prob.z[:6], 0.0)          # dx_0 = 0
+    np.testing.assert_array_equal(prob.z[6:], p0)
+    np.testing.assert_array_equal(prob.u_prev, 0.0)         # u_{-1} = 0
+    np.testing.assert_allclose(c0.force_ned, CFG.mass_kg * (c0.accel_ned - G_NED))
+    p1, v1 = np.array([1.06, 1.0, -1.0]), np.array([0.6, 0.01, 0.0])
+    g.step(p1, v1)
+    prob = g.last_problem
+    np.testing.assert_allclose(prob.z[:3], p1 - p0)
+    np.testing.assert_allclose(prob.z[3:6], v1 - v0)
+    np.testing.assert_allclose(prob.u_prev, c0.accel_ned)   # u_{k-1} is the previous u*
+
+
+def test_paper_mission_with_corner_obstacles_on_the_design_model() -> None:
+    obstacles = [Polytope.box((10.0, 2.5, -3.0), (11.5, 4.0, 0.0)),
+                 Polytope.prism([(11.5, 10.0), (11.5, 11.5), (10.0, 11.5)], -3.0, 0.0)]
+    g = Guidance(CFG, PAPER_WPS, obstacles)
+    cmds, xs = fly(g, np.array([1.0, 1.0, -1.0, 0, 0, 0]), 600)
+    assert cmds[-1].finished and g.finished and g.waypoint_index == 3
+    assert np.linalg.norm(xs[-1, :3] - PAPER_WPS[3]) < CFG.radius_m
+    idx = [c.waypoint_index for c in cmds]
+    assert idx == sorted(idx) and set(idx) == {1, 2, 3}     # starts in w1's ball: switches at once
+    assert any(c.avoiding for c in cmds)
+    # never inside an obstacle, inputs always in the box (7), speed at most about v-bar
+    assert min(distance(o, x[:3]) for o in obstacles for x in xs) > 0.0
+    u = np.array([c.accel_ned for c in cmds])
+    assert np.all(u >= np.array([-1, -1, -10.19]) - 1e-6) and np.all(u <= np.array([1, 1, 7.81]) + 1e-6)
+    assert np.max(np.linalg.norm(xs[:, 3:], axis=1)) < 1.2 * CFG.speed_mps
+    assert all(np.all(np.isfinite(c.q_frd2ned)) and 0.0 <= c.thrust <= 1.0 for c in cmds)
+    # finished latches: keep stepping, keep hovering at w4
+    for _ in range(20):
+        cmd = g.step(xs[-1, :3], xs[-1, 3:])
+        assert cmd.finished and cmd.waypoint_index == 3
+
+
+def test_avoiding_means_an_obstacle_is_perceived() -> None:
+    box = Polytope.box((5.0, 2.0, -3.0), (6.0, 3.0, 0.0))      # 1 m beside the leg at E = 1
+    g = Guidance(CFG, PAPER_WPS, [box])
+    far = g.step([1.0, 1.0, -1.0], [0.0, 0.0, 0.0])
+    near = g.step([5.5, 1.0, -1.0], [0.0, 0.0, 0.0])          # 1.0 m <= beta = 1.5 m
+    assert not far.avoiding and near.avoiding
+    off = Guidance(CFG.model_copy(update={"perception_m": 0.0}), PAPER_WPS, [box])
+    assert not off.step([5.5, 1.0, -1.0], [0.0, 0.0, 0.0]).avoiding
+
+
+def test_non_finite_sample_brakes_and_recovers() -> None:
+    g = Guidance(CFG, PAPER_WPS, [])
+    g.step([1.0, 1.0, -1.0], [0.0, 0.0, 0.0])
+    cmd = g.step([np.nan, 1.0, -1.0], [2.0, 0.0, 0.0])
+    assert cmd.solver_status == SolverStatus.BRAKING
+    np.testing.assert_allclose(cmd.accel_ned, [-1.0, 0.0, 0.0])   # clip(-v / 1 s) by hand
+    assert np.all(np.isfinite(cmd.q_frd2ned)) and np.isfinite(cmd.thrust)
+    cmd = g.step([1.2, 1.0, -1.0], [1.0, 0.0, 0.0])
+    assert cmd.solver_status != SolverStatus.BRAKING
+    np.testing.assert_array_equal(g.last_problem.z[:6], 0.0)       # restarts with dx = 0
+
+
+def test_solver_failure_brakes_within_limits() -> None:
+    g = Guidance(CFG.model_copy(update={"qp_max_iter": 1}), PAPER_WPS, [])
+    cmd = g.step([5.0, 1.0, -1.0], [3.0, 0.0, 0.0])                 # needs a real QP solve
+    assert cmd.solver_status == SolverStatus.BRAKING
+    np.testing.assert_allclose(cmd.accel_ned, [-1.0, 0.0, 0.0], atol=1e-6)
+
+
+def test_hold_time_and_per_waypoint_speed() -> None:
+    wps = np.array([(0.0, 0.0, -1.0), (4.0, 0.0, -1.0)])
+    g = Guidance(CFG, wps, [], hold_s=[0.5, 0.0], speed_mps=[1.0, 1.0])
+    cmds, xs = fly(g, np.array([0.0, 0.0, -1.0, 0, 0, 0]), 400)
+    idx = [c.waypoint_index for c in cmds]
+    assert idx[:5] == [0] * 5 and idx[5] == 1          # 0.5 s = 5 steps of hold at w1 (at T = 0.1 s)
+    assert cmds[-1].finished
+    assert np.max(np.linalg.norm(xs[:, 3:], axis=1)) < 1.2                     # v-bar = 1 m/s
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"waypoints_ned": np.zeros((0, 3))}, "waypoints_ned"),
+    ({"waypoints_ned": np.zeros((2, 2))}, "waypoints_ned"),
+    ({"radius_m": [0.5]}, "radius_m"),
+    ({"speed_mps": -1.0}, "speed_mps"),
+    ({"hold_s": [np.nan, 0.0, 0.0, 0.0]}, "hold_s"),
+])
+def test_bad_construction_arguments_are_named(kwargs, match) -> None:
+    args = {"waypoints_ned": PAPER_WPS} | kwargs
+    with pytest.raises(ValueError, match=match):
+        Guidance(CFG, args.pop("waypoints_ned"), [], **args)
+
+
+def test_reference_modes_both_finish_the_mission() -> None:
+    for mode in ("paper", "hold_at_waypoint"):
+        g = Guidance(CFG.model_copy(update={"reference_mode": mode}), PAPER_WPS,
+                     [Polytope.box((10.0, 2.5, -3.0), (11.5, 4.0, 0.0))])
+        cmds, _ = fly(g, np.array([1.0, 1.0, -1.0, 0, 0, 0]), 600)
+        assert cmds[-1].finished, mode
