@@ -135,9 +135,29 @@ class ObstacleSet(Sequence[Polytope]):
         return f"ObstacleSet({len(self._polys)} polytopes, {self.b.shape[0]} faces)"
 
 
+_TUPLE_CACHE: dict[int, tuple[tuple[Polytope, ...], ObstacleSet]] = {}
+_TUPLE_CACHE_SIZE = 16
+
+
 def as_obstacle_set(obstacles: Sequence[Polytope]) -> ObstacleSet:
-    """``obstacles`` itself if it is already an ObstacleSet, else a new one."""
-    return obstacles if isinstance(obstacles, ObstacleSet) else ObstacleSet(obstacles)
+    """``obstacles`` itself if it is already an ObstacleSet, else the stacked set.
+
+    Tuples (immutable, like the Polytopes in them) are memoised by identity in a small bounded cache
+    that keeps them alive, so a caller passing the same tuple every step stacks it once. Other
+    sequences (lists may change between calls) are stacked on every call.
+    """
+    if isinstance(obstacles, ObstacleSet):
+        return obstacles
+    if isinstance(obstacles, tuple):
+        hit = _TUPLE_CACHE.get(id(obstacles))
+        if hit is not None and hit[0] is obstacles:
+            return hit[1]
+        made = ObstacleSet(obstacles)
+        if len(_TUPLE_CACHE) >= _TUPLE_CACHE_SIZE:
+            _TUPLE_CACHE.pop(next(iter(_TUPLE_CACHE)))
+        _TUPLE_CACHE[id(obstacles)] = (obstacles, made)
+        return made
+    return ObstacleSet(obstacles)
 
 
 def _perceived(obs: ObstacleSet, p: FloatArray, s_all: FloatArray, beta_m: float) -> list[int]:

@@ -4,7 +4,7 @@ import math
 
 import numpy as np
 import pytest
-from scipy.optimize import minimize
+from scipy.optimize import nnls
 from scipy.spatial import ConvexHull
 
 from mavguide.guidance.obstacles import ObstacleRows, distance, obstacle_constraints, perceived
@@ -15,15 +15,21 @@ BOX = Polytope.box([0, 0, -3], [1, 2, 0])
 
 
 def _scipy_distance(poly: Polytope, p: np.ndarray) -> float:
-    """Independent solve of (15): min |r - p|^2 s.t. A r <= b (SLSQP, started at the centroid)."""
-    x0 = poly.vertices.mean(axis=0)
-    res = minimize(
-        lambda r: float(np.sum((r - p) ** 2)), x0, jac=lambda r: 2 * (r - p), method="SLSQP",
-        constraints=[{"type": "ineq", "fun": lambda r: poly.b - poly.A @ r, "jac": lambda r: -poly.A}],
-        options={"ftol": 1e-12, "maxiter": 500},
-    )
-    assert res.success, res.message
-    return math.sqrt(max(res.fun, 0.0))
+    """Independent solve of (15) as a least-distance programme (Lawson & Hanson, ch. 23) with scipy's
+    NNLS: min |x| s.t. G x >= h, with x = r - p, G = -A, h = A p - b."""
+    G = -poly.A
+    h = poly.A @ p - poly.b
+    if np.all(h <= 0):
+        return 0.0
+    E = np.vstack([G.T, h])
+    f = np.zeros(4)
+    f[3] = 1.0
+    u, _ = nnls(E, f, maxiter=1000)
+    r = E @ u - f
+    assert abs(r[3]) > 1e-12    # a non-empty polytope: the LDP is feasible
+    x = -r[:3] / r[3]
+    assert np.all(poly.A @ (p + x) <= poly.b + 1e-9)
+    return float(np.linalg.norm(x))
 
 
 def _not_a_box(poly: Polytope) -> Polytope:
@@ -72,14 +78,14 @@ def test_random_polytope_distance_matches_scipy(seed):
     hull = ConvexHull(rng.normal(size=(12, 3)) * rng.uniform(0.5, 3.0, size=3))
     poly = Polytope(hull.equations[:, :3], -hull.equations[:, 3])
     for p in rng.normal(size=(25, 3)) * 4.0:
-        assert distance(poly, p) == pytest.approx(_scipy_distance(poly, p), abs=1e-6)
+        assert distance(poly, p) == pytest.approx(_scipy_distance(poly, p), abs=1e-9)
 
 
 def test_prism_distance_matches_scipy():
     tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0)
     rng = np.random.default_rng(7)
     for p in rng.uniform(-3, 7, size=(40, 3)):
-        assert distance(tri, p) == pytest.approx(_scipy_distance(tri, p), abs=1e-6)
+        assert distance(tri, p) == pytest.approx(_scipy_distance(tri, p), abs=1e-9)
 
 
 def test_perceived_threshold_and_off():
@@ -167,3 +173,58 @@ def test_nothing_perceived_gives_empty_rows():
     assert rows.normals.shape == (0, 3) and rows.offsets.shape == (0,)
     assert rows.obstacle_index.dtype.kind == "i" and rows.row_index.shape == (0,)
     assert obstacle_constraints([], [0, 0, 0], [0, 0, 0], [1, 1, 1], 1.5).count == 0
+
+
+def test_obstacle_set_behaves_like_the_sequence():
+    from mavguide.guidance.obstacles import ObstacleSet
+
+    tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0)
+    polys = [Polytope.box([5, 5, -3], [6, 6, 0]), tri, BOX]
+    s = ObstacleSet(polys)
+    assert len(s) == 3 and s[1] is tri and list(s) == polys
+    rng = np.random.default_rng(5)
+    for p in rng.uniform(-2, 8, size=(60, 3)):
+        for beta in (0.5, 1.5, 3.0):
+            assert perceived(s, p, beta) == perceived(polys, p, beta) == perceived(tuple(polys), p, beta)
+            a = obstacle_constraints(s, p, [-1, -1, -1], [7, 7, -1], beta)
+            b = obstacle_constraints(polys, p, [-1, -1, -1], [7, 7, -1], beta)
+            for f in ("normals", "offsets", "obstacle_index", "row_index", "fallback"):
+                np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    with pytest.raises(TypeError):
+        ObstacleSet([BOX, "not a polytope"])  # type: ignore[list-item]
+
+
+def test_perceived_matches_scipy_distances():
+    rng = np.random.default_rng(9)
+    polys = []
+    for _ in range(5):
+        hull = ConvexHull(rng.normal(size=(10, 3)) + rng.uniform(-6, 6, size=3))
+        polys.append(Polytope(hull.equations[:, :3], -hull.equations[:, 3]))
+    for p in rng.uniform(-8, 8, size=(30, 3)):
+        d = [_scipy_distance(o, p) for o in polys]
+        for beta in (0.7, 2.0):
+            expected = [i for i, di in enumerate(d) if di <= beta]
+            # skip the measure-zero ties within the cross-check tolerance
+            if any(abs(di - beta) < 1e-9 for di in d):
+                continue
+            assert perceived(polys, p, beta) == expected
+
+
+def test_every_imposed_row_is_a_face_of_its_obstacle_and_holds_at_both_waypoints():
+    rng = np.random.default_rng(2)
+    tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0)
+    polys = [BOX, tri]
+    for _ in range(200):
+        p, wp, wn = rng.uniform(-3, 6, size=(3, 3))
+        rows = obstacle_constraints(polys, p, wp, wn, 2.0)
+        assert rows.count >= len(perceived(polys, p, 2.0))
+        for k in range(rows.count):
+            o = polys[rows.obstacle_index[k]]
+            np.testing.assert_array_equal(rows.normals[k], o.A[rows.row_index[k]])
+            assert rows.offsets[k] == o.b[rows.row_index[k]]
+            if not rows.fallback[k]:
+                assert rows.normals[k] @ wp >= rows.offsets[k] - 1e-9
+                assert rows.normals[k] @ wn >= rows.offsets[k] - 1e-9
+            else:   # the furthest-outside face of the vehicle, and no face of o holds both waypoints
+                assert rows.row_index[k] == int(np.argmax(o.A @ p - o.b))
+                assert not np.any((o.A @ wp >= o.b) & (o.A @ wn >= o.b))
