@@ -141,15 +141,18 @@ def force_to_attitude(
 
     Postconditions: body z of ``q_frd2ned`` = -force_ned/|force_ned| (level when |force_ned| = 0),
     tilt <= tilt_max_rad, thrust_min_n <= |force_ned| <= thrust_max_n (and <= m g / hover_throttle),
-    ZYX yaw = yaw_rad, 0 <= thrust <= 1, everything finite.
+    ZYX yaw = yaw_rad, 0 <= thrust <= 1, everything finite. ``tilt_max_rad`` is clamped to
+    [0, 89 deg]; a non-finite yaw is taken as 0 (North).
     """
     f = np.asarray(force_ned, dtype=float).reshape(3)
     fx, fy, fz = float(f[0]), float(f[1]), float(f[2])
     mg = mass_kg * gravity_mps2
     f_max = min(thrust_max_n, mg / hover_throttle)
     f_min = min(thrust_min_n, f_max)
-    if not (math.isfinite(yaw_rad)):
+    if not math.isfinite(yaw_rad):
         yaw_rad = 0.0
+    # a tilt limit outside [0, 89 deg] (or NaN) is treated as the nearest sane value
+    tilt_max_rad = min(max(tilt_max_rad, 0.0), _TILT_CAP_RAD) if math.isfinite(tilt_max_rad) else 0.0
     clipped = False
     up = -fz
     if not (math.isfinite(fx) and math.isfinite(fy) and math.isfinite(fz)):

@@ -172,3 +172,13 @@ def test_command_limits_explicit_and_user_units():
     # a box with zero minimum upward force: tilt capped below 90 deg
     flat = GuidanceConfig(f_min_ned=(-1, -1, -20), f_max_ned=(1, 1, 0))
     assert command_limits(flat)[2] == pytest.approx(math.radians(89.0))
+
+
+def test_insane_tilt_limits_are_clamped():
+    f = [3.0, 0.0, -G]
+    flat = cmd(f, tilt_max_rad=0.0)
+    np.testing.assert_allclose(flat.force_ned, [0.0, 0.0, -G], atol=1e-12)
+    wide = cmd(f, tilt_max_rad=math.radians(120))      # treated as 89 deg: no tilt clipping here
+    np.testing.assert_allclose(wide.force_ned, f, atol=1e-12)
+    nan = cmd(f, tilt_max_rad=math.nan, yaw=math.nan)
+    np.testing.assert_allclose(nan.q_frd2ned, [1, 0, 0, 0], atol=1e-12)
