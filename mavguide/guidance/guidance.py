@@ -28,7 +28,7 @@ import numpy.typing as npt
 from mavguide.config import GuidanceConfig
 from mavguide.guidance.attitude import command_limits, force_to_attitude
 from mavguide.guidance.model import Prediction, augmented_state
-from mavguide.guidance.obstacles import obstacle_constraints
+from mavguide.guidance.obstacles import ObstacleSet, obstacle_constraints
 from mavguide.guidance.polytope import Polytope
 from mavguide.guidance.qp import MpcQp, QpSolution, braking_accel
 from mavguide.guidance.reference import WaypointSwitcher, reference_trajectory
@@ -95,6 +95,7 @@ class Guidance:
         for i, o in enumerate(obs):
             if not isinstance(o, Polytope):
                 raise TypeError(f"obstacle {i} is a {type(o).__name__}, expected a Polytope")
+        self._obstacle_set = ObstacleSet(obs)     # faces stacked once: one matmul per step
         self._config = config
         self._w = w
         self._w.setflags(write=False)
@@ -173,7 +174,7 @@ class Guidance:
             return self._command(u, SolverStatus.BRAKING, 0.0, 0.0, avoiding=False)
         j = self._switcher.update(p)                                        # (24) first
         w_j = self._w[j]
-        rows = obstacle_constraints(self._obstacles, p, self._switcher.previous_ned, w_j,
+        rows = obstacle_constraints(self._obstacle_set, p, self._switcher.previous_ned, w_j,
                                     cfg.perception_m)                       # (14)-(18)
         avoiding = rows.count > 0
         y_ref = reference_trajectory(

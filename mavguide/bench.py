@@ -1,0 +1,175 @@
+"""``mavguide bench``: time Guidance.step on the paper's mission, against the naive way, and print JSON.
+
+The vehicle is the design model itself (x_{k+1} = A x_k + B u_k, (8)) flying the paper's four
+waypoints (NED (1,1,-1), (12.5,1,-1), (12.5,13,-1), (1,13,-1)) with four obstacles near the corners,
+clear of the straight legs. Whenever a lap finishes (the last waypoint's ball is reached) a new lap
+starts from w1 at rest with a fresh Guidance, so every timed step is a flying step.
+
+On every step the same QP is also solved the naive way (the condensed QP (34)-(35) in dU with every
+row, handed to a fresh dense PIQP solver), outside the timed step: its time, the step time with it
+in place of the fast solve, and the largest difference between the two answers are reported.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import platform
+import sys
+import time
+from typing import Any
+
+import numpy as np
+import piqp
+
+from mavguide.config import GuidanceConfig
+from mavguide.guidance.guidance import Guidance
+from mavguide.guidance.model import design_model
+from mavguide.guidance.obstacles import distance
+from mavguide.guidance.polytope import Polytope
+from mavguide.guidance.qp import solve_naive
+from mavguide.guidance.types import SolverStatus
+
+PAPER_WAYPOINTS_NED = np.array([(1.0, 1.0, -1.0), (12.5, 1.0, -1.0), (12.5, 13.0, -1.0), (1.0, 13.0, -1.0)])
+
+
+def bench_obstacles() -> list[Polytope]:
+    """Four obstacles near the corners, at least 1 m from the straight legs (one slanted prism)."""
+    return [
+        Polytope.box((10.0, 2.5, -3.0), (11.5, 4.0, 0.0), name="inside-w2"),
+        Polytope.prism([(11.5, 10.0), (11.5, 11.5), (10.0, 11.5)], -3.0, 0.0, name="inside-w3"),
+        Polytope.box((15.5, -1.5, -3.0), (17.0, 0.5, 0.0), name="beyond-w2"),
+        Polytope.box((11.0, 15.5, -3.0), (13.0, 17.0, 0.0), name="beyond-w3"),
+    ]
+
+
+def _stats_us(seconds: list[float]) -> dict[str, float]:
+    a = np.asarray(seconds) * 1e6
+    return {"median": round(float(np.median(a)), 1), "p99": round(float(np.percentile(a, 99)), 1),
+            "max": round(float(np.max(a)), 1)}
+
+
+def _progress(k: int, total: int) -> None:
+    if sys.stderr.isatty() and (k % 50 == 0 or k == total):
+        print(f"\rbench: step {k}/{total}", end="" if k < total else "\n", file=sys.stderr, flush=True)
+
+
+def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) -> dict[str, Any]:
+    """Fly ``steps`` steps (laps of the paper mission) and return the figures as a JSON-able dict."""
+    cfg = config or GuidanceConfig()
+    obstacles = bench_obstacles()
+    A, B, _ = design_model(cfg.sample_time_s)
+    x0 = np.concatenate([PAPER_WAYPOINTS_NED[0], np.zeros(3)])
+    step_s: list[float] = []
+    solve_s: list[float] = []
+    naive_solve_s: list[float] = []
+    naive_step_s: list[float] = []
+    paths: dict[str, int] = {}
+    status_count: dict[str, int] = {}
+    max_diff = 0.0
+    max_violation = 0.0
+    laps: list[dict[str, float]] = []
+    min_dist = math.inf
+    g = Guidance(cfg, PAPER_WAYPOINTS_NED, obstacles)
+    x = x0.copy()
+    lap_start, lap_max_speed, lap_min_dist = 0, 0.0, math.inf
+    for k in range(steps):
+        t0 = time.perf_counter()
+        cmd = g.step(x[:3], x[3:])
+        dt = time.perf_counter() - t0
+        sol = g.last_solution
+        step_s.append(dt)
+        solve_s.append(cmd.solve_time_s)
+        status_count[cmd.solver_status.value] = status_count.get(cmd.solver_status.value, 0) + 1
+        if sol is not None:
+            paths[sol.formulation] = paths.get(sol.formulation, 0) + 1
+        max_violation = max(max_violation, cmd.constraint_violation)
+        prob = g.last_problem
+        if naive and prob is not None:
+            t1 = time.perf_counter()
+            ref = solve_naive(g.qp, prob.z, prob.u_prev, prob.y_ref, prob.normals, prob.offsets, prob.v_ned)
+            tn = time.perf_counter() - t1
+            naive_solve_s.append(tn)
+            naive_step_s.append(dt - cmd.solve_time_s + tn)
+            if ref.status != SolverStatus.BRAKING and cmd.solver_status != SolverStatus.BRAKING:
+                max_diff = max(max_diff, float(np.max(np.abs(ref.accel_ned - cmd.accel_ned))))
+        x = A @ x + B @ cmd.accel_ned
+        lap_max_speed = max(lap_max_speed, float(np.linalg.norm(x[3:])))
+        d = min(distance(o, x[:3]) for o in obstacles)
+        lap_min_dist = min(lap_min_dist, d)
+        min_dist = min(min_dist, d)
+        if cmd.finished:
+            laps.append({"time_s": round((k + 1 - lap_start) * cfg.sample_time_s, 2),
+                         "max_speed_mps": round(lap_max_speed, 3),
+                         "min_obstacle_distance_m": round(lap_min_dist, 3)})
+            g = Guidance(cfg, PAPER_WAYPOINTS_NED, obstacles)
+            x = x0.copy()
+            lap_start, lap_max_speed, lap_min_dist = k + 1, 0.0, math.inf
+        _progress(k + 1, steps)
+    out: dict[str, Any] = {
+        "steps": steps,
+        "formulation": "per-axis split QPs in U with exact row pruning and an unconstrained fast path; "
+                       "one coupled QP when a slanted face row can bind; PIQP set up once per row bucket",
+        "solver": f"piqp {piqp.__version__} DenseSolver",
+        "step_us": _stats_us(step_s),
+        "solve_us": _stats_us(solve_s),
+        "paths": paths,
+        "status": status_count,
+        "laps_finished": len(laps),
+        "reached_last_waypoint": len(laps) > 0,
+        "laps": laps,
+        "reference_mode": cfg.reference_mode,
+        "max_constraint_violation_m": round(max_violation, 4),
+        "min_obstacle_distance_m": round(min_dist, 3),
+        "python": platform.python_version(),
+        "machine": platform.machine(),
+    }
+    if naive and naive_step_s:
+        out["naive"] = {
+            "formulation": "condensed QP (34)-(35) in dU, all rows, fresh dense PIQP solver every step",
+            "step_us": _stats_us(naive_step_s),
+            "solve_us": _stats_us(naive_solve_s),
+            "max_abs_accel_difference_mps2": float(f"{max_diff:.3g}"),
+        }
+        out["speedup"] = {
+            "step_median": round(float(np.median(naive_step_s) / np.median(step_s)), 1),
+            "solve_median": round(float(np.median(naive_solve_s) / np.median(solve_s)), 1),
+        }
+    return out
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+    p.add_argument("--steps", type=int, default=300, help="number of guidance steps to time (>= 1)")
+    p.add_argument("--reference-mode", choices=("paper", "hold_at_waypoint"), default="paper",
+                   help="reference (20) taken literally or held at the waypoint")
+    p.add_argument("--no-naive", action="store_true", help="skip the naive comparison")
+
+
+def _table(res: dict[str, Any]) -> str:
+    rows = [f"mavguide bench: {res['steps']} steps, {res['laps_finished']} laps of the paper mission, "
+            f"{res['solver']}"]
+    rows.append(f"{'':22}{'median':>10}{'p99':>10}{'max':>10}  (us)")
+
+    def line(name: str, s: dict[str, float]) -> str:
+        return f"{name:22}{s['median']:10.1f}{s['p99']:10.1f}{s['max']:10.1f}"
+
+    rows.append(line("step", res["step_us"]))
+    rows.append(line("  solve", res["solve_us"]))
+    if "naive" in res:
+        rows.append(line("naive step", res["naive"]["step_us"]))
+        rows.append(line("  naive solve", res["naive"]["solve_us"]))
+        rows.append(f"speed-up (median step): {res['speedup']['step_median']}x; largest |u - u_naive| = "
+                    f"{res['naive']['max_abs_accel_difference_mps2']} m/s^2")
+    rows.append(f"paths: {res['paths']}; status: {res['status']}")
+    return "\n".join(rows)
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.steps < 1:
+        print("mavguide bench: --steps must be at least 1", file=sys.stderr)
+        return 2
+    res = run(args.steps, GuidanceConfig(reference_mode=args.reference_mode), naive=not args.no_naive)
+    print(json.dumps(res, indent=2) if args.json else _table(res))
+    return 0

@@ -1,0 +1,31 @@
+"""`mavguide bench --json` runs as a subprocess, prints the documented JSON and flies the mission."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+
+def test_bench_json_shape_and_mission_completed() -> None:
+    out = subprocess.run([sys.executable, "-m", "mavguide", "bench", "--json", "--steps", "300"],
+                         capture_output=True, text=True, timeout=300, check=True)
+    res = json.loads(out.stdout)
+    assert res["steps"] == 300
+    for key in ("step_us", "solve_us"):
+        assert set(res[key]) == {"median", "p99", "max"}
+        assert 0 < res[key]["median"] <= res[key]["p99"] <= res[key]["max"]
+        assert set(res["naive"][key]) == {"median", "p99", "max"}
+    assert res["solver"].startswith("piqp") and res["formulation"]
+    assert res["speedup"]["step_median"] > 0
+    assert res["reached_last_waypoint"] and res["laps_finished"] >= 1     # the flight reached w4
+    assert sum(res["paths"].values()) == 300 and sum(res["status"].values()) == 300
+    # the fast and the naive formulations solve the same problem
+    assert res["naive"]["max_abs_accel_difference_mps2"] < 1e-4
+    assert res["min_obstacle_distance_m"] > 0.0
+
+
+def test_bench_rejects_bad_steps_without_traceback() -> None:
+    out = subprocess.run([sys.executable, "-m", "mavguide", "bench", "--steps", "0"],
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2 and "--steps" in out.stderr and "Traceback" not in out.stderr
