@@ -86,13 +86,11 @@ def _distance_outside(poly: Polytope, p: FloatArray, s: FloatArray) -> float:
     si = float(s[i])
     if np.all(s - si * dd.gram[:, i] <= dd.face_tol):
         return si
-    pc = p - dd.center
-    g = dd.stack @ pc
-    ne = dd.d_dot_d.shape[0]
-    u = g[:ne] - dd.a_dot_d                             # (p - e0).d
+    diff = (p - dd.center) - dd.edge_start           # (n_e, 3) p - e0, relative to the centroid
+    u = np.einsum("ij,ij->i", diff, dd.edge_dir)      # (p - e0).d
     t = np.minimum(np.maximum(u / dd.d_dot_d, 0.0), 1.0)
-    # |p - e0 - t d|^2 = |p - e0|^2 - t (2 u - t |d|^2), with p - e0 = (p - c) - (e0 - c)
-    r2 = (float(pc @ pc) + dd.a_dot_a - 2.0 * g[ne:]) - t * (2.0 * u - t * dd.d_dot_d)
+    r = diff - t[:, None] * dd.edge_dir               # p - (e0 + t d), formed directly (no cancellation)
+    r2 = np.einsum("ij,ij->i", r, r)
     return math.sqrt(max(float(r2.min()), 0.0))
 
 

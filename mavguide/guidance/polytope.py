@@ -19,22 +19,21 @@ class PolytopeError(ValueError):
 
 
 class DistanceData(NamedTuple):
-    """Per-polytope arrays for the exact distance (15), precomputed so a query is one matmul.
+    """Per-polytope arrays for the exact distance (15), precomputed once.
 
-    Edge starts are relative to ``center`` (the vertex centroid) to avoid cancellation far from 0.
-    stack: (2 n_e, 3) the edge directions d = e1 - e0, then the edge starts e0 - c.
+    center: the vertex centroid c; edge starts are stored relative to it (precision far from 0).
+    edge_start: (n_e, 3) e0 - c; edge_dir: (n_e, 3) d = e1 - e0; d_dot_d: (n_e,) |d|^2.
     gram: (m, m) A A^T (the residuals of a point projected onto face i are s - s_i gram[:, i]).
-    face_tol: (m,) feasibility tolerance of those residuals.
-    a_dot_d, d_dot_d, a_dot_a: (n_e,) (e0 - c).d, |d|^2, |e0 - c|^2.
+    face_tol: (m,) feasibility tolerance of those residuals (1e-9 of the size, not of |b|, so that it
+        does not grow with the distance from the origin).
     """
 
     center: FloatArray
-    stack: FloatArray
+    edge_start: FloatArray
+    edge_dir: FloatArray
+    d_dot_d: FloatArray
     gram: FloatArray
     face_tol: FloatArray
-    a_dot_d: FloatArray
-    d_dot_d: FloatArray
-    a_dot_a: FloatArray
 
 
 class Polytope:
@@ -212,16 +211,15 @@ def _edges(A: FloatArray, b: FloatArray, verts: FloatArray) -> FloatArray:
 
 def _distance_data(A: FloatArray, b: FloatArray, verts: FloatArray, edges: FloatArray) -> DistanceData:
     c = verts.mean(axis=0)
-    a = edges[:, 0, :] - c
     d = edges[:, 1, :] - edges[:, 0, :]
     out = DistanceData(
         center=c,
-        stack=np.vstack([d, a]),
-        gram=A @ A.T,
-        face_tol=1e-9 * (1.0 + np.abs(b)),
-        a_dot_d=np.sum(a * d, axis=1),
+        edge_start=edges[:, 0, :] - c,
+        edge_dir=d,
         d_dot_d=np.sum(d * d, axis=1),
-        a_dot_a=np.sum(a * a, axis=1),
+        gram=A @ A.T,
+        # scale-aware, origin-free: 1e-9 of the size, plus the rounding of A p - b far from the origin
+        face_tol=1e-9 * (1.0 + float(np.max(np.linalg.norm(verts - c, axis=1)))) + 1e-15 * np.abs(b),
     )
     for arr in out:
         arr.setflags(write=False)

@@ -228,3 +228,26 @@ def test_every_imposed_row_is_a_face_of_its_obstacle_and_holds_at_both_waypoints
             else:   # the furthest-outside face of the vehicle, and no face of o holds both waypoints
                 assert rows.row_index[k] == int(np.argmax(o.A @ p - o.b))
                 assert not np.any((o.A @ wp >= o.b) & (o.A @ wn >= o.b))
+
+
+def test_redundant_face_with_the_largest_residual_does_not_fool_the_distance():
+    general = _not_a_box(BOX)
+    p = np.array([20.0, 20.0, 20.0])   # the far diagonal face has the largest residual here
+    s = general.A @ p - general.b
+    assert int(np.argmax(s)) == 6
+    expected = float(np.linalg.norm(p - np.array([1.0, 2.0, 0.0])))   # nearest point: the corner
+    assert distance(general, p) == pytest.approx(expected, rel=1e-12)
+
+
+def test_distance_far_from_the_origin_keeps_its_precision():
+    off = np.array([3000.0, -2000.0, 100.0])
+    tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0)
+    moved = Polytope(tri.A, tri.b + tri.A @ off)       # the same prism translated by off
+    rng = np.random.default_rng(4)
+    for p in rng.uniform(-3, 7, size=(30, 3)):
+        assert distance(moved, p + off) == pytest.approx(distance(tri, p), abs=1e-9)
+    # just outside an edge: 1 micrometre
+    edge_mid = 0.5 * (tri.edges[0, 0] + tri.edges[0, 1])
+    out = edge_mid + 1e-6 * (tri.edges[0, 0] - tri.vertices.mean(axis=0)) / np.linalg.norm(
+        tri.edges[0, 0] - tri.vertices.mean(axis=0))
+    assert distance(moved, out + off) == pytest.approx(distance(tri, out), abs=1e-9)
