@@ -59,7 +59,7 @@ class MissionConfig(_Section):
     file: str = Field(..., description="Mission Planner waypoint file (QGC WPL 110)")
     obstacles: str | None = Field(None, description="obstacle YAML file")
     fence: str | None = Field(None, description="Mission Planner fence file")
-    box_margin_m: float = Field(5.0, ge=0.0, description="position box = mission bounding box + this")
+    box_margin_m: float = Field(5.0, gt=0.0, description="position box = mission bounding box + this")
     max_speed_mps: float | None = Field(None, gt=0.0, description="cap on the mission's speeds")
 
 

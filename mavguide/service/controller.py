@@ -255,7 +255,7 @@ class Service:
 
     def _start_flying(self, why: str) -> None:
         self._last_step_ms = -1
-        self.stale.feed(time.monotonic())
+        self.stale.feed(time.monotonic(), self.tracker.state.time_boot_ms)
         finished = self.last_cmd is not None and self.last_cmd.finished
         self.phase = Phase.HOVERING if finished else Phase.FLYING
         self.out(why)
@@ -306,12 +306,14 @@ class Service:
                 if self.phase in COMMANDING_PHASES:
                     self._trip("vehicle restarted in flight")
             mtype = msg.get_type()
+            if mtype in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME") and msg.get_srcComponent() == 1:
+                self.stale.tick(int(msg.time_boot_ms))
             if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 self._on_heartbeat()
             elif mtype == "STATUSTEXT" and self.phase in COMMANDING_PHASES + (Phase.FAILSAFE,):
                 self.out(f"vehicle: {msg.text}")
             if new_pos:
-                self.stale.feed(now)
+                self.stale.feed(now, self.tracker.state.time_boot_ms)
                 if self.phase in COMMANDING_PHASES:
                     self._step(t_recv)
         except Exception as e:  # surfaces in run(): failsafe and exit non-zero
@@ -322,7 +324,7 @@ class Service:
     def _on_heartbeat(self) -> None:
         s = self.tracker.state
         gm, fm = self.cfg.guided_mode, self.cfg.failsafe_mode
-        if not self.link_up:
+        if not self.link_up and self.phase != Phase.CONNECTING:
             self.link_up = True
             armed = 'armed' if s.armed else 'disarmed'
             self.out(f"link back: vehicle in {mode_name(s.custom_mode)}, {armed}")
@@ -522,7 +524,7 @@ class Service:
 
 def latency_summary(latencies_s: list[float]) -> dict[str, float]:
     if not latencies_s:
-        return {"samples": 0, "median_ms": math.nan, "p99_ms": math.nan}
+        return {"samples": 0, "median_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
     a = np.sort(np.asarray(latencies_s)) * 1e3
     return {"samples": len(a), "median_ms": float(np.median(a)), "p99_ms": float(np.percentile(a, 99)),
             "max_ms": float(a[-1])}

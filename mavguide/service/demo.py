@@ -10,11 +10,12 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import re
 import socket
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -68,6 +69,7 @@ class Sitl:
         self.proc: asyncio.subprocess.Process | None = None
         self._drain: asyncio.Task[None] | None = None
         self.lines: list[str] = []
+        self.port: int | None = None
 
     async def start(self, timeout_s: float = 30.0) -> None:
         self.proc = await asyncio.create_subprocess_exec(
@@ -95,7 +97,9 @@ class Sitl:
                 f.write(line + "\n")
                 f.flush()
                 if SITL_READY in line and not ready.done():
-                    ready.set_result(True)
+                    m = re.search(r"udp [0-9.]+:(\d+)", line)
+                    self.port = int(m.group(1)) if m else None
+                    ready.set_result(self.port is not None)
         if not ready.done():
             ready.set_result(False)
 
@@ -124,15 +128,25 @@ def demo_config(port: int, out: Path, speedup: float, mission: Path, obstacles: 
     )
 
 
-async def fly(cfg: ServiceConfig, sitl_args: list[str], out: Path, timeout_vehicle_s: float,
-              printer: Any = print) -> tuple[int, Service]:
-    """Start the SITL, fly with the service, stop the SITL. Returns (exit code, service)."""
-    sitl = Sitl(sitl_args, out / "sitl.log")
-    service = Service(cfg, out=printer, startup_timeout_s=30.0)
+async def fly(make_cfg: Callable[[int], ServiceConfig], sitl_args: list[str], out: Path,
+              timeout_vehicle_s: float, printer: Callable[[str], None] = print,
+              stop_after_steps: int | None = None) -> tuple[int, Service | None]:
+    """Start the SITL (on a free port it picks), fly with the service, stop the SITL.
+
+    ``make_cfg(port)`` builds the service configuration once the SITL's port is known; with
+    ``stop_after_steps`` the service is stopped (as by SIGTERM) after that many guidance steps.
+    Returns (exit code, service)."""
+    sitl = Sitl(["--udp", "127.0.0.1:0", *sitl_args], out / "sitl.log")
+    service: Service | None = None
     try:
         await sitl.start()
-        printer(f"SITL started: {' '.join(sitl_args)}")
+        assert sitl.port is not None
+        printer(f"SITL started on udp 127.0.0.1:{sitl.port} (log: {sitl.log_path})")
+        cfg = make_cfg(sitl.port)
+        service = Service(cfg, out=printer, startup_timeout_s=30.0)
         task = asyncio.create_task(run_service(service))
+        if stop_after_steps is not None:
+            asyncio.create_task(_stop_after(service, task, stop_after_steps))
         wall_limit = timeout_vehicle_s / cfg.link.time_scale + 30.0
         try:
             code = await asyncio.wait_for(asyncio.shield(task), wall_limit)
@@ -146,45 +160,48 @@ async def fly(cfg: ServiceConfig, sitl_args: list[str], out: Path, timeout_vehic
         await sitl.stop()
 
 
+async def _stop_after(service: Service, task: asyncio.Task[int], steps: int) -> None:
+    while not task.done() and service.steps < steps:
+        await asyncio.sleep(0.05)
+    service.request_stop()
+
+
 def main(args: argparse.Namespace) -> int:
-    out = Path(args.out) if args.out else Path.cwd() / time.strftime("mavguide-demo-%Y%m%d-%H%M%S")
+    default_out = Path.cwd() / time.strftime("mavguide-demo-%Y%m%d-%H%M%S")
+    out = (Path(args.out) if args.out else default_out).resolve()
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         print(f"error: cannot create the output folder {out}: {e.strerror}", file=sys.stderr)
         return 2
-    mission = Path(args.mission) if args.mission else bundled("paper.waypoints")
-    obstacles = Path(args.obstacles) if args.obstacles else (None if args.mission else bundled(
+    mission = (Path(args.mission) if args.mission else bundled("paper.waypoints")).resolve()
+    obstacles = Path(args.obstacles).resolve() if args.obstacles else (None if args.mission else bundled(
         "paper-obstacles.yaml"))
     for p in (mission, obstacles):
         if p is not None and not p.is_file():
             print(f"error: {p}: file not found", file=sys.stderr)
             return 2
-    port = free_udp_port()
-    sitl_args = ["--udp", f"127.0.0.1:{port}", "--speedup", f"{args.speedup:g}",
-                 "--log", str(out / "sitl-truth.csv")]
+    sitl_args = ["--speedup", f"{args.speedup:g}", "--log", str(out / "sitl-truth.csv")]
     if obstacles is not None:
         sitl_args += ["--obstacles", str(obstacles)]
     if args.gcs:
         sitl_args += ["--out", args.gcs]
-    try:
-        cfg = demo_config(port, out, args.speedup, mission, obstacles)
-    except (ConfigError, ValueError) as e:
-        print(f"error: {e}", file=sys.stderr)
-        return 2
     print(f"mavguide demo: output in {out}")
     gcs = f", telemetry to {args.gcs}" if args.gcs else ""
     print(f"flying {mission.name} at speed-up {args.speedup:g}{gcs}")
     t0 = time.monotonic()
     try:
-        code, service = asyncio.run(fly(cfg, sitl_args, out, args.timeout))
-    except RuntimeError as e:
+        code, service = asyncio.run(fly(lambda port: demo_config(port, out, args.speedup, mission, obstacles),
+                                        sitl_args, out, args.timeout))
+    except (RuntimeError, ConfigError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
+        return 1
+    if service is None:
         return 1
     lat = latency_summary(service.latencies_s)
     print(f"{service.steps} guidance steps in {time.monotonic() - t0:.1f} s; latency median "
           f"{lat['median_ms']:.2f} ms, p99 {lat['p99_ms']:.2f} ms")
-    if service.folder is not None:
+    if service.folder is not None and service.setup is not None:
         print(f"flight log: {service.folder / 'flight.csv'}")
         png = plot_flight(service, out / "flight.png")
         if png is not None:

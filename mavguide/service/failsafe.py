@@ -13,26 +13,53 @@ from mavguide.guidance.types import SolverStatus
 
 @dataclass
 class StaleWatch:
-    """Position stale when no new sample arrived for ``bound_s`` vehicle seconds."""
+    """Position stale when no new sample arrived for ``bound_s`` vehicle seconds.
+
+    Two clocks: the vehicle's own (other messages' ``time_boot_ms`` running on past the last
+    position sample: exact whatever the simulation speed) and, for a silent link, the wall clock
+    (``bound_s / time_scale``, never less than ``wall_floor_s`` so a loaded machine running a sped-up
+    SITL does not trip it on a scheduling hiccup).
+    """
 
     bound_s: float
     time_scale: float = 1.0
+    wall_floor_s: float = 0.3
     last_wall_s: float | None = None
+    last_sample_ms: int | None = None
+    clock_ms: int | None = None
 
-    def feed(self, now_wall_s: float) -> None:
+    def feed(self, now_wall_s: float, time_boot_ms: int | None = None) -> None:
         self.last_wall_s = now_wall_s
+        if time_boot_ms is not None:
+            self.last_sample_ms = time_boot_ms
+            self.clock_ms = time_boot_ms if self.clock_ms is None else max(self.clock_ms, time_boot_ms)
+
+    def tick(self, time_boot_ms: int) -> None:
+        """The vehicle's clock seen on any other message."""
+        if self.clock_ms is not None and time_boot_ms < self.clock_ms - 1000:  # vehicle rebooted
+            self.clock_ms = self.last_sample_ms = None
+        self.clock_ms = time_boot_ms if self.clock_ms is None else max(self.clock_ms, time_boot_ms)
 
     def reset(self) -> None:
         self.last_wall_s = None
+        self.last_sample_ms = None
+
+    def vehicle_age_s(self) -> float:
+        if self.last_sample_ms is None or self.clock_ms is None:
+            return 0.0
+        return (self.clock_ms - self.last_sample_ms) / 1000.0
 
     def age_s(self, now_wall_s: float) -> float:
         """Vehicle seconds since the last sample (0 before the first one)."""
         if self.last_wall_s is None:
             return 0.0
-        return (now_wall_s - self.last_wall_s) * self.time_scale
+        return max((now_wall_s - self.last_wall_s) * self.time_scale, self.vehicle_age_s())
 
     def stale(self, now_wall_s: float) -> bool:
-        return self.last_wall_s is not None and self.age_s(now_wall_s) > self.bound_s
+        if self.last_wall_s is None:
+            return False
+        wall_bound = max(self.bound_s / self.time_scale, min(self.wall_floor_s, self.bound_s))
+        return self.vehicle_age_s() > self.bound_s or now_wall_s - self.last_wall_s > wall_bound
 
 
 @dataclass

@@ -67,6 +67,10 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         mission = mission_mod.load_mission(cfg.path(cfg.mission.file))
     except ConfigError as e:
         raise Refused(str(e)) from None
+    if origin is None:
+        raise Refused("the vehicle did not send its EKF origin (GPS_GLOBAL_ORIGIN), so global waypoints "
+                      "cannot be placed in LOCAL_POSITION_NED: wait for a GPS fix or set the origin "
+                      "(SET_GPS_GLOBAL_ORIGIN)")
     geo_origin = _geopoint(origin)
     obstacles: list[Polytope] = []
     names: list[str] = []
@@ -95,24 +99,29 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     mass = cfg.vehicle.mass_kg if cfg.vehicle.mass_kg is not None else cfg.guidance.mass_kg
     base = GuidanceConfig.model_validate(
         {**cfg.guidance.model_dump(), "mass_kg": mass, "hover_throttle": hover_throttle})
+    extra_warnings = [] if home is not None else [
+        "no HOME_POSITION from the vehicle: relative altitudes are taken above the EKF origin"]
+    geo_home = _geopoint(home) if home is not None else geo_origin
+    mission_path = cfg.path(cfg.mission.file)
     try:
-        fp = plan_mod.plan_mission(mission, origin=geo_origin, home=_geopoint(home),
+        fp = plan_mod.plan_mission(mission, origin=geo_origin, home=geo_home,
                                    start_ned=np.asarray(start_ned, dtype=float), config=base,
                                    max_speed_mps=cfg.mission.max_speed_mps)
     except ConfigError as e:
         raise Refused(str(e)) from None
-    problems = [str(p) for p in (getattr(fp, "problems", None) or [])]
+    problems = [_fmt(mission_path, p) for p in (getattr(fp, "problems", None) or [])]
     if problems:
         raise Refused("the mission cannot be flown:\n  " + "\n  ".join(problems))
     wps = np.asarray(fp.waypoints_ned, dtype=float).reshape(-1, 3)
+    if len(wps) == 0:
+        raise Refused(f"{mission_path}: no waypoint to fly")
     if fence_box is not None:
         lo, hi = fence_box
     else:
-        pts = np.vstack([wps, np.asarray(start_ned, dtype=float).reshape(1, 3)])
-        lo, hi = mission_box_with_start(pts, cfg.mission.box_margin_m)
-    inside = [(i, w) for i, w in enumerate(wps) if np.any(w < lo) or np.any(w > hi)]
-    if inside:
-        raise Refused("waypoints outside the fence: " + ", ".join(f"#{i + 1}" for i, _ in inside))
+        lo, hi = mission_box_with_start(wps, np.asarray(start_ned, dtype=float), cfg.mission.box_margin_m)
+    outside = [i for i, w in enumerate(wps) if np.any(w < lo) or np.any(w > hi)]
+    if outside:
+        raise Refused("waypoints outside the fence: " + ", ".join(f"#{i + 1}" for i in outside))
     gcfg = GuidanceConfig.model_validate(
         {**base.model_dump(), "r_min_ned": tuple(map(float, lo)), "r_max_ned": tuple(map(float, hi))})
     end = cfg.behaviour.end if cfg.behaviour.end != "mission" else str(getattr(fp, "end_action", "hover"))
@@ -121,16 +130,20 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         radius_m=getattr(fp, "radius_m", None), speed_mps=getattr(fp, "speed_mps", None),
         hold_s=getattr(fp, "hold_s", None), end_action=end,
         lines=[int(x) for x in (getattr(fp, "lines", None) or [])],
-        warnings=[str(w) for w in (getattr(fp, "warnings", None) or [])],
+        warnings=extra_warnings + [_fmt(mission_path, w) for w in (getattr(fp, "warnings", None) or [])],
     )
 
 
-def mission_box_with_start(points_ned: FloatArray, margin_m: float) -> tuple[FloatArray, FloatArray]:
-    """Bounding box of the points (waypoints and start) grown by ``margin_m`` on every side."""
-    try:
-        from mavguide.files.plan import mission_box
+def mission_box_with_start(waypoints_ned: FloatArray, start_ned: FloatArray,
+                           margin_m: float) -> tuple[FloatArray, FloatArray]:
+    """The mission's bounding box (waypoints, start, ground) grown by ``margin_m`` on every side."""
+    from mavguide.files.plan import mission_box
 
-        lo, hi = mission_box(points_ned, margin_m)
-        return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
-    except ImportError:
-        return points_ned.min(axis=0) - margin_m, points_ned.max(axis=0) + margin_m
+    lo, hi = mission_box(waypoints_ned, margin_m, start_ned=start_ned)
+    return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+
+
+def _fmt(path: Any, problem: Any) -> str:
+    from mavguide.files.mission import format_problem
+
+    return format_problem(path, problem) if hasattr(problem, "message") else str(problem)

@@ -151,12 +151,30 @@ def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
 
 
 # -- failsafe monitors ------------------------------------------------------------------------
-def test_stale_watch_scales_with_the_simulation_speed() -> None:
+def test_stale_watch_on_the_vehicle_clock_is_exact_at_any_speed() -> None:
     w = StaleWatch(bound_s=0.5, time_scale=5.0)
     assert not w.stale(100.0)                                 # nothing seen yet: not stale
-    w.feed(100.0)
-    assert not w.stale(100.09)                                # 0.45 vehicle s
-    assert w.stale(100.11)                                    # 0.55 vehicle s
+    w.feed(100.0, time_boot_ms=10_000)
+    w.tick(10_450)                                            # ATTITUDE 0.45 vehicle s later
+    assert not w.stale(100.01)
+    w.tick(10_550)                                            # 0.55 vehicle s without a position
+    assert w.stale(100.02) and w.age_s(100.02) == pytest.approx(0.55)
+
+
+def test_stale_watch_on_a_silent_link_uses_the_wall_clock() -> None:
+    w = StaleWatch(bound_s=0.5)                               # real time: the bound itself
+    w.feed(100.0, time_boot_ms=1000)
+    assert not w.stale(100.49) and w.stale(100.51)
+    fast = StaleWatch(bound_s=0.5, time_scale=5.0, wall_floor_s=0.3)
+    fast.feed(100.0, time_boot_ms=1000)                       # sped up: 0.1 s wall, floored at 0.3 s
+    assert not fast.stale(100.29) and fast.stale(100.31)
+
+
+def test_stale_watch_forgets_the_clock_when_the_vehicle_reboots() -> None:
+    w = StaleWatch(bound_s=0.5)
+    w.feed(100.0, time_boot_ms=60_000)
+    w.tick(200)                                               # time_boot_ms went back: a new boot
+    assert w.vehicle_age_s() == 0.0
 
 
 def test_solver_watch_counts_consecutive_failures_only() -> None:

@@ -1,0 +1,72 @@
+"""``mavguide latency [--json]``: time from receiving LOCAL_POSITION_NED to sending SET_ATTITUDE_TARGET.
+
+Starts the bundled SITL at real-time speed on loopback, flies the bundled paper mission with the
+real service for a number of guidance steps and reports the service's own measurement per step:
+from the moment the datagram carrying the position sample is read to the moment the attitude target
+has been handed to the socket (the guidance step included). Target: median <= 1 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+from mavguide.service.config import ServiceConfig
+from mavguide.service.controller import latency_summary
+from mavguide.service.demo import bundled, demo_config, fly
+
+TARGET_MEDIAN_MS = 1.0
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
+    p.add_argument("--steps", type=int, default=300, help="guidance steps to measure (default 300)")
+    p.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1: real time)")
+
+
+def measure(steps: int, speedup: float = 1.0, quiet: bool = True) -> dict[str, float | int | bool]:
+    mission, obstacles = bundled("paper.waypoints"), bundled("paper-obstacles.yaml")
+    obstacles_or_none = obstacles if obstacles.is_file() else None
+
+    def say(line: str) -> None:
+        if not quiet:
+            print(line, file=sys.stderr)
+
+    with tempfile.TemporaryDirectory(prefix="mavguide-latency-") as tmp:
+        out = Path(tmp)
+        sitl_args = ["--speedup", f"{speedup:g}"]
+        def make_cfg(port: int) -> ServiceConfig:
+            return demo_config(port, out, speedup, mission, obstacles_or_none)
+
+        _, service = asyncio.run(fly(make_cfg, sitl_args, out, timeout_vehicle_s=steps * 0.1 + 120,
+                                     printer=say, stop_after_steps=steps))
+    if service is None:
+        raise RuntimeError("the SITL did not start")
+    s = latency_summary(service.latencies_s)
+    return {**s, "target_median_ms": TARGET_MEDIAN_MS, "ok": bool(s["median_ms"] <= TARGET_MEDIAN_MS),
+            "speedup": speedup}
+
+
+def main(args: argparse.Namespace) -> int:
+    if args.steps < 10:
+        print("error: --steps must be at least 10", file=sys.stderr)
+        return 2
+    if not args.json:
+        print(f"measuring {args.steps} guidance steps against the SITL at speed-up {args.speedup:g} ...",
+              file=sys.stderr)
+    try:
+        r = measure(args.steps, args.speedup, quiet=args.json)
+    except RuntimeError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(r))
+    else:
+        print(f"LOCAL_POSITION_NED -> SET_ATTITUDE_TARGET over {r['samples']} steps: median "
+              f"{r['median_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms "
+              f"(target median <= {TARGET_MEDIAN_MS:g} ms: {'met' if r['ok'] else 'NOT met'})")
+    return 0
