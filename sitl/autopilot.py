@@ -1,0 +1,827 @@
+"""An ArduCopter-like autopilot: flight modes, arming, SET_ATTITUDE_TARGET rules, parameters.
+
+No I/O: the link (``sitl.link``) turns MAVLink messages into calls of :class:`Autopilot` and the
+server (``sitl.server``) calls :meth:`Autopilot.update` with the true state at the autopilot rate;
+``update`` returns the attitude target (quaternion FRD -> NED, w, x, y, z) and the normalized
+throttle that the physics' inner attitude loop and motors follow.
+
+What it copies from ArduCopter (facts and sources in the project's ArduPilot notes):
+
+* Copter mode numbers: STABILIZE 0 (boot), GUIDED 4, LOITER 5, RTL 6, LAND 9, BRAKE 17,
+  GUIDED_NOGPS 20. GUIDED, LOITER, RTL and BRAKE need a position estimate; LAND, STABILIZE and
+  GUIDED_NOGPS do not. RTL, LAND and BRAKE cannot be armed in.
+* Arming (MAV_CMD_COMPONENT_ARM_DISARM) is refused until the position estimate and the EKF origin
+  exist ("PreArm: Need Position Estimate"); param2 = 2989 or 21196 forces it. Disarming in the air
+  is refused unless forced (21196). Home is set at arming. After a landing the vehicle disarms by
+  itself: at once (1 s land detector) in LAND and RTL, after DISARM_DELAY (10 s) of idling on the
+  ground in the other modes.
+* SET_ATTITUDE_TARGET is used only in GUIDED and GUIDED_NOGPS: THROTTLE_IGNORE set, a quaternion
+  whose norm is not 1 +- 1e-3, or a mix of the three body-rate bits -> rejected and the vehicle
+  holds (GUIDED: position hold; GUIDED_NOGPS, which has no position controller: level attitude and
+  altitude hold). ATTITUDE_IGNORE with all rate bits clear flies the body rates (integrated into
+  the attitude target). ``thrust`` is a climb rate, 0.5 = hold altitude, (t - 0.5) 2 WPNAV_SPEED_UP
+  above and (0.5 - t) 2 WPNAV_SPEED_DN down below, unless GUID_OPTIONS bit 3 (8) is set: then it is
+  the normalized throttle itself, with ArduCopter's angle boost (ATC_ANGLE_BOOST = 1: divided by
+  cos(tilt), as ``set_throttle_out(thrust, true, ...)`` in mode_guided.cpp does). After
+  GUID_TIMEOUT (3 s, simulated time) without a new target: level at the target yaw, climb rate 0
+  (the mode does not change).
+* STABILIZE has no pilot here: it behaves as with centred sticks (level, hover throttle
+  MOT_THST_HOVER with angle boost; on the ground the motors idle).
+
+The internal position controller (LOITER, BRAKE, LAND, RTL, GUIDED hold/takeoff and the altitude
+loop of the climb-rate mode) is a plain cascade, not ArduPilot's: position P -> velocity P + I ->
+acceleration -> (tilt, throttle) with throttle = MOT_THST_HOVER (g - a_D) / (g cos tilt), the
+integrator absorbing the difference between MOT_THST_HOVER and the true hover throttle.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from enum import IntEnum
+
+import numpy as np
+import numpy.typing as npt
+
+from mavguide.config import GRAVITY_MPS2
+
+FloatArray = npt.NDArray[np.float64]
+
+# --- MAVLink constants used here (values from common.xml; kept local so the logic has no pymavlink) --
+MAV_RESULT_ACCEPTED = 0
+MAV_RESULT_TEMPORARILY_REJECTED = 1
+MAV_RESULT_DENIED = 2
+MAV_RESULT_UNSUPPORTED = 3
+MAV_RESULT_FAILED = 4
+
+MAV_SEVERITY_CRITICAL = 2
+MAV_SEVERITY_ERROR = 3
+MAV_SEVERITY_WARNING = 4
+MAV_SEVERITY_NOTICE = 5
+MAV_SEVERITY_INFO = 6
+
+MAV_LANDED_STATE_ON_GROUND = 1
+MAV_LANDED_STATE_IN_AIR = 2
+MAV_LANDED_STATE_TAKEOFF = 3
+MAV_LANDED_STATE_LANDING = 4
+
+MAV_STATE_STANDBY = 3
+MAV_STATE_ACTIVE = 4
+
+MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
+MAV_MODE_FLAG_GUIDED_ENABLED = 8
+MAV_MODE_FLAG_STABILIZE_ENABLED = 16
+MAV_MODE_FLAG_MANUAL_INPUT_ENABLED = 64
+MAV_MODE_FLAG_SAFETY_ARMED = 128
+
+# ATTITUDE_TARGET_TYPEMASK
+BODY_ROLL_RATE_IGNORE = 1
+BODY_PITCH_RATE_IGNORE = 2
+BODY_YAW_RATE_IGNORE = 4
+THROTTLE_IGNORE = 64
+ATTITUDE_IGNORE = 128
+_RATE_BITS = BODY_ROLL_RATE_IGNORE | BODY_PITCH_RATE_IGNORE | BODY_YAW_RATE_IGNORE
+
+FORCE_ARM_MAGIC = (2989.0, 21196.0)
+FORCE_DISARM_MAGIC = 21196.0
+
+GUID_OPTION_THRUST_AS_THRUST = 8
+
+# MAV_PARAM_TYPE
+PARAM_INT8 = 2
+PARAM_INT16 = 4
+PARAM_INT32 = 6
+PARAM_REAL32 = 9
+
+
+class Mode(IntEnum):
+    """ArduCopter custom_mode numbers (ArduCopter/mode.h)."""
+
+    STABILIZE = 0
+    GUIDED = 4
+    LOITER = 5
+    RTL = 6
+    LAND = 9
+    BRAKE = 17
+    GUIDED_NOGPS = 20
+
+
+REQUIRES_POSITION = frozenset({Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.BRAKE})
+NOT_ARMABLE = frozenset({Mode.RTL, Mode.LAND, Mode.BRAKE})
+GUIDED_MODES = frozenset({Mode.GUIDED, Mode.GUIDED_NOGPS})
+# modes whose HEARTBEAT base_mode carries MAV_MODE_FLAG_GUIDED_ENABLED (GCS_MAVLINK_Copter::base_mode)
+_GUIDED_FLAG_MODES = frozenset({Mode.GUIDED, Mode.LOITER, Mode.RTL, Mode.BRAKE})
+
+
+@dataclass(frozen=True, slots=True)
+class ParamSpec:
+    """One parameter: its default, MAV_PARAM_TYPE, bounds and meaning (units in the text)."""
+
+    default: float
+    mav_type: int
+    lo: float
+    hi: float
+    doc: str
+
+
+def default_param_specs(hover_throttle: float = 0.4) -> dict[str, ParamSpec]:
+    """The parameters the SITL knows, ArduCopter's names and defaults; MOT_THST_HOVER = ``hover_throttle``."""
+    return {
+        "SYSID_THISMAV": ParamSpec(1, PARAM_INT16, 1, 255, "MAVLink system id (applied at boot)"),
+        "GUID_OPTIONS": ParamSpec(
+            0, PARAM_INT32, 0, 255, "bit 3 (8): SET_ATTITUDE_TARGET thrust is throttle"
+        ),
+        "GUID_TIMEOUT": ParamSpec(3.0, PARAM_REAL32, 0.1, 5.0, "s without a new attitude target -> level"),
+        "MOT_THST_HOVER": ParamSpec(hover_throttle, PARAM_REAL32, 0.125, 0.6875, "hover throttle (0..1)"),
+        "WPNAV_SPEED": ParamSpec(1000, PARAM_REAL32, 20, 2000, "cm/s horizontal speed (RTL)"),
+        "WPNAV_SPEED_UP": ParamSpec(250, PARAM_REAL32, 10, 1000, "cm/s climb speed"),
+        "WPNAV_SPEED_DN": ParamSpec(150, PARAM_REAL32, 10, 500, "cm/s descent speed"),
+        "LAND_SPEED": ParamSpec(50, PARAM_REAL32, 30, 200, "cm/s descent speed of the final landing"),
+        "RTL_ALT": ParamSpec(1500, PARAM_REAL32, 200, 300000, "cm above home on the way back"),
+        "DISARM_DELAY": ParamSpec(10, PARAM_INT8, 0, 127, "s idling on the ground before auto-disarm"),
+        "ATC_ANGLE_BOOST": ParamSpec(1, PARAM_INT8, 0, 1, "1: throttle divided by cos(tilt)"),
+        "ANGLE_MAX": ParamSpec(3000, PARAM_INT16, 1000, 8000, "cdeg lean angle limit of the own controllers"),
+        "ARMING_CHECK": ParamSpec(1, PARAM_INT32, 0, 1, "0 disables the pre-arm checks"),
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class VehicleState:
+    """The (true) state the autopilot sees: a perfect EKF once the position estimate is ready."""
+
+    t_s: float
+    p_ned: FloatArray
+    v_ned: FloatArray
+    q_frd2ned: FloatArray
+    w_frd: FloatArray
+    landed: bool
+
+
+@dataclass(frozen=True, slots=True)
+class Actuation:
+    """What the physics follows until the next update: attitude target and normalized throttle."""
+
+    q_target_frd2ned: FloatArray
+    throttle: float
+
+
+@dataclass(frozen=True, slots=True)
+class Event:
+    """A STATUSTEXT the link should send (severity is MAV_SEVERITY)."""
+
+    severity: int
+    text: str
+
+
+# --- small scalar quaternion helpers (w, x, y, z; FRD -> NED) --------------------------------------------
+
+
+def quat_from_euler(roll: float, pitch: float, yaw: float) -> FloatArray:
+    """ZYX Euler angles (rad) -> unit quaternion FRD -> NED."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return np.array(
+        [
+            cr * cp * cy + sr * sp * sy,
+            sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy,
+            cr * cp * sy - sr * sp * cy,
+        ]
+    )
+
+
+def euler_from_quat(q: npt.ArrayLike) -> tuple[float, float, float]:
+    """Unit quaternion FRD -> NED -> ZYX Euler angles (roll, pitch, yaw) in rad."""
+    w, x, y, z = (float(c) for c in np.asarray(q, dtype=float))
+    roll = math.atan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = math.asin(max(-1.0, min(1.0, 2 * (w * y - z * x))))
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return roll, pitch, yaw
+
+
+def cos_tilt(q: npt.ArrayLike) -> float:
+    """Cosine of the angle between body down and NED down: 1 - 2 (x^2 + y^2)."""
+    _, x, y, _ = (float(c) for c in np.asarray(q, dtype=float))
+    return 1.0 - 2.0 * (x * x + y * y)
+
+
+def _quat_integrate_body_rates(q: FloatArray, w_frd: FloatArray, dt: float) -> FloatArray:
+    """q <- q * exp(w dt / 2) (body rates, rad/s), normalized."""
+    angle = float(np.linalg.norm(w_frd)) * dt
+    if angle < 1e-12:
+        return q
+    axis = w_frd / np.linalg.norm(w_frd)
+    s = math.sin(angle / 2)
+    dq = np.array([math.cos(angle / 2), axis[0] * s, axis[1] * s, axis[2] * s])
+    w0, x0, y0, z0 = q
+    w1, x1, y1, z1 = dq
+    out = np.array(
+        [
+            w0 * w1 - x0 * x1 - y0 * y1 - z0 * z1,
+            w0 * x1 + x0 * w1 + y0 * z1 - z0 * y1,
+            w0 * y1 - x0 * z1 + y0 * w1 + z0 * x1,
+            w0 * z1 + x0 * y1 - y0 * x1 + z0 * w1,
+        ]
+    )
+    return out / np.linalg.norm(out)
+
+
+def climb_rate_from_thrust(thrust: float, speed_up_mps: float, speed_dn_mps: float) -> float:
+    """ArduCopter's SET_ATTITUDE_TARGET climb-rate reading (m/s, up positive; GCS_MAVLink_Copter.cpp).
+
+    thrust is constrained to 0..1; 0.5 -> 0; above: (t - 0.5) 2 up; below: -(0.5 - t) 2 down.
+    """
+    t = min(1.0, max(0.0, thrust))
+    if t > 0.5:
+        rate = (t - 0.5) * 2.0 * speed_up_mps
+    else:
+        rate = -(0.5 - t) * 2.0 * speed_dn_mps
+    return min(speed_up_mps, max(-speed_dn_mps, rate))
+
+
+def angle_boost(throttle: float, cos_tilt_now: float) -> float:
+    """AC_AttitudeControl_Multi::get_throttle_boosted: t / cos(tilt), fading out beyond 84 deg."""
+    inverted_factor = min(1.0, max(0.0, 10.0 * cos_tilt_now))
+    return throttle * inverted_factor / min(1.0, max(0.1, cos_tilt_now))
+
+
+class _PositionController:
+    """Cascade position -> velocity -> acceleration -> (attitude, throttle); see the module docstring."""
+
+    KP_XY = 1.0  # 1/s, position error -> velocity
+    KV_XY = 2.0  # 1/s, velocity error -> acceleration
+    KI_XY = 0.5  # 1/s^2
+    KP_Z = 1.0  # 1/s
+    KV_Z = 4.0  # 1/s
+    KI_Z = 2.0  # 1/s^2
+
+    def __init__(self) -> None:
+        self.i_xy = np.zeros(2)
+        self.i_z = 0.0
+
+    def reset(self) -> None:
+        self.i_xy[:] = 0.0
+        self.i_z = 0.0
+
+    def xy_accel(
+        self,
+        p_ned: FloatArray,
+        v_ned: FloatArray,
+        p_target_ne: FloatArray,
+        speed_max: float,
+        accel_max: float,
+        dt: float,
+    ) -> FloatArray:
+        """Horizontal acceleration demand (N, E; m/s^2) towards ``p_target_ne``."""
+        err = p_target_ne - p_ned[:2]
+        dist = float(np.linalg.norm(err))
+        # square-root controller: linear near the target, v = sqrt(2 a d) far away (no overshoot)
+        d_lin = accel_max / (self.KP_XY**2)
+        if dist < 1e-9:
+            v_t = np.zeros(2)
+        elif dist <= d_lin:
+            v_t = self.KP_XY * err
+        else:
+            v_t = err / dist * math.sqrt(2.0 * accel_max * (dist - d_lin / 2.0))
+        speed = float(np.linalg.norm(v_t))
+        if speed > speed_max:
+            v_t = v_t * (speed_max / speed)
+        v_err = v_t - v_ned[:2]
+        self.i_xy = np.clip(self.i_xy + self.KI_XY * v_err * dt, -1.0, 1.0)
+        a = self.KV_XY * v_err + self.i_xy
+        n = float(np.linalg.norm(a))
+        if n > accel_max:
+            a = a * (accel_max / n)
+        return a
+
+    def z_accel(
+        self,
+        d_now: float,
+        vd_now: float,
+        d_target: float,
+        vd_ff: float,
+        speed_up: float,
+        speed_dn: float,
+        dt: float,
+    ) -> float:
+        """Vertical acceleration demand (NED down, m/s^2) to track d_target with feed-forward vd_ff."""
+        vd_t = vd_ff + self.KP_Z * (d_target - d_now)
+        vd_t = min(speed_dn, max(-speed_up, vd_t))
+        err = vd_t - vd_now
+        self.i_z = min(3.0, max(-3.0, self.i_z + self.KI_Z * err * dt))
+        return min(GRAVITY_MPS2 * 0.8, max(-GRAVITY_MPS2 * 1.5, self.KV_Z * err + self.i_z))
+
+
+def attitude_from_accel(a_ne: FloatArray, yaw: float, tilt_max: float) -> FloatArray:
+    """Quaternion that points the thrust so that the horizontal acceleration is ``a_ne`` at heading yaw."""
+    g = GRAVITY_MPS2
+    a_fwd = math.cos(yaw) * a_ne[0] + math.sin(yaw) * a_ne[1]
+    a_right = -math.sin(yaw) * a_ne[0] + math.cos(yaw) * a_ne[1]
+    pitch = max(-tilt_max, min(tilt_max, math.atan2(-a_fwd, g)))
+    roll = max(-tilt_max, min(tilt_max, math.atan2(a_right * math.cos(pitch), g)))
+    return quat_from_euler(roll, pitch, yaw)
+
+
+class Autopilot:
+    """The vehicle's flight software (see the module docstring). All times are simulated seconds.
+
+    ``ekf_delay_s``: the position estimate and the EKF origin become available that long after boot.
+    """
+
+    IDLE_THROTTLE = 0.1  # MOT_SPIN_ARM-like ground idle (well under any hover throttle)
+    LAND_DETECT_S = 1.0
+    LAND_SLOW_BELOW_M = 10.0  # LAND descends at WPNAV_SPEED_DN above this height, LAND_SPEED below
+    RTL_NEAR_HOME_M = 1.0
+    BRAKE_ACCEL_MPS2 = 5.0
+    LOITER_ACCEL_MPS2 = 2.5
+
+    def __init__(
+        self,
+        hover_throttle_param: float = 0.4,
+        ekf_delay_s: float = 0.0,
+        params: dict[str, float] | None = None,
+    ) -> None:
+        self.specs = default_param_specs(hover_throttle_param)
+        self.params: dict[str, float] = {k: float(s.default) for k, s in self.specs.items()}
+        for k, v in (params or {}).items():
+            self.param_set(k, v)
+        self.sysid = int(self.params["SYSID_THISMAV"])
+        self.ekf_delay_s = float(ekf_delay_s)
+        self.mode = Mode.STABILIZE
+        self.armed = False
+        self.ekf_ready = False
+        #: set True when the origin/home changed; the link sends GPS_GLOBAL_ORIGIN / HOME_POSITION and clears
+        self.origin_changed = False
+        self.home_changed = False
+        self.home_ned = np.zeros(3)
+        self.home_set = False
+        self._events: list[Event] = []
+        self._pc = _PositionController()
+        self._last_t: float | None = None
+        self._state: VehicleState | None = None
+        # mode-internal state
+        self._submode = "idle"  # guided: idle | pos | angle | level
+        self._p_target = np.zeros(3)
+        self._yaw_target = 0.0
+        self._rtl_phase = "climb"
+        self._landed_since: float | None = None
+        self._idle_since: float | None = None
+        self._takeoff_d: float | None = None
+        # angle-mode target (SET_ATTITUDE_TARGET)
+        self._att_q = np.array([1.0, 0.0, 0.0, 0.0])
+        self._att_rates = np.zeros(3)
+        self._att_rates_only = False
+        self._att_thrust = 0.5
+        self._att_use_thrust = False
+        self._att_time_s = -math.inf
+        self._timed_out = False
+        self._rejected_said: dict[str, float] = {}
+        # what ATTITUDE_TARGET reports
+        self.q_target = np.array([1.0, 0.0, 0.0, 0.0])
+        self.throttle_in = 0.0
+        self.throttle_out = 0.0
+
+    # --- events and parameters --------------------------------------------------------------------------
+    def drain_events(self) -> list[Event]:
+        """The STATUSTEXTs produced since the last call."""
+        ev, self._events = self._events, []
+        return ev
+
+    def _say(self, severity: int, text: str) -> None:
+        self._events.append(Event(severity, text[:50]))
+
+    def param_set(self, name: str, value: float) -> bool:
+        """Set a known parameter (clamped to its range, ints rounded); False for an unknown name."""
+        spec = self.specs.get(name)
+        if spec is None or not math.isfinite(value):
+            return False
+        v = min(spec.hi, max(spec.lo, float(value)))
+        if spec.mav_type != PARAM_REAL32:
+            v = float(round(v))
+        self.params[name] = v
+        return True
+
+    @property
+    def _speed_up(self) -> float:
+        return self.params["WPNAV_SPEED_UP"] / 100.0
+
+    @property
+    def _speed_dn(self) -> float:
+        return self.params["WPNAV_SPEED_DN"] / 100.0
+
+    @property
+    def _tilt_max(self) -> float:
+        return math.radians(self.params["ANGLE_MAX"] / 100.0)
+
+    # --- what HEARTBEAT / EXTENDED_SYS_STATE report ------------------------------------------------------
+    @property
+    def base_mode(self) -> int:
+        m = (
+            MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            | MAV_MODE_FLAG_STABILIZE_ENABLED
+            | MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
+        )
+        if self.mode in _GUIDED_FLAG_MODES:
+            m |= MAV_MODE_FLAG_GUIDED_ENABLED
+        if self.armed:
+            m |= MAV_MODE_FLAG_SAFETY_ARMED
+        return m
+
+    @property
+    def system_status(self) -> int:
+        return MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
+
+    @property
+    def landed_state(self) -> int:
+        s = self._state
+        if s is None or s.landed:
+            if self.armed and s is not None and self._takeoff_d is not None:
+                return MAV_LANDED_STATE_TAKEOFF
+            return MAV_LANDED_STATE_ON_GROUND
+        if self.mode == Mode.LAND or (self.mode == Mode.RTL and self._rtl_phase == "land"):
+            return MAV_LANDED_STATE_LANDING
+        return MAV_LANDED_STATE_IN_AIR
+
+    # --- commands -------------------------------------------------------------------------------------
+    def set_mode(self, number: int) -> int:
+        """MAV_CMD_DO_SET_MODE / SET_MODE: returns a MAV_RESULT (STATUSTEXT on failure)."""
+        try:
+            mode = Mode(int(number))
+        except ValueError:
+            self._say(MAV_SEVERITY_WARNING, f"No such mode {number}")
+            return MAV_RESULT_FAILED
+        if mode in REQUIRES_POSITION and not self.ekf_ready:
+            self._say(MAV_SEVERITY_WARNING, f"Mode change to {mode.name} failed: requires position")
+            return MAV_RESULT_FAILED
+        if mode != self.mode:
+            self.mode = mode
+            self._enter_mode()
+        return MAV_RESULT_ACCEPTED
+
+    def arm(self, arm: bool, force_param: float = 0.0) -> int:
+        """MAV_CMD_COMPONENT_ARM_DISARM: returns a MAV_RESULT (STATUSTEXT with the reason on refusal)."""
+        s = self._state
+        if arm:
+            if self.armed:
+                return MAV_RESULT_ACCEPTED
+            forced = force_param in FORCE_ARM_MAGIC
+            if not forced:
+                if self.params["ARMING_CHECK"] != 0 and not self.ekf_ready:
+                    self._say(MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
+                    return MAV_RESULT_FAILED
+                if self.mode in NOT_ARMABLE:
+                    self._say(MAV_SEVERITY_CRITICAL, f"Arm: Mode not armable ({self.mode.name})")
+                    return MAV_RESULT_FAILED
+                if self.mode in REQUIRES_POSITION and not self.ekf_ready:
+                    self._say(MAV_SEVERITY_CRITICAL, "Arm: Mode requires position")
+                    return MAV_RESULT_FAILED
+            self.armed = True
+            if s is not None:
+                self.home_ned = s.p_ned.copy()
+                self.home_set = True
+                self.home_changed = True
+            self._idle_since = None
+            self._enter_mode()
+            self._say(MAV_SEVERITY_INFO, "Arming motors")
+            return MAV_RESULT_ACCEPTED
+        if not self.armed:
+            return MAV_RESULT_ACCEPTED
+        if s is not None and not s.landed and force_param != FORCE_DISARM_MAGIC:
+            self._say(MAV_SEVERITY_CRITICAL, "Disarm: vehicle is flying (force with 21196)")
+            return MAV_RESULT_FAILED
+        self._disarm("Disarming motors")
+        return MAV_RESULT_ACCEPTED
+
+    def takeoff(self, alt_m: float) -> int:
+        """MAV_CMD_NAV_TAKEOFF in GUIDED: climb to ``alt_m`` above home and hold."""
+        s = self._state
+        if self.mode != Mode.GUIDED or not self.armed or s is None or not math.isfinite(alt_m) or alt_m <= 0:
+            return MAV_RESULT_FAILED
+        if not s.landed:
+            return MAV_RESULT_FAILED
+        self._submode = "pos"
+        self._p_target = s.p_ned.copy()
+        self._p_target[2] = self.home_ned[2] - alt_m
+        self._takeoff_d = self._p_target[2]
+        self._pc.reset()
+        return MAV_RESULT_ACCEPTED
+
+    def attitude_target(
+        self, type_mask: int, q: npt.ArrayLike, body_rates: npt.ArrayLike, thrust: float
+    ) -> bool:
+        """SET_ATTITUDE_TARGET with ArduCopter's rules; True if it was accepted."""
+        if self.mode not in GUIDED_MODES:
+            return False
+        q_ = np.asarray(q, dtype=float).reshape(4)
+        rates = np.asarray(body_rates, dtype=float).reshape(3)
+        reason = None
+        if type_mask & THROTTLE_IGNORE:
+            reason = "THROTTLE_IGNORE set"
+        elif (type_mask & _RATE_BITS) not in (0, _RATE_BITS):
+            reason = "body-rate bits mixed"
+        elif not (type_mask & ATTITUDE_IGNORE) and (
+            not np.all(np.isfinite(q_)) or abs(float(np.linalg.norm(q_)) - 1.0) > 1e-3
+        ):
+            reason = "quaternion not unit length"
+        elif not (math.isfinite(thrust) and np.all(np.isfinite(rates))):
+            reason = "not finite"
+        if reason is not None:
+            self._reject(reason)
+            return False
+        use_thrust = bool(int(self.params["GUID_OPTIONS"]) & GUID_OPTION_THRUST_AS_THRUST)
+        if self._att_use_thrust and not use_thrust:
+            self._reset_z()
+        self._att_rates_only = bool(type_mask & ATTITUDE_IGNORE)
+        self._att_rates = np.zeros(3) if (type_mask & _RATE_BITS) else rates.copy()
+        if not self._att_rates_only:
+            self._att_q = q_ / np.linalg.norm(q_)
+        elif self._submode != "angle":
+            self._att_q = self.q_target.copy()
+        self._att_use_thrust = use_thrust
+        self._att_thrust = min(1.0, max(-1.0, thrust)) if use_thrust else min(1.0, max(0.0, thrust))
+        self._att_time_s = self._state.t_s if self._state is not None else 0.0
+        self._timed_out = False
+        if self._submode != "angle":
+            self._submode = "angle"
+            self._takeoff_d = None
+        return True
+
+    def _reject(self, reason: str) -> None:
+        """ArduCopter's ``mode_guided.init(true)``: stop and hold (see the module docstring)."""
+        t = self._state.t_s if self._state is not None else 0.0
+        if t - self._rejected_said.get(reason, -math.inf) >= 2.0:  # one STATUSTEXT per reason per 2 s
+            self._rejected_said[reason] = t
+            self._say(MAV_SEVERITY_WARNING, f"SET_ATTITUDE_TARGET rejected: {reason}")
+        self._start_hold()
+
+    # --- mode machinery -----------------------------------------------------------------------------
+    def _reset_z(self) -> None:
+        s = self._state
+        if s is not None:
+            self._p_target[2] = s.p_ned[2]
+        self._pc.i_z = 0.0
+
+    def _start_hold(self) -> None:
+        s = self._state
+        if s is None:
+            return
+        self._att_use_thrust = False
+        if self.mode == Mode.GUIDED:
+            self._submode = "pos" if not s.landed else "idle"
+            self._p_target = self._stopping_point(s, self.LOITER_ACCEL_MPS2)
+        else:
+            self._submode = "level"
+            self._p_target = s.p_ned.copy()
+        self._yaw_target = euler_from_quat(s.q_frd2ned)[2]
+        self._takeoff_d = None
+
+    @staticmethod
+    def _stopping_point(s: VehicleState, accel: float) -> FloatArray:
+        p = s.p_ned.copy()
+        p[:2] += s.v_ned[:2] * float(np.linalg.norm(s.v_ned[:2])) / (2.0 * accel)
+        p[2] += s.v_ned[2] * abs(float(s.v_ned[2])) / (2.0 * 5.0)
+        return p
+
+    def _enter_mode(self) -> None:
+        s = self._state
+        self._pc.reset()
+        self._takeoff_d = None
+        self._landed_since = None
+        self._att_time_s = -math.inf
+        self._att_use_thrust = False
+        if s is None:
+            return
+        self._yaw_target = euler_from_quat(s.q_frd2ned)[2]
+        accel = self.BRAKE_ACCEL_MPS2 if self.mode == Mode.BRAKE else self.LOITER_ACCEL_MPS2
+        self._p_target = self._stopping_point(s, accel)
+        if self.mode == Mode.GUIDED:
+            self._submode = "idle" if s.landed else "pos"
+        elif self.mode == Mode.GUIDED_NOGPS:
+            # ArduCopter starts GUIDED_NOGPS in angle control with a level target and thrust 0.5
+            self._submode = "level"
+        self._rtl_phase = "climb"
+        if self.mode == Mode.RTL and s.landed:
+            self._rtl_phase = "land"
+
+    def _disarm(self, text: str) -> None:
+        self.armed = False
+        self._say(MAV_SEVERITY_INFO, text)
+        self._submode = "idle"
+        self._takeoff_d = None
+        self._pc.reset()
+
+    def _check_ekf(self, t_s: float) -> None:
+        if not self.ekf_ready and t_s >= self.ekf_delay_s:
+            self.ekf_ready = True
+            self.origin_changed = True
+            self._say(MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
+            if not self.home_set:
+                self.home_set = True
+                self.home_changed = True
+
+    # --- the control step ---------------------------------------------------------------------------
+    def update(self, s: VehicleState) -> Actuation:
+        """One autopilot step at simulated time ``s.t_s``: mode logic, landing/disarm, controllers."""
+        dt = 0.0 if self._last_t is None else min(0.1, max(0.0, s.t_s - self._last_t))
+        self._last_t = s.t_s
+        first = self._state is None
+        self._state = s
+        if first:
+            self._yaw_target = euler_from_quat(s.q_frd2ned)[2]
+            self._p_target = s.p_ned.copy()
+        self._check_ekf(s.t_s)
+        roll, pitch, yaw = euler_from_quat(s.q_frd2ned)
+        if not self.armed:
+            self._pc.reset()
+            self._landed_since = None
+            return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, 0.0)
+
+        # land detector (1 s on the ground)
+        if s.landed:
+            if self._landed_since is None:
+                self._landed_since = s.t_s
+        else:
+            self._landed_since = None
+            if self._takeoff_d is not None and s.p_ned[2] < self._takeoff_d + 0.5:
+                self._takeoff_d = None
+        landed_long = self._landed_since is not None and s.t_s - self._landed_since >= self.LAND_DETECT_S
+
+        mode = self.mode
+        if mode in (Mode.LAND, Mode.RTL) and landed_long and (mode == Mode.LAND or self._rtl_phase == "land"):
+            self._disarm("Land complete: disarming")
+            return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, 0.0)
+
+        act = self._run_mode(s, dt, yaw)
+        idle = s.landed and act.throttle <= self.IDLE_THROTTLE + 1e-9
+        if idle:
+            if self._idle_since is None:
+                self._idle_since = s.t_s
+            elif s.t_s - self._idle_since >= self.params["DISARM_DELAY"] > 0:
+                self._disarm("Auto disarm: landed")
+                return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, 0.0)
+        else:
+            self._idle_since = None
+        return act
+
+    def _out(self, q: FloatArray, throttle_in: float, throttle_out: float) -> Actuation:
+        self.q_target = q
+        self.throttle_in = throttle_in
+        self.throttle_out = min(1.0, max(0.0, throttle_out))
+        return Actuation(q, self.throttle_out)
+
+    def _idle(self, yaw: float) -> Actuation:
+        self._pc.reset()
+        return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, self.IDLE_THROTTLE)
+
+    def _throttle_from_accel(self, s: VehicleState, a_down: float) -> tuple[float, float]:
+        """(throttle before boost, after boost) for a vertical acceleration demand (NED down)."""
+        t_in = self.params["MOT_THST_HOVER"] * (GRAVITY_MPS2 - a_down) / GRAVITY_MPS2
+        t_in = min(1.0, max(0.0, t_in))
+        return t_in, self._boost(t_in, s)
+
+    def _boost(self, t: float, s: VehicleState) -> float:
+        if self.params["ATC_ANGLE_BOOST"] >= 1:
+            return angle_boost(t, cos_tilt(s.q_frd2ned))
+        return t
+
+    def _hold(
+        self,
+        s: VehicleState,
+        dt: float,
+        p_target: FloatArray,
+        speed_max: float,
+        accel_max: float,
+        vd_ff: float = 0.0,
+    ) -> Actuation:
+        """Fly to / hold ``p_target`` (NED) with the cascade; vd_ff is a vertical velocity feed-forward."""
+        a_ne = self._pc.xy_accel(
+            s.p_ned,
+            s.v_ned,
+            p_target[:2],
+            speed_max,
+            min(accel_max, GRAVITY_MPS2 * math.tan(self._tilt_max)),
+            dt,
+        )
+        q = attitude_from_accel(a_ne, self._yaw_target, self._tilt_max)
+        a_d = self._pc.z_accel(
+            float(s.p_ned[2]),
+            float(s.v_ned[2]),
+            float(p_target[2]),
+            vd_ff,
+            self._speed_up,
+            self._speed_dn,
+            dt,
+        )
+        t_in, t_out = self._throttle_from_accel(s, a_d)
+        return self._out(q, t_in, t_out)
+
+    def _alt_hold(self, s: VehicleState, dt: float, q: FloatArray, climb_up_mps: float) -> Actuation:
+        """Attitude ``q`` with the altitude loop following a climb rate (the climb-rate thrust mode)."""
+        # the altitude target moves with the climb rate, kept within 2 m of the vehicle
+        d_t = self._p_target[2] - climb_up_mps * dt
+        d_t = min(float(s.p_ned[2]) + 2.0, max(float(s.p_ned[2]) - 2.0, d_t))
+        self._p_target[2] = d_t
+        a_d = self._pc.z_accel(
+            float(s.p_ned[2]), float(s.v_ned[2]), d_t, -climb_up_mps, self._speed_up, self._speed_dn, dt
+        )
+        t_in, t_out = self._throttle_from_accel(s, a_d)
+        return self._out(q, t_in, t_out)
+
+    def _run_mode(self, s: VehicleState, dt: float, yaw: float) -> Actuation:
+        mode = self.mode
+        if mode == Mode.STABILIZE:
+            if s.landed:
+                return self._idle(yaw)
+            t_in = self.params["MOT_THST_HOVER"]
+            return self._out(quat_from_euler(0.0, 0.0, self._yaw_target), t_in, self._boost(t_in, s))
+        if mode in (Mode.LOITER, Mode.BRAKE):
+            if s.landed:
+                self._p_target = s.p_ned.copy()
+                return self._idle(yaw)
+            accel = self.BRAKE_ACCEL_MPS2 if mode == Mode.BRAKE else self.LOITER_ACCEL_MPS2
+            return self._hold(s, dt, self._p_target, self.params["WPNAV_SPEED"] / 100.0, accel)
+        if mode == Mode.LAND:
+            return self._land(s, dt, yaw)
+        if mode == Mode.RTL:
+            return self._rtl(s, dt, yaw)
+        # GUIDED / GUIDED_NOGPS
+        if self._submode == "angle":
+            return self._angle(s, dt, yaw)
+        if self._submode == "level":
+            if s.landed:
+                self._p_target[2] = s.p_ned[2]
+                return self._idle(yaw)
+            return self._alt_hold(s, dt, quat_from_euler(0.0, 0.0, self._yaw_target), 0.0)
+        if self._submode == "pos" and (not s.landed or self._takeoff_d is not None):
+            return self._hold(
+                s, dt, self._p_target, self.params["WPNAV_SPEED"] / 100.0, self.LOITER_ACCEL_MPS2
+            )
+        self._p_target = s.p_ned.copy()
+        return self._idle(yaw)
+
+    def _angle(self, s: VehicleState, dt: float, yaw: float) -> Actuation:
+        timeout = max(self.params["GUID_TIMEOUT"], 0.1)
+        if s.t_s - self._att_time_s > timeout:
+            if not self._timed_out:
+                self._timed_out = True
+                # level at the current target yaw, zero rates, climb rate 0; thrust mode off
+                self._yaw_target = euler_from_quat(self._att_q)[2]
+                if self._att_use_thrust:
+                    self._att_use_thrust = False
+                    self._reset_z()
+                self._att_rates = np.zeros(3)
+                self._att_rates_only = False
+            q = quat_from_euler(0.0, 0.0, self._yaw_target)
+            if s.landed:
+                self._p_target[2] = s.p_ned[2]
+                return self._idle(yaw)
+            return self._alt_hold(s, dt, q, 0.0)
+        if self._att_rates_only or np.any(self._att_rates != 0.0):
+            if self._att_rates_only:
+                self._att_q = _quat_integrate_body_rates(self._att_q, self._att_rates, dt)
+        q = self._att_q
+        if self._att_use_thrust:
+            t = max(0.0, self._att_thrust)
+            return self._out(q, t, self._boost(t, s))
+        climb = climb_rate_from_thrust(self._att_thrust, self._speed_up, self._speed_dn)
+        if s.landed and climb <= 0.0:
+            self._p_target[2] = s.p_ned[2]
+            return self._idle(yaw)
+        return self._alt_hold(s, dt, q, climb)
+
+    def _land(self, s: VehicleState, dt: float, yaw: float) -> Actuation:
+        if s.landed:
+            return self._idle(yaw)
+        height = float(self.home_ned[2] - s.p_ned[2])
+        rate = self._speed_dn if height > self.LAND_SLOW_BELOW_M else self.params["LAND_SPEED"] / 100.0
+        # the altitude target is the vehicle's own height, so the vertical loop tracks the descent rate
+        p_t = np.array([self._p_target[0], self._p_target[1], s.p_ned[2]])
+        return self._hold(s, dt, p_t, self.params["WPNAV_SPEED"] / 100.0, self.LOITER_ACCEL_MPS2, vd_ff=rate)
+
+    def _rtl(self, s: VehicleState, dt: float, yaw: float) -> Actuation:
+        if self._rtl_phase == "land":
+            self._p_target[:2] = self.home_ned[:2]
+            return self._land(s, dt, yaw)
+        rtl_d = float(self.home_ned[2] - self.params["RTL_ALT"] / 100.0)
+        if self._rtl_phase == "climb":
+            target_d = min(rtl_d, float(self._p_target[2]))
+            self._p_target[2] = target_d
+            if s.p_ned[2] <= target_d + 0.5:
+                self._rtl_phase = "return"
+            return self._hold(
+                s,
+                dt,
+                np.array([self._p_target[0], self._p_target[1], target_d]),
+                self.params["WPNAV_SPEED"] / 100.0,
+                self.LOITER_ACCEL_MPS2,
+            )
+        # return
+        target = np.array([self.home_ned[0], self.home_ned[1], self._p_target[2]])
+        if (
+            float(np.linalg.norm(s.p_ned[:2] - self.home_ned[:2])) < self.RTL_NEAR_HOME_M
+            and float(np.linalg.norm(s.v_ned[:2])) < 0.5
+        ):
+            self._rtl_phase = "land"
+            self._p_target[:2] = self.home_ned[:2]
+        return self._hold(s, dt, target, self.params["WPNAV_SPEED"] / 100.0, self.LOITER_ACCEL_MPS2)

@@ -1,0 +1,376 @@
+"""``mavguide-sitl`` / ``python -m sitl``: an ArduCopter-like quadrotor SITL speaking MAVLink 2 over UDP.
+
+Connect with pymavlink ``udpout:127.0.0.1:5760`` (the default ``--udp``; MAVProxy:
+``mavproxy.py --master udpout:127.0.0.1:5760``). 14550 is left free for ground stations, which
+``--out udp:127.0.0.1:14550`` feeds as MAVProxy's ``--out`` does. The line
+``SITL ready: udp HOST:PORT`` is printed once the endpoint listens (``--udp 127.0.0.1:0`` picks a
+free port and prints it). Ctrl-C or SIGTERM stop it and close the log.
+
+Subcommands ``montecarlo``, ``montecarlo-report`` and ``montecarlo-paper`` run the Monte Carlo
+(``sitl.montecarlo_cli``) instead of the real-time SITL.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import math
+import signal
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from mavguide.cli import fix_negative_values
+from mavguide.config import ConfigError
+
+MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper")
+MONTECARLO_MODULE = "sitl.montecarlo_cli"
+NEGATIVE_VALUE_OPTIONS = ("--home", "--wind", "--udp", "--out")
+
+
+def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
+    parts = [p.strip() for p in text.split(",")]
+    if len(parts) != n:
+        raise argparse.ArgumentTypeError(f"'{text}': expected {n} comma-separated numbers ({what})")
+    try:
+        vals = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}': not numbers ({what})") from None
+    if not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"'{text}': numbers must be finite ({what})")
+    return vals
+
+
+def _home(text: str) -> Any:
+    from sitl.link import GeoOrigin
+
+    lat, lon, alt = _floats(text, 3, "lat,lon,alt: degrees, degrees, metres AMSL")
+    if not -90.0 <= lat <= 90.0:
+        raise argparse.ArgumentTypeError(f"'{text}': latitude {lat} is outside -90..90")
+    if not -180.0 <= lon <= 180.0:
+        raise argparse.ArgumentTypeError(f"'{text}': longitude {lon} is outside -180..180")
+    return GeoOrigin(lat, lon, alt)
+
+
+def _wind(text: str) -> tuple[float, float, float]:
+    n, e, d = _floats(text, 3, "N,E,D force in newtons")
+    return (n, e, d)
+
+
+def _udp(text: str) -> tuple[str, int]:
+    from sitl.link import parse_hostport
+
+    t = text
+    for prefix in ("udp:", "udpin:"):
+        if t.startswith(prefix):
+            t = t[len(prefix) :]
+    try:
+        host, port = parse_hostport(t)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    return host, port
+
+
+def _out(text: str) -> tuple[str, int]:
+    t = text
+    for prefix in ("udp:", "udpout:"):
+        if t.startswith(prefix):
+            t = t[len(prefix) :]
+            break
+    else:
+        if (
+            ":" in t
+            and not t.split(":", 1)[0].replace(".", "").isdigit()
+            and t.split(":", 1)[0] != "localhost"
+        ):
+            raise argparse.ArgumentTypeError(f"'{text}': only udp outputs are supported (udp:HOST:PORT)")
+    host, port = _udp(t)
+    if port == 0:
+        raise argparse.ArgumentTypeError(f"'{text}': an output needs a real port, not 0")
+    return host, port
+
+
+def _number(text: str, whole: bool, ok: Callable[[float], bool], need: str) -> float:
+    """Parse one number for argparse; ``need`` says what ``ok`` requires, for the message."""
+    try:
+        v = float(int(text)) if whole else float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a {'whole ' if whole else ''}number") from None
+    if not (math.isfinite(v) and ok(v)):
+        raise argparse.ArgumentTypeError(f"'{text}': {need}")
+    return v
+
+
+def _speedup(text: str) -> float:
+    return _number(text, False, lambda v: 0.0 < v <= 1000.0, "the speedup must be > 0 and <= 1000")
+
+
+def _nonneg(text: str) -> float:
+    return _number(text, False, lambda v: v >= 0.0, "must be a number >= 0")
+
+
+def _seed(text: str) -> int:
+    return int(_number(text, True, lambda v: v >= 0, "the seed must be >= 0"))
+
+
+def _param(text: str) -> tuple[str, float]:
+    from sitl.autopilot import default_param_specs
+
+    name, sep, value = text.partition("=")
+    name = name.strip().upper()
+    if not sep:
+        raise argparse.ArgumentTypeError(f"'{text}': expected NAME=VALUE, e.g. GUID_OPTIONS=8")
+    specs = default_param_specs()
+    if name not in specs:
+        raise argparse.ArgumentTypeError(
+            f"'{text}': unknown parameter {name} (known: {', '.join(sorted(specs))})"
+        )
+    try:
+        v = float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}': {value!r} is not a number") from None
+    s = specs[name]
+    if not (math.isfinite(v) and s.lo <= v <= s.hi):
+        raise argparse.ArgumentTypeError(f"'{text}': {name} must be within {s.lo:g}..{s.hi:g}")
+    return name, v
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    """The real-time SITL's options."""
+    p.add_argument(
+        "--udp",
+        type=_udp,
+        default=("127.0.0.1", 5760),
+        metavar="HOST:PORT",
+        help="the MAVLink endpoint; serves whoever sends to it (default 127.0.0.1:5760; port 0 = "
+        "any free port, printed in the ready line)",
+    )
+    p.add_argument(
+        "--out",
+        type=_out,
+        action="append",
+        default=[],
+        metavar="udp:HOST:PORT",
+        help="also stream to HOST:PORT (repeatable), e.g. a ground station on udp:127.0.0.1:14550",
+    )
+    p.add_argument(
+        "--home",
+        type=_home,
+        default=None,
+        metavar="LAT,LON,ALT",
+        help="home and EKF origin: degrees, degrees, metres AMSL (default -35.363261,149.165230,584)",
+    )
+    p.add_argument(
+        "--seed", type=_seed, default=0, help="seed of the drawn vehicle and of the gusts (default 0)"
+    )
+    g = p.add_mutually_exclusive_group()
+    g.add_argument(
+        "--uncertainty",
+        dest="uncertainty",
+        action="store_true",
+        help="draw the vehicle (J, k_f, k_t) from the paper's Table 1 with --seed",
+    )
+    g.add_argument(
+        "--nominal",
+        dest="uncertainty",
+        action="store_false",
+        help="the nominal vehicle, midpoint of Table 1 (default)",
+    )
+    p.add_argument(
+        "--wind",
+        type=_wind,
+        default=(0.0, 0.0, 0.0),
+        metavar="N,E,D",
+        help="constant wind force in newtons, NED (default 0,0,0)",
+    )
+    g2 = p.add_mutually_exclusive_group()
+    g2.add_argument(
+        "--gusts",
+        dest="gusts",
+        action="store_true",
+        help="add the paper's Gaussian force N(0, diag(0.1^2, 0.1^2, 0.07^2)) N",
+    )
+    g2.add_argument("--no-gusts", dest="gusts", action="store_false", help="no random force (default)")
+    p.add_argument(
+        "--obstacles",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="obstacle YAML: report (STATUSTEXT, stdout, log) when the true position enters one",
+    )
+    p.add_argument(
+        "--log",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="ground-truth log: FILE.npz (numpy) or any other name for CSV",
+    )
+    p.add_argument(
+        "--speedup",
+        type=_speedup,
+        default=1.0,
+        metavar="K",
+        help="simulated time runs K times faster than wall time (default 1)",
+    )
+    p.add_argument(
+        "--attitude-gains",
+        choices=("arducopter", "paper"),
+        default="arducopter",
+        help="inner attitude loop: ArduCopter-like (default) or the paper's Kp=20, Kd=8",
+    )
+    p.add_argument(
+        "--ekf-delay",
+        type=_nonneg,
+        default=0.0,
+        metavar="S",
+        help="withhold the position estimate and origin for S simulated seconds after boot, as a "
+        "real EKF does (ArduCopter SITL: about 45 s); default 0",
+    )
+    p.add_argument(
+        "--param",
+        type=_param,
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="set a parameter at boot, e.g. GUID_OPTIONS=8 (repeatable)",
+    )
+    p.add_argument(
+        "--duration",
+        type=_nonneg,
+        default=None,
+        metavar="S",
+        help="stop after S simulated seconds (default: run until stopped)",
+    )
+    p.set_defaults(uncertainty=False, gusts=False)
+
+
+def _load_obstacles(path: Path) -> list[Any]:
+    try:
+        mod = importlib.import_module("mavguide.files.obstacles")
+    except ImportError:
+        raise ConfigError(
+            f"{path}: obstacle files need mavguide.files.obstacles, which is not installed"
+        ) from None
+    result = mod.load_obstacles(path)
+    if hasattr(result, "polytopes"):
+        result = result.polytopes
+    elif hasattr(result, "obstacles"):
+        result = result.obstacles
+    return list(result)
+
+
+def run_sitl(args: argparse.Namespace) -> int:
+    """The real-time SITL (the default command)."""
+    from sitl.groundtruth import LogError
+    from sitl.server import DEFAULT_HOME, Sitl, SitlConfig, fmt_info
+
+    try:
+        obstacles = _load_obstacles(args.obstacles) if args.obstacles is not None else []
+    except ConfigError as e:
+        print(f"mavguide-sitl: error: {e}", file=sys.stderr)
+        return 2
+    cfg = SitlConfig(
+        udp=args.udp,
+        outs=list(args.out),
+        home=args.home or DEFAULT_HOME,
+        seed=args.seed,
+        uncertainty=args.uncertainty,
+        wind_ned=args.wind,
+        gusts=args.gusts,
+        obstacles=obstacles,
+        log_path=args.log,
+        speedup=args.speedup,
+        gains=args.attitude_gains,
+        ekf_delay_s=args.ekf_delay,
+        params=dict(args.param),
+    )
+    try:
+        sitl = Sitl(cfg)
+    except LogError as e:
+        print(f"mavguide-sitl: error: {e}", file=sys.stderr)
+        return 2
+    except OSError as e:
+        print(f"mavguide-sitl: error: {e}", file=sys.stderr)
+        return 1
+
+    def _on_signal(signum: int, frame: FrameType | None) -> None:
+        sitl.stop()
+
+    old_term = signal.signal(signal.SIGTERM, _on_signal)
+    code = 0
+    try:
+        print(fmt_info(cfg, sitl.vehicle), flush=True)
+        if obstacles:
+            print(f"SITL obstacles: {len(obstacles)} from {args.obstacles}", flush=True)
+        if args.log is not None:
+            print(f"SITL ground-truth log: {args.log}", flush=True)
+        outs = "".join(f", out {h}:{p}" for h, p in cfg.outs)
+        print(f"SITL ready: udp {cfg.udp[0]}:{sitl.port}{outs}", flush=True)
+        sitl.run(duration_s=args.duration)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
+        try:
+            sitl.close()
+        except LogError as e:
+            print(f"mavguide-sitl: error: {e}", file=sys.stderr)
+            code = 1
+        print(f"SITL stopped at t = {sitl.t_s:.2f} s simulated", flush=True)
+    return code
+
+
+def _montecarlo(argv: list[str]) -> int:
+    name = argv[0]
+    try:
+        mod = importlib.import_module(MONTECARLO_MODULE)
+    except ImportError as e:
+        print(
+            f"mavguide-sitl: error: '{name}' needs the module {MONTECARLO_MODULE}, which cannot be imported "
+            f"({e})",
+            file=sys.stderr,
+        )
+        return 2
+    parser = argparse.ArgumentParser(prog="mavguide-sitl")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    table = getattr(mod, "SUBCOMMANDS", None)
+    if isinstance(table, dict) and name in table:
+        add, fn, help_ = table[name]
+        sp = sub.add_parser(name, help=help_, description=help_)
+        add(sp)
+        sp.set_defaults(_mc_main=fn)
+    elif hasattr(mod, "add_arguments") and hasattr(mod, "main"):
+        sp = sub.add_parser(name)
+        mod.add_arguments(sp)
+        sp.set_defaults(_mc_main=mod.main)
+    else:
+        print(f"mavguide-sitl: error: {MONTECARLO_MODULE} does not provide '{name}'", file=sys.stderr)
+        return 2
+    neg = [o for a in sp._actions for o in a.option_strings if o.startswith("--")]
+    args = parser.parse_args(fix_negative_values(argv, neg))
+    try:
+        return int(args._mc_main(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in MONTECARLO_SUBCOMMANDS:
+        return _montecarlo(argv)
+    doc = __doc__ or ""
+    parser = argparse.ArgumentParser(
+        prog="mavguide-sitl",
+        description=doc.splitlines()[0],
+        epilog="subcommands: " + ", ".join(MONTECARLO_SUBCOMMANDS) + " (see mavguide-sitl SUBCOMMAND --help)",
+    )
+    add_arguments(parser)
+    args = parser.parse_args(fix_negative_values(argv, NEGATIVE_VALUE_OPTIONS))
+    return run_sitl(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

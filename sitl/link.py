@@ -1,0 +1,635 @@
+"""The SITL's MAVLink 2 side: UDP channels, ArduPilot-like streams and message handling.
+
+Channels. The ``--udp HOST:PORT`` endpoint is one channel: a bound UDP socket that serves every
+address that has sent it something (a client connects with pymavlink ``udpout:HOST:PORT``); its
+stream rates are shared by those peers, as on one ArduPilot serial port. Each ``--out udp:HOST:PORT``
+is a channel of its own (own socket, own sequence numbers and rates) that sends to HOST:PORT
+whether or not anything answers, as MAVProxy's ``--out`` does; what arrives on it is served too.
+
+Streams (rates in Hz of SIMULATED time; at ``--speedup K`` they arrive K times faster in wall time).
+Unlike a real ArduCopter (which streams nothing until asked), every channel starts with:
+
+====================  =====  ======================  =======================================
+message               Hz     REQUEST_DATA_STREAM id  note
+====================  =====  ======================  =======================================
+HEARTBEAT             1      (none)
+SYS_STATUS            2      2 EXTENDED_STATUS
+LOCAL_POSITION_NED    10     6 POSITION              after the EKF origin is set
+GLOBAL_POSITION_INT   10     6 POSITION              after the EKF origin is set
+ATTITUDE              10     10 EXTRA1
+ATTITUDE_QUATERNION   10     10 EXTRA1
+ATTITUDE_TARGET       10     10 EXTRA1
+VFR_HUD               4      11 EXTRA2
+SYSTEM_TIME           1      12 EXTRA3
+EXTENDED_SYS_STATE    1      12 EXTRA3
+HOME_POSITION         1      (none)                  once home is set; also on change
+GPS_GLOBAL_ORIGIN     1      (none)                  once the origin is set; also when set
+====================  =====  ======================  =======================================
+
+MAV_CMD_SET_MESSAGE_INTERVAL (511: interval us, -1 off, 0 default), MAV_CMD_GET_MESSAGE_INTERVAL
+(510), MAV_CMD_REQUEST_MESSAGE (512), REQUEST_DATA_STREAM (rate Hz, start_stop 0 stops the group)
+change a channel's rates. STATUSTEXT, PARAM_VALUE after PARAM_SET, HOME_POSITION and
+GPS_GLOBAL_ORIGIN on change go to every channel; other replies go to the channel asked on.
+Messages addressed to another system id are ignored (0 = broadcast is accepted).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+# MAVLink 2 for everything we send; the v20 parser also reads MAVLink 1 packets.
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sitl.autopilot import (
+    MAV_RESULT_ACCEPTED,
+    MAV_RESULT_DENIED,
+    MAV_RESULT_FAILED,
+    MAV_RESULT_UNSUPPORTED,
+    MAV_SEVERITY_WARNING,
+    Autopilot,
+    Event,
+    VehicleState,
+    euler_from_quat,
+)
+
+ML = mavlink
+
+DEFAULT_RATES_HZ: dict[int, float] = {
+    ML.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    ML.MAVLINK_MSG_ID_SYS_STATUS: 2.0,
+    ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 10.0,
+    ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
+    ML.MAVLINK_MSG_ID_ATTITUDE: 10.0,
+    ML.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
+    ML.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    ML.MAVLINK_MSG_ID_VFR_HUD: 4.0,
+    ML.MAVLINK_MSG_ID_SYSTEM_TIME: 1.0,
+    ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
+    ML.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
+    ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 1.0,
+}
+
+STREAM_GROUPS: dict[int, tuple[int, ...]] = {
+    ML.MAV_DATA_STREAM_EXTENDED_STATUS: (ML.MAVLINK_MSG_ID_SYS_STATUS,),
+    ML.MAV_DATA_STREAM_POSITION: (
+        ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+    ),
+    ML.MAV_DATA_STREAM_EXTRA1: (
+        ML.MAVLINK_MSG_ID_ATTITUDE,
+        ML.MAVLINK_MSG_ID_ATTITUDE_QUATERNION,
+        ML.MAVLINK_MSG_ID_ATTITUDE_TARGET,
+    ),
+    ML.MAV_DATA_STREAM_EXTRA2: (ML.MAVLINK_MSG_ID_VFR_HUD,),
+    ML.MAV_DATA_STREAM_EXTRA3: (ML.MAVLINK_MSG_ID_SYSTEM_TIME, ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
+}
+
+# messages MAV_CMD_REQUEST_MESSAGE can produce beyond the streams
+_ON_REQUEST = (ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
+
+MAX_PEERS = 16
+MAX_RATE_HZ = 400.0
+COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
+
+
+@dataclass(frozen=True, slots=True)
+class GeoOrigin:
+    """The EKF origin (= the boot position, the configured home): degrees and metres AMSL."""
+
+    lat_deg: float
+    lon_deg: float
+    alt_m: float
+
+
+_A_WGS84 = 6378137.0
+_E2_WGS84 = 6.69437999014e-3
+
+
+def ned_to_lla(p_ned: np.ndarray, origin: GeoOrigin) -> tuple[float, float, float]:
+    """Local NED (m) -> (lat deg, lon deg, alt m AMSL) on the tangent plane at ``origin``.
+
+    Uses ``mavguide.files.geodesy.ned_to_geodetic`` when it is available, else WGS84 radii of
+    curvature at the origin (exact to millimetres over the few hundred metres of a SITL flight).
+    """
+    if _geodesy is not None:
+        g = _geodesy.ned_to_geodetic(
+            np.asarray(p_ned, dtype=float), _geodesy.GeoPoint(origin.lat_deg, origin.lon_deg, origin.alt_m)
+        )
+        return float(g.lat_deg), float(g.lon_deg), float(g.alt_m)
+    lat0 = math.radians(origin.lat_deg)
+    s2 = math.sin(lat0) ** 2
+    r_n = _A_WGS84 * (1 - _E2_WGS84) / (1 - _E2_WGS84 * s2) ** 1.5  # meridional
+    r_e = _A_WGS84 / math.sqrt(1 - _E2_WGS84 * s2)  # prime vertical
+    lat = origin.lat_deg + math.degrees(float(p_ned[0]) / r_n)
+    lon = origin.lon_deg + math.degrees(float(p_ned[1]) / (r_e * math.cos(lat0)))
+    return lat, lon, origin.alt_m - float(p_ned[2])
+
+
+def _load_geodesy() -> Any:
+    try:
+        from mavguide.files import geodesy  # type: ignore[attr-defined]
+    except ImportError:
+        return None
+    if not (hasattr(geodesy, "ned_to_geodetic") and hasattr(geodesy, "GeoPoint")):
+        return None
+    return geodesy
+
+
+_geodesy = _load_geodesy()
+
+
+class Channel:
+    """One MAVLink channel: socket, encoder (sequence numbers), stream rates and destinations."""
+
+    def __init__(
+        self, name: str, sock: socket.socket, fixed_dest: tuple[str, int] | None, sysid: int
+    ) -> None:
+        self.name = name
+        self.sock = sock
+        self.fixed_dest = fixed_dest
+        self.peers: dict[tuple[str, int], float] = {}
+        self.parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
+        self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=COMPID)
+        self.intervals: dict[int, float | None] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
+        self.next_due: dict[int, float] = {k: 0.0 for k in DEFAULT_RATES_HZ}
+        self.sent = 0
+        self.send_errors = 0
+
+    # the encoder writes here
+    def write(self, buf: bytes) -> None:
+        dests = [self.fixed_dest] if self.fixed_dest is not None else list(self.peers)
+        for d in dests:
+            try:
+                self.sock.sendto(buf, d)
+                self.sent += 1
+            except OSError:
+                # ICMP port unreachable from a peer that went away, or a full buffer: drop the packet
+                self.send_errors += 1
+
+    def send(self, msg: mavlink.MAVLink_message) -> None:
+        self.mav.send(msg)
+
+    def add_peer(self, addr: tuple[str, int]) -> mavlink.MAVLink:
+        if addr not in self.peers and self.fixed_dest is None and len(self.peers) >= MAX_PEERS:
+            oldest = min(self.peers, key=lambda a: self.peers[a])
+            del self.peers[oldest]
+            self.parsers.pop(oldest, None)
+        self.peers[addr] = time.monotonic()
+        parser = self.parsers.get(addr)
+        if parser is None:
+            parser = mavlink.MAVLink(None)
+            parser.robust_parsing = True
+            self.parsers[addr] = parser
+        return parser
+
+    def set_interval(self, msg_id: int, interval_s: float | None, now_s: float) -> None:
+        self.intervals[msg_id] = interval_s
+        self.next_due[msg_id] = now_s
+
+    def close(self) -> None:
+        with contextlib.suppress(OSError):
+            self.sock.close()
+
+
+def parse_hostport(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
+    """'HOST:PORT', ':PORT' or 'PORT' -> (host, port); ValueError with a readable message."""
+    host, sep, port_s = text.rpartition(":")
+    if not sep:
+        host, port_s = default_host, text
+    host = host or default_host
+    try:
+        port = int(port_s)
+    except ValueError:
+        raise ValueError(f"'{text}' is not HOST:PORT (the port must be a number)") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"'{text}': port {port} is outside 0..65535")
+    return host, port
+
+
+class Link:
+    """All channels of the SITL and the MAVLink protocol on top of an :class:`Autopilot`.
+
+    ``on_attitude_target(t_s, type_mask, q, body_rates, thrust, accepted)`` is called for every
+    SET_ATTITUDE_TARGET addressed to us (the ground-truth log records them).
+    """
+
+    def __init__(
+        self,
+        autopilot: Autopilot,
+        udp: tuple[str, int],
+        outs: list[tuple[str, int]],
+        origin: GeoOrigin,
+        on_attitude_target: Callable[..., None] | None = None,
+        unix_time_at_boot_s: float | None = None,
+    ) -> None:
+        self.ap = autopilot
+        self.origin = origin
+        self.sysid = autopilot.sysid
+        self.on_attitude_target = on_attitude_target
+        self.unix_boot_s = time.time() if unix_time_at_boot_s is None else unix_time_at_boot_s
+        self.channels: list[Channel] = []
+        try:
+            main = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            main.setblocking(False)
+            main.bind(udp)
+        except OSError as e:
+            main.close()
+            raise OSError(f"cannot listen on udp {udp[0]}:{udp[1]}: {e.strerror or e}") from None
+        self.channels.append(Channel(f"udp {udp[0]}:{udp[1]}", main, None, self.sysid))
+        for host, port in outs:
+            s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            s.setblocking(False)
+            try:
+                s.bind(("127.0.0.1" if host.startswith("127.") else "0.0.0.0", 0))
+            except OSError as e:
+                self.close()
+                s.close()
+                raise OSError(f"cannot open --out udp:{host}:{port}: {e.strerror or e}") from None
+            self.channels.append(Channel(f"out {host}:{port}", s, (host, port), self.sysid))
+        self._vs: VehicleState | None = None
+        self._msg_cache: dict[int, mavlink.MAVLink_message | None] = {}
+        self._cache_t = -1.0
+        self._statustext_id = 0
+        self.rx_count = 0
+
+    @property
+    def port(self) -> int:
+        """The bound port of the ``--udp`` endpoint (useful with port 0)."""
+        return int(self.channels[0].sock.getsockname()[1])
+
+    def sockets(self) -> list[socket.socket]:
+        return [c.sock for c in self.channels]
+
+    def close(self) -> None:
+        for c in self.channels:
+            c.close()
+
+    # --- receiving --------------------------------------------------------------------------------
+    def poll(self, vs: VehicleState) -> int:
+        """Read and handle every datagram waiting on every channel; returns how many messages."""
+        self._vs = vs
+        n = 0
+        for ch in self.channels:
+            for _ in range(256):
+                try:
+                    data, addr = ch.sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError):
+                    break
+                except OSError:
+                    continue  # e.g. ECONNREFUSED reported for an earlier send: ignore
+                parser = ch.add_peer(addr)
+                try:
+                    msgs = parser.parse_buffer(data) or []
+                except Exception:  # a malformed datagram must never stop the vehicle
+                    continue
+                for m in msgs:
+                    if m.get_type() == "BAD_DATA":
+                        continue
+                    n += 1
+                    self._handle(ch, m)
+        self.rx_count += n
+        return n
+
+    def _for_us(self, m: Any) -> bool:
+        ts = getattr(m, "target_system", 0)
+        return ts in (0, self.sysid)
+
+    def _handle(self, ch: Channel, m: Any) -> None:
+        t = m.get_type()
+        if t == "HEARTBEAT" or not self._for_us(m):
+            return
+        if t == "COMMAND_LONG":
+            self._command(
+                ch, m, int(m.command), [m.param1, m.param2, m.param3, m.param4, m.param5, m.param6, m.param7]
+            )
+        elif t == "COMMAND_INT":
+            self._command(ch, m, int(m.command), [m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z])
+        elif t == "SET_MODE":
+            result = self._set_mode(int(m.base_mode), float(m.custom_mode))
+            ch.send(
+                ch.mav.command_ack_encode(
+                    ML.MAVLINK_MSG_ID_SET_MODE, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()
+                )
+            )
+        elif t == "SET_ATTITUDE_TARGET":
+            rates = (m.body_roll_rate, m.body_pitch_rate, m.body_yaw_rate)
+            ok = self.ap.attitude_target(int(m.type_mask), m.q, rates, float(m.thrust))
+            if self.on_attitude_target is not None and self._vs is not None:
+                self.on_attitude_target(
+                    self._vs.t_s, int(m.type_mask), tuple(m.q), rates, float(m.thrust), ok
+                )
+        elif t == "PARAM_REQUEST_LIST":
+            names = sorted(self.ap.params)
+            for i, name in enumerate(names):
+                ch.send(self._param_value(name, i, len(names)))
+        elif t == "PARAM_REQUEST_READ":
+            names = sorted(self.ap.params)
+            name = _param_name(m.param_id)
+            if int(m.param_index) >= 0:
+                if int(m.param_index) < len(names):
+                    name = names[int(m.param_index)]
+                else:
+                    return
+            if name in self.ap.params:
+                ch.send(self._param_value(name, names.index(name), len(names)))
+        elif t == "PARAM_SET":
+            name = _param_name(m.param_id)
+            if self.ap.param_set(name, float(m.param_value)):
+                names = sorted(self.ap.params)
+                msg = self._param_value(name, names.index(name), len(names))
+                for c in self.channels:
+                    c.send(msg)
+            else:
+                self._statustext(Event(MAV_SEVERITY_WARNING, f"Unknown parameter {name}"))
+        elif t == "REQUEST_DATA_STREAM":
+            self._request_data_stream(ch, int(m.req_stream_id), int(m.req_message_rate), int(m.start_stop))
+        elif t == "MISSION_REQUEST_LIST":
+            # no mission storage: an empty list keeps ground stations happy
+            ch.send(
+                ch.mav.mission_count_encode(
+                    m.get_srcSystem(), m.get_srcComponent(), 0, getattr(m, "mission_type", 0)
+                )
+            )
+        elif t == "TIMESYNC" and int(m.tc1) == 0:
+            ch.send(ch.mav.timesync_encode(self._time_ns(), int(m.ts1)))
+
+    def _time_ns(self) -> int:
+        return int((self._vs.t_s if self._vs is not None else 0.0) * 1e9)
+
+    def _set_mode(self, base_mode: int, custom: float) -> int:
+        if not base_mode & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            self._statustext(
+                Event(MAV_SEVERITY_WARNING, "Mode change needs MAV_MODE_FLAG_CUSTOM_MODE_ENABLED")
+            )
+            return MAV_RESULT_FAILED
+        if not math.isfinite(custom):
+            return MAV_RESULT_FAILED
+        return self.ap.set_mode(int(custom))
+
+    def _command(self, ch: Channel, m: Any, cmd: int, p: list[float]) -> None:
+        result = self._run_command(ch, cmd, p)
+        ch.send(ch.mav.command_ack_encode(cmd, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
+        if result == MAV_RESULT_ACCEPTED and cmd == ML.MAV_CMD_REQUEST_MESSAGE:
+            self._send_now(ch, int(p[0]))
+        elif result == MAV_RESULT_ACCEPTED and cmd == ML.MAV_CMD_GET_HOME_POSITION:
+            self._send_now(ch, ML.MAVLINK_MSG_ID_HOME_POSITION)
+        elif result == MAV_RESULT_ACCEPTED and cmd == ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            self._send_now(ch, ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+        elif result == MAV_RESULT_ACCEPTED and cmd == ML.MAV_CMD_GET_MESSAGE_INTERVAL:
+            iv = ch.intervals.get(int(p[0]))
+            us = -1 if iv is None else int(round(iv * 1e6))
+            ch.send(ch.mav.message_interval_encode(int(p[0]), us))
+
+    def _run_command(self, ch: Channel, cmd: int, p: list[float]) -> int:
+        now = self._vs.t_s if self._vs is not None else 0.0
+        if cmd == ML.MAV_CMD_DO_SET_MODE:
+            return self._set_mode(int(p[0]) if math.isfinite(p[0]) else 0, p[1])
+        if cmd == ML.MAV_CMD_COMPONENT_ARM_DISARM:
+            if p[0] == 1.0:
+                return self.ap.arm(True, p[1])
+            if p[0] == 0.0:
+                return self.ap.arm(False, p[1])
+            return MAV_RESULT_DENIED
+        if cmd == ML.MAV_CMD_NAV_TAKEOFF:
+            return self.ap.takeoff(float(p[6]))
+        if cmd == ML.MAV_CMD_NAV_LAND:
+            return self.ap.set_mode(9)
+        if cmd == ML.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+            return self.ap.set_mode(6)
+        if cmd == ML.MAV_CMD_NAV_LOITER_UNLIM:
+            return self.ap.set_mode(5)
+        if cmd == ML.MAV_CMD_SET_MESSAGE_INTERVAL:
+            msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+            if msg_id not in DEFAULT_RATES_HZ or not math.isfinite(p[1]):
+                return MAV_RESULT_FAILED
+            us = p[1]
+            if us < 0:
+                ch.set_interval(msg_id, None, now)
+            elif us == 0:
+                ch.set_interval(msg_id, 1.0 / DEFAULT_RATES_HZ[msg_id], now)
+            else:
+                ch.set_interval(msg_id, max(us * 1e-6, 1.0 / MAX_RATE_HZ), now)
+            return MAV_RESULT_ACCEPTED
+        if cmd == ML.MAV_CMD_GET_MESSAGE_INTERVAL:
+            return MAV_RESULT_ACCEPTED if int(p[0]) in DEFAULT_RATES_HZ else MAV_RESULT_FAILED
+        if cmd == ML.MAV_CMD_REQUEST_MESSAGE:
+            msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+            if msg_id not in DEFAULT_RATES_HZ and msg_id not in _ON_REQUEST:
+                return MAV_RESULT_UNSUPPORTED
+            if self._build(msg_id) is None:
+                return MAV_RESULT_FAILED  # e.g. no position estimate yet
+            return MAV_RESULT_ACCEPTED
+        if cmd == ML.MAV_CMD_GET_HOME_POSITION:
+            return MAV_RESULT_ACCEPTED if self.ap.home_set and self.ap.ekf_ready else MAV_RESULT_FAILED
+        if cmd == ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
+            return MAV_RESULT_ACCEPTED
+        return MAV_RESULT_UNSUPPORTED
+
+    def _request_data_stream(self, ch: Channel, stream_id: int, rate_hz: int, start_stop: int) -> None:
+        now = self._vs.t_s if self._vs is not None else 0.0
+        groups = list(STREAM_GROUPS) if stream_id == ML.MAV_DATA_STREAM_ALL else [stream_id]
+        for g in groups:
+            for msg_id in STREAM_GROUPS.get(g, ()):
+                if start_stop == 0 or rate_hz <= 0:
+                    ch.set_interval(msg_id, None, now)
+                else:
+                    ch.set_interval(msg_id, 1.0 / min(float(rate_hz), MAX_RATE_HZ), now)
+
+    # --- sending ----------------------------------------------------------------------------------
+    def _statustext(self, ev: Event) -> None:
+        msg = self.channels[0].mav.statustext_encode(ev.severity, ev.text.encode()[:50])
+        for c in self.channels:
+            c.send(msg)
+
+    def _send_now(self, ch: Channel, msg_id: int) -> None:
+        msg = self._build(msg_id)
+        if msg is not None:
+            ch.send(msg)
+
+    def _param_value(self, name: str, index: int, count: int) -> Any:
+        spec = self.ap.specs[name]
+        return self.channels[0].mav.param_value_encode(
+            name.encode(), float(self.ap.params[name]), spec.mav_type, count, index
+        )
+
+    def send_events(self, vs: VehicleState, events: list[Event]) -> None:
+        """STATUSTEXTs (from :meth:`Autopilot.drain_events`) and origin/home news, to every channel."""
+        self._vs = vs
+        for ev in events:
+            self._statustext(ev)
+        for flag, msg_id in (
+            ("origin_changed", ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),
+            ("home_changed", ML.MAVLINK_MSG_ID_HOME_POSITION),
+        ):
+            if getattr(self.ap, flag) and self.ap.ekf_ready:
+                setattr(self.ap, flag, False)
+                self._cache_t = -1.0
+                msg = self._build(msg_id)
+                if msg is not None:
+                    for c in self.channels:
+                        c.send(msg)
+
+    def send_text(self, severity: int, text: str) -> None:
+        """A STATUSTEXT from the world (e.g. an obstacle penetration) to every channel."""
+        self._statustext(Event(severity, text[:50]))
+
+    def next_due_s(self) -> float:
+        """Simulated time of the next stream message on any channel."""
+        best = math.inf
+        for c in self.channels:
+            for k, iv in c.intervals.items():
+                if iv is not None:
+                    best = min(best, c.next_due[k])
+        return best
+
+    def send_due(self, vs: VehicleState) -> None:
+        """Send every stream message that is due at ``vs.t_s``."""
+        self._vs = vs
+        if vs.t_s != self._cache_t:
+            self._msg_cache.clear()
+            self._cache_t = vs.t_s
+        t = vs.t_s
+        for c in self.channels:
+            for k, iv in c.intervals.items():
+                if iv is None or c.next_due[k] > t:
+                    continue
+                nd = c.next_due[k] + iv
+                c.next_due[k] = nd if nd > t else t + iv
+                if k in self._msg_cache:
+                    msg = self._msg_cache[k]
+                else:
+                    msg = self._msg_cache[k] = self._build(k)
+                if msg is not None:
+                    c.send(msg)
+
+    def _build(self, msg_id: int) -> Any:
+        """The message ``msg_id`` for the current state, or None when it does not exist yet."""
+        vs = self._vs
+        ap = self.ap
+        mav = self.channels[0].mav
+        if vs is None:
+            return None
+        tb = int(vs.t_s * 1000.0) & 0xFFFFFFFF
+        if msg_id == ML.MAVLINK_MSG_ID_HEARTBEAT:
+            return mav.heartbeat_encode(
+                ML.MAV_TYPE_QUADROTOR,
+                ML.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                ap.base_mode,
+                int(ap.mode),
+                ap.system_status,
+                3,
+            )
+        if msg_id == ML.MAVLINK_MSG_ID_SYS_STATUS:
+            sensors = (
+                ML.MAV_SYS_STATUS_SENSOR_3D_GYRO
+                | ML.MAV_SYS_STATUS_SENSOR_3D_ACCEL
+                | ML.MAV_SYS_STATUS_SENSOR_3D_MAG
+                | ML.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+                | ML.MAV_SYS_STATUS_SENSOR_GPS
+                | ML.MAV_SYS_STATUS_AHRS
+            )
+            health = (
+                sensors
+                if ap.ekf_ready
+                else sensors & ~(ML.MAV_SYS_STATUS_SENSOR_GPS | ML.MAV_SYS_STATUS_AHRS)
+            )
+            return mav.sys_status_encode(sensors, sensors, health, 100, 12600, -1, -1, 0, 0, 0, 0, 0, 0)
+        if msg_id == ML.MAVLINK_MSG_ID_SYSTEM_TIME:
+            return mav.system_time_encode(int((self.unix_boot_s + vs.t_s) * 1e6), tb)
+        roll, pitch, yaw = euler_from_quat(vs.q_frd2ned)
+        w = vs.w_frd
+        if msg_id == ML.MAVLINK_MSG_ID_ATTITUDE:
+            return mav.attitude_encode(tb, roll, pitch, yaw, float(w[0]), float(w[1]), float(w[2]))
+        if msg_id == ML.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
+            q = vs.q_frd2ned
+            return mav.attitude_quaternion_encode(
+                tb, float(q[0]), float(q[1]), float(q[2]), float(q[3]), float(w[0]), float(w[1]), float(w[2])
+            )
+        if msg_id == ML.MAVLINK_MSG_ID_ATTITUDE_TARGET:
+            qt = [float(c) for c in ap.q_target]
+            return mav.attitude_target_encode(tb, 0, qt, 0.0, 0.0, 0.0, float(ap.throttle_in))
+        if msg_id == ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
+            return mav.extended_sys_state_encode(ML.MAV_VTOL_STATE_UNDEFINED, ap.landed_state)
+        if msg_id == ML.MAVLINK_MSG_ID_VFR_HUD:
+            lat, lon, alt = ned_to_lla(vs.p_ned, self.origin)
+            gs = float(np.hypot(vs.v_ned[0], vs.v_ned[1]))
+            hdg = int(round(math.degrees(yaw))) % 360
+            return mav.vfr_hud_encode(
+                gs, gs, hdg, int(round(ap.throttle_out * 100)), alt, -float(vs.v_ned[2])
+            )
+        if msg_id == ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+            caps = (
+                ML.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+                | ML.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | ML.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+                | ML.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+            )
+            version = (4 << 24) | (5 << 16) | (0 << 8) | ML.FIRMWARE_VERSION_TYPE_OFFICIAL
+            return mav.autopilot_version_encode(
+                caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid
+            )
+        # everything below needs the position estimate
+        if not ap.ekf_ready:
+            return None
+        o = self.origin
+        if msg_id == ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
+            p, v = vs.p_ned, vs.v_ned
+            return mav.local_position_ned_encode(
+                tb, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
+            )
+        if msg_id == ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
+            lat, lon, alt = ned_to_lla(vs.p_ned, o)
+            rel = float(ap.home_ned[2] - vs.p_ned[2])
+            hdg = int(round(math.degrees(yaw) * 100)) % 36000
+            v = vs.v_ned
+            return mav.global_position_int_encode(
+                tb,
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                int(round(alt * 1000)),
+                int(round(rel * 1000)),
+                int(round(v[0] * 100)),
+                int(round(v[1] * 100)),
+                int(round(v[2] * 100)),
+                hdg,
+            )
+        if msg_id == ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            return mav.gps_global_origin_encode(
+                int(round(o.lat_deg * 1e7)),
+                int(round(o.lon_deg * 1e7)),
+                int(round(o.alt_m * 1000)),
+                int((self.unix_boot_s + vs.t_s) * 1e6),
+            )
+        if msg_id == ML.MAVLINK_MSG_ID_HOME_POSITION:
+            if not ap.home_set:
+                return None
+            h = ap.home_ned
+            lat, lon, alt = ned_to_lla(h, o)
+            return mav.home_position_encode(
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                int(round(alt * 1000)),
+                float(h[0]),
+                float(h[1]),
+                float(h[2]),
+                [1.0, 0.0, 0.0, 0.0],
+                0.0,
+                0.0,
+                0.0,
+                int((self.unix_boot_s + vs.t_s) * 1e6),
+            )
+        return None
+
+
+def _param_name(raw: Any) -> str:
+    if isinstance(raw, bytes):
+        raw = raw.decode("ascii", errors="replace")
+    return str(raw).split("\x00", 1)[0].strip()

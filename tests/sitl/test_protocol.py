@@ -1,0 +1,378 @@
+"""The SITL's MAVLink side against a separate pymavlink client over UDP on 127.0.0.1.
+
+Expected values come from ArduCopter's documented behaviour (mode numbers, MAV_RESULT codes, the
+climb-rate reading of thrust) and from physics (a 0.8 climb-rate thrust climbs at
+(0.8 - 0.5) * 2 * WPNAV_SPEED_UP = 1.5 m/s), not from the SITL's code.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import pytest
+from pymavlink import mavutil
+
+ML = mavutil.mavlink
+pytestmark = pytest.mark.e2e
+
+GUIDED, LOITER, RTL, LAND, BRAKE, GUIDED_NOGPS, STABILIZE = 4, 5, 6, 9, 17, 20, 0
+
+
+# --- helpers ----------------------------------------------------------------------------------------
+def recv(c: Any, kind: str | list[str], timeout: float = 5.0, cond: Any = None) -> Any:
+    """The next message of ``kind`` (satisfying ``cond``) within ``timeout`` s, else fail."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = c.recv_match(type=kind, blocking=True, timeout=max(0.01, deadline - time.monotonic()))
+        if m is not None and (cond is None or cond(m)):
+            return m
+    pytest.fail(f"no {kind} within {timeout} s")
+
+
+def command(c: Any, cmd: int, *params: float, timeout: float = 5.0) -> int:
+    p = list(params) + [0.0] * (7 - len(params))
+    c.mav.command_long_send(c.target_system, c.target_component, cmd, 0, *p)
+    return int(recv(c, "COMMAND_ACK", timeout, lambda m: m.command == cmd).result)
+
+
+def set_mode(c: Any, mode: int) -> int:
+    return command(c, ML.MAV_CMD_DO_SET_MODE, ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode)
+
+
+def arm(c: Any, value: float = 1.0, force: float = 0.0) -> int:
+    return command(c, ML.MAV_CMD_COMPONENT_ARM_DISARM, value, force)
+
+
+def heartbeat_with(c: Any, cond: Any, timeout: float = 10.0) -> Any:
+    return recv(c, "HEARTBEAT", timeout, lambda m: m.get_srcSystem() == c.target_system and cond(m))
+
+
+def attitude(c: Any, q: list[float], thrust: float, mask: int = 7) -> None:
+    c.mav.set_attitude_target_send(0, c.target_system, c.target_component, mask, q, 0.0, 0.0, 0.0, thrust)
+
+
+def q_pitch(deg: float) -> list[float]:
+    h = math.radians(deg) / 2
+    return [math.cos(h), 0.0, math.sin(h), 0.0]
+
+
+def fly(c: Any, q: list[float], thrust: float, seconds_sim: float, speedup: float, mask: int = 7) -> Any:
+    """Send the target at ~20 Hz wall for ``seconds_sim`` simulated seconds; returns the last LOCAL_POSITION_NED."""
+    last = None
+    deadline = time.monotonic() + seconds_sim / speedup
+    while time.monotonic() < deadline:
+        attitude(c, q, thrust, mask)
+        m = c.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.05)
+        if m is not None and m.get_type() == "STATUSTEXT":
+            texts(c).append(m.text)
+        elif m is not None:
+            last = m
+    return last
+
+
+def texts(c: Any) -> list[str]:
+    """The STATUSTEXTs that :func:`fly` has seen on this connection."""
+    if not hasattr(c, "seen_texts"):
+        c.seen_texts = []
+    return c.seen_texts
+
+
+def latest(c: Any, kind: str, timeout: float = 5.0) -> Any:
+    """Drain the socket and return the most recent ``kind``."""
+    m = recv(c, kind, timeout)
+    while True:
+        n = c.recv_match(type=kind, blocking=False)
+        if n is None:
+            return m
+        m = n
+
+
+def takeoff_nogps(c: Any, speedup: float, height_m: float = 3.0) -> Any:
+    """GUIDED_NOGPS, arm, climb at thrust 0.8 until ``height_m``; returns LOCAL_POSITION_NED."""
+    assert set_mode(c, GUIDED_NOGPS) == ML.MAV_RESULT_ACCEPTED
+    assert arm(c) == ML.MAV_RESULT_ACCEPTED
+    deadline = time.monotonic() + 30.0
+    while time.monotonic() < deadline:
+        attitude(c, [1, 0, 0, 0], 0.8)
+        m = c.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.05)
+        if m is not None and m.z < -height_m:
+            return m
+    pytest.fail("did not climb")
+
+
+# --- heartbeat, modes, arming -------------------------------------------------------------------------
+def test_heartbeat_identifies_an_arducopter_quad_in_stabilize(sitl_factory, mav_client):
+    s = sitl_factory("--speedup", "4")
+    c = mav_client(s.port)
+    hb = heartbeat_with(c, lambda m: True)
+    assert hb.type == ML.MAV_TYPE_QUADROTOR
+    assert hb.autopilot == ML.MAV_AUTOPILOT_ARDUPILOTMEGA
+    assert hb.custom_mode == STABILIZE
+    assert hb.base_mode & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED
+    assert hb.system_status == ML.MAV_STATE_STANDBY
+    assert c.WIRE_PROTOCOL_VERSION == "2.0" or hb.get_msgbuf()[0] == 0xFD
+
+
+def test_every_mode_change_is_acked_and_shown_in_the_heartbeat(sitl_factory, mav_client):
+    s = sitl_factory("--speedup", "4")
+    c = mav_client(s.port)
+    for mode in (GUIDED, LOITER, RTL, LAND, BRAKE, GUIDED_NOGPS, STABILIZE):
+        assert set_mode(c, mode) == ML.MAV_RESULT_ACCEPTED, mode
+        heartbeat_with(c, lambda m, mode=mode: m.custom_mode == mode)
+    # SET_MODE message: ArduPilot acks it as command id 11
+    c.mav.set_mode_send(c.target_system, ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, LOITER)
+    ack = recv(c, "COMMAND_ACK", cond=lambda m: m.command == ML.MAVLINK_MSG_ID_SET_MODE)
+    assert ack.result == ML.MAV_RESULT_ACCEPTED
+    heartbeat_with(c, lambda m: m.custom_mode == LOITER)
+    # a mode that Copter does not have
+    assert set_mode(c, 99) == ML.MAV_RESULT_FAILED
+
+
+def test_arming_is_refused_until_the_position_estimate_exists(sitl_factory, mav_client):
+    s = sitl_factory("--ekf-delay", "4", "--speedup", "2")
+    c = mav_client(s.port)
+    assert arm(c) == ML.MAV_RESULT_FAILED
+    text = recv(c, "STATUSTEXT", cond=lambda m: "PreArm" in m.text)
+    assert "Position" in text.text
+    # GUIDED needs a position estimate, GUIDED_NOGPS does not
+    assert set_mode(c, GUIDED) == ML.MAV_RESULT_FAILED
+    assert set_mode(c, GUIDED_NOGPS) == ML.MAV_RESULT_ACCEPTED
+    assert c.recv_match(type="LOCAL_POSITION_NED", blocking=False) is None
+    # once the origin is set, LOCAL_POSITION_NED flows and arming works
+    origin = recv(c, "GPS_GLOBAL_ORIGIN", timeout=10)
+    assert origin.latitude == round(-35.363261e7)
+    m = recv(c, "LOCAL_POSITION_NED", timeout=5)
+    assert m.time_boot_ms >= 4000
+    assert arm(c) == ML.MAV_RESULT_ACCEPTED
+    heartbeat_with(c, lambda m: m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+def test_arming_refused_in_land_and_forced_arming(sitl_factory, mav_client):
+    s = sitl_factory("--speedup", "4")
+    c = mav_client(s.port)
+    assert set_mode(c, LAND) == ML.MAV_RESULT_ACCEPTED
+    assert arm(c) == ML.MAV_RESULT_FAILED
+    recv(c, "STATUSTEXT", cond=lambda m: "armable" in m.text)
+    assert arm(c, 1.0, 2989.0) == ML.MAV_RESULT_ACCEPTED
+    assert arm(c, 0.0) == ML.MAV_RESULT_ACCEPTED  # on the ground: disarm allowed
+    heartbeat_with(c, lambda m: not m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED)
+
+
+# --- SET_ATTITUDE_TARGET ----------------------------------------------------------------------------
+def test_climb_rate_thrust_takes_off_and_holds_altitude(sitl_factory, mav_client):
+    speedup = 4.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    takeoff_nogps(c, speedup, 2.0)
+    fly(c, [1, 0, 0, 0], 0.8, 2.0, speedup)
+    m = latest(c, "LOCAL_POSITION_NED")
+    # thrust 0.8 = climb at (0.8 - 0.5) * 2 * 2.5 m/s (WPNAV_SPEED_UP 250 cm/s)
+    assert m.vz == pytest.approx(-1.5, abs=0.15)
+    fly(c, [1, 0, 0, 0], 0.5, 3.0, speedup)
+    a = latest(c, "LOCAL_POSITION_NED")
+    fly(c, [1, 0, 0, 0], 0.5, 2.0, speedup)
+    b = latest(c, "LOCAL_POSITION_NED")
+    assert abs(b.z - a.z) < 0.15 and abs(b.vz) < 0.15
+    ext = latest(c, "EXTENDED_SYS_STATE")
+    assert ext.landed_state == ML.MAV_LANDED_STATE_IN_AIR
+
+
+def test_pitch_forward_accelerates_north(sitl_factory, mav_client):
+    speedup = 4.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    takeoff_nogps(c, speedup, 2.0)
+    fly(c, q_pitch(-10.0), 0.5, 2.0, speedup)
+    m = latest(c, "LOCAL_POSITION_NED")
+    # nose down 10 deg with altitude held: a_N = g tan(10 deg) = 1.73 m/s^2 less drag and lag
+    assert m.vx > 1.5
+    assert abs(m.vy) < 0.3
+    att = latest(c, "ATTITUDE")
+    assert att.pitch == pytest.approx(math.radians(-10.0), abs=math.radians(1.5))
+
+
+@pytest.mark.parametrize(
+    ("mask", "q", "why"),
+    [
+        (7 | ML.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE, None, "THROTTLE_IGNORE"),
+        (7, [1.01, 0.0, 0.0, 0.0], "quaternion"),
+        (ML.ATTITUDE_TARGET_TYPEMASK_BODY_ROLL_RATE_IGNORE, None, "mixed"),
+    ],
+)
+def test_invalid_attitude_targets_are_rejected_and_the_vehicle_levels(sitl_factory, mav_client, mask, q, why):
+    speedup = 4.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    takeoff_nogps(c, speedup, 2.0)
+    fly(c, q_pitch(-10.0), 0.5, 1.5, speedup)
+    assert latest(c, "ATTITUDE").pitch < math.radians(-8)
+    qq = q if q is not None else q_pitch(-10.0)
+    fly(c, qq, 0.5, 1.0, speedup, mask=mask)  # well within GUID_TIMEOUT (3 s)
+    assert any("rejected" in t and why in t for t in texts(c)), texts(c)
+    att = latest(c, "ATTITUDE")
+    assert abs(att.pitch) < math.radians(1.0) and abs(att.roll) < math.radians(1.0)
+    heartbeat_with(c, lambda m: m.custom_mode == GUIDED_NOGPS)
+
+
+def test_attitude_target_ignored_outside_guided(sitl_factory, mav_client):
+    speedup = 4.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    takeoff_nogps(c, speedup, 2.0)
+    assert set_mode(c, LOITER) == ML.MAV_RESULT_ACCEPTED
+    fly(c, q_pitch(-15.0), 1.0, 2.0, speedup)
+    att = latest(c, "ATTITUDE")
+    assert abs(att.pitch) < math.radians(3.0)
+    m = latest(c, "LOCAL_POSITION_NED")
+    assert abs(m.vz) < 0.4 and math.hypot(m.vx, m.vy) < 0.5
+
+
+def test_guid_timeout_levels_and_holds_altitude(sitl_factory, mav_client):
+    # real time: GUID_TIMEOUT = 3 s of simulated time = 3 s of wall time at speedup 1
+    s = sitl_factory("--speedup", "1")
+    c = mav_client(s.port)
+    takeoff_nogps(c, 1.0, 1.5)
+    fly(c, q_pitch(-8.0), 0.5, 1.0, 1.0)
+    t_last = time.monotonic()
+    # still tilted shortly after the last target (well before the timeout)
+    time.sleep(1.0)
+    assert latest(c, "ATTITUDE").pitch < math.radians(-6)
+    # levelled after the timeout (3 s + settling), altitude held, mode unchanged
+    time.sleep(max(0.0, 4.0 - (time.monotonic() - t_last)))
+    att = latest(c, "ATTITUDE")
+    assert abs(att.pitch) < math.radians(1.0) and abs(att.roll) < math.radians(1.0)
+    m = latest(c, "LOCAL_POSITION_NED")
+    assert abs(m.vz) < 0.3
+    heartbeat_with(c, lambda m: m.custom_mode == GUIDED_NOGPS)
+
+
+def test_thrust_as_throttle_with_guid_options_8(sitl_factory, mav_client):
+    speedup = 4.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    c.mav.param_set_send(c.target_system, c.target_component, b"GUID_OPTIONS", 8, ML.MAV_PARAM_TYPE_INT32)
+    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_OPTIONS").param_value == 8
+    assert set_mode(c, GUIDED_NOGPS) == ML.MAV_RESULT_ACCEPTED
+    assert arm(c) == ML.MAV_RESULT_ACCEPTED
+    # throttle 0.3 < true hover 0.4 of the nominal vehicle: stays on the ground
+    fly(c, [1, 0, 0, 0], 0.3, 1.0, speedup)
+    assert latest(c, "LOCAL_POSITION_NED").z > -0.01
+    # throttle 0.6: net upward force (0.6 / 0.4 - 1) m g = 0.5 g; after 1 s about 4.9 m/s less drag
+    fly(c, [1, 0, 0, 0], 0.6, 1.0, speedup)
+    m = latest(c, "LOCAL_POSITION_NED")
+    assert -5.0 < m.vz < -3.0
+
+
+# --- parameters, streams, clients -------------------------------------------------------------------
+def test_params_read_list_set(sitl_factory, mav_client):
+    s = sitl_factory("--speedup", "4")
+    c = mav_client(s.port)
+    c.mav.param_request_read_send(c.target_system, c.target_component, b"MOT_THST_HOVER", -1)
+    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MOT_THST_HOVER").param_value == pytest.approx(0.4)
+    c.mav.param_request_list_send(c.target_system, c.target_component)
+    first = recv(c, "PARAM_VALUE")
+    got = {first.param_id: first.param_value}
+    while len(got) < first.param_count:
+        m = recv(c, "PARAM_VALUE")
+        got[m.param_id] = m.param_value
+    for name, value in {"GUID_OPTIONS": 0, "GUID_TIMEOUT": 3.0, "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150,
+                        "SYSID_THISMAV": 1}.items():
+        assert got[name] == pytest.approx(value), name
+    c.mav.param_set_send(c.target_system, c.target_component, b"GUID_TIMEOUT", 1.5, ML.MAV_PARAM_TYPE_REAL32)
+    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == pytest.approx(1.5)
+    c.mav.param_request_read_send(c.target_system, c.target_component, b"GUID_TIMEOUT", -1)
+    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == pytest.approx(1.5)
+
+
+def count_rate(c: Any, kind: str, wall_s: float) -> float:
+    """Messages of ``kind`` per wall second over ``wall_s``."""
+    while c.recv_match(blocking=False) is not None:
+        pass
+    n = 0
+    deadline = time.monotonic() + wall_s
+    while time.monotonic() < deadline:
+        m = c.recv_match(type=kind, blocking=True, timeout=0.05)
+        n += m is not None
+    return n / wall_s
+
+
+def test_message_interval_and_request_data_stream(sitl_factory, mav_client):
+    s = sitl_factory("--speedup", "1")
+    c = mav_client(s.port)
+    assert count_rate(c, "LOCAL_POSITION_NED", 1.5) == pytest.approx(10, abs=2.5)
+    assert command(c, ML.MAV_CMD_SET_MESSAGE_INTERVAL, ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000) == 0
+    assert count_rate(c, "LOCAL_POSITION_NED", 1.5) == pytest.approx(50, abs=8)
+    assert command(c, ML.MAV_CMD_SET_MESSAGE_INTERVAL, ML.MAVLINK_MSG_ID_ATTITUDE, -1) == 0
+    assert count_rate(c, "ATTITUDE", 1.0) == 0
+    c.mav.command_long_send(c.target_system, c.target_component, ML.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
+                            ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0, 0, 0, 0, 0, 0)
+    assert recv(c, "MESSAGE_INTERVAL").interval_us == 20000
+    # REQUEST_DATA_STREAM POSITION at 2 Hz, as Mission Planner does
+    c.mav.request_data_stream_send(c.target_system, c.target_component, ML.MAV_DATA_STREAM_POSITION, 2, 1)
+    assert count_rate(c, "GLOBAL_POSITION_INT", 2.0) == pytest.approx(2, abs=1)
+    # one-off messages
+    assert command(c, ML.MAV_CMD_REQUEST_MESSAGE, ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
+    assert recv(c, "AUTOPILOT_VERSION").capabilities & ML.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
+    assert command(c, ML.MAV_CMD_GET_HOME_POSITION) == ML.MAV_RESULT_ACCEPTED
+    home = recv(c, "HOME_POSITION")
+    assert (home.latitude, home.longitude, home.altitude) == (round(-35.363261e7), round(149.165230e7), 584000)
+
+
+def test_two_clients_at_once_and_an_out_listener(sitl_factory, mav_client):
+    import socket
+
+    listener = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    listener.bind(("127.0.0.1", 0))
+    listener.settimeout(0.2)
+    out_port = listener.getsockname()[1]
+    try:
+        s = sitl_factory("--speedup", "1", "--out", f"udp:127.0.0.1:{out_port}")
+        a = mav_client(s.port)
+        b = mav_client(s.port, source_system=254)
+        assert set_mode(a, GUIDED_NOGPS) == 0
+        heartbeat_with(b, lambda m: m.custom_mode == GUIDED_NOGPS)
+        assert arm(b) == 0
+        heartbeat_with(a, lambda m: m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED)
+        # the --out station has never sent anything and still gets the default streams
+        parser = ML.MAVLink(None)
+        counts: dict[str, int] = {}
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 2.0:
+            try:
+                data = listener.recv(65535)
+            except TimeoutError:
+                continue
+            for m in parser.parse_buffer(data) or []:
+                counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+        assert counts.get("HEARTBEAT", 0) >= 1
+        assert counts.get("LOCAL_POSITION_NED", 0) >= 18  # >= 10 Hz over 2 s, minus jitter
+        for kind in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME"):
+            assert counts.get(kind, 0) >= 1, kind
+        # commands arriving on the --out link are served too
+        mav = ML.MAVLink(None, srcSystem=250)
+        listener.sendto(mav.command_long_encode(1, 1, ML.MAV_CMD_DO_SET_MODE, 0, 1, LOITER, 0, 0, 0, 0, 0)
+                        .pack(mav), ("127.0.0.1", _out_port_of(listener, parser)))
+        heartbeat_with(a, lambda m: m.custom_mode == LOITER)
+    finally:
+        listener.close()
+
+
+def _out_port_of(listener: Any, parser: Any) -> int:
+    """The SITL's --out socket port: the source of the datagrams the listener receives."""
+    _, addr = listener.recvfrom(65535)
+    return int(addr[1])
+
+
+def test_land_descends_and_disarms(sitl_factory, mav_client):
+    speedup = 5.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    takeoff_nogps(c, speedup, 2.0)
+    assert set_mode(c, LAND) == 0
+    recv(c, "EXTENDED_SYS_STATE", cond=lambda m: m.landed_state == ML.MAV_LANDED_STATE_LANDING)
+    heartbeat_with(c, lambda m: not m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30)
+    m = latest(c, "LOCAL_POSITION_NED")
+    assert m.z > -0.05
