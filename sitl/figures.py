@@ -138,7 +138,7 @@ def _top_view(ax: Any, c: Campaign, title: str) -> None:
     ax.plot(c.waypoints_ned[:, 0], c.waypoints_ned[:, 1], "k*", markersize=9)
     ax.set_xlabel("N = X_G (m)")
     ax.set_ylabel("E = Y_G (m)")
-    ax.set_aspect("equal", adjustable="datalim")
+    ax.set_aspect("equal", adjustable="box")
     ax.grid(True, linewidth=0.3)
     s = c.summary
     ax.set_title(f"{title}: β = {c.beta_m:g} m, {s['collided_runs']}/{s['runs']} runs collided", fontsize=10)

@@ -108,7 +108,7 @@ class CampaignSettings:
     physics_dt_s: float = 0.002
     store_hz: float = 50.0
     max_time_s: float = 60.0
-    settle_s: float = 2.0
+    settle_s: float = 5.0
 
     def validate(self) -> None:
         if self.runs < 1:
@@ -312,6 +312,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
     from mavguide.guidance.guidance import Guidance
     from sitl.params import nominal_params, sample_params
     from sitl.physics import QuadBatch
+    from sitl.world import Disturbance
 
     hook = on_run_done if on_run_done is not None else _RUN_HOOK
     st = task.settings
@@ -324,13 +325,15 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
     max_steps = int(math.floor(st.max_time_s / dt + 1e-9))
 
     params = []
-    wind_rngs = []
+    wind_seeds = []
     for i in task.run_indices:
         vehicle_ss, wind_ss = run_seed_sequence(st.seed, i).spawn(2)
         vehicle_rng = np.random.default_rng(vehicle_ss)
         params.append(sample_params(vehicle_rng) if st.uncertainty else nominal_params())
-        wind_rngs.append(np.random.default_rng(wind_ss))
-    disturbance = BatchDisturbance(st, wind_rngs, max_steps)
+        wind_seeds.append(int(wind_ss.generate_state(1, np.uint64)[0]))
+    # each vehicle's forces come from its own seed only (sitl.world: vehicle k of a batch sees what a
+    # Disturbance of that vehicle alone would): the wind of run i depends on (seed, i) only
+    disturbance = Disturbance(wind_seeds, wind_force_ned=st.wind_ned, gusts=st.gusts)
 
     guidances = []
     commanded_hover = []
@@ -418,29 +421,8 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
             finish(int(j))
         if not np.any(active):
             break
-        batch.step(q_cmd, thr_cmd, disturbance.force_ned(k))
+        batch.step(q_cmd, thr_cmd, disturbance.force_ned(t))
     return [r for r in results if r is not None]
-
-
-class BatchDisturbance:
-    """The disturbance force of every vehicle of a chunk at physics step k, (n, 3) N (see :mod:`sitl.world`).
-
-    Each vehicle's force comes from its own generator only (so from its run's seed), drawn up front.
-    """
-
-    def __init__(self, st: CampaignSettings, rngs: Sequence[np.random.Generator], max_steps: int) -> None:
-        from sitl.world import Disturbance
-
-        self._ds = [Disturbance(wind_ned=np.asarray(st.wind_ned, dtype=float), gusts=st.gusts, rng=r)
-                    for r in rngs]
-        self._dt = st.physics_dt_s
-        self._out = np.zeros((len(self._ds), 3))
-
-    def force_ned(self, k: int) -> FloatArray:
-        t = k * self._dt
-        for j, d in enumerate(self._ds):
-            self._out[j] = d.force_ned(t)
-        return self._out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -636,6 +618,7 @@ def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") ->
     """Write via a temporary file in the same directory, then rename: never a half-written ``path``."""
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
+        os.chmod(tmp, 0o666 & ~_umask())  # mkstemp makes 0600; give the file the usual permissions
         with os.fdopen(fd, mode) as f:
             write(f)
             f.flush()
@@ -647,6 +630,12 @@ def _atomic_write(path: Path, write: Callable[[Any], None], mode: str = "wb") ->
         except FileNotFoundError:
             pass
         raise
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def prepare_out_dir(out: str | Path) -> Path:

@@ -108,8 +108,8 @@ def _add_common_flight_options(p: argparse.ArgumentParser) -> None:
                    help="rate of the stored samples in runs.npz, >= 50 (default 50)")
     s.add_argument("--max-time", type=_positive_float, default=60.0, metavar="S",
                    help="a run that has not reached the last waypoint by then stops (default 60 s)")
-    s.add_argument("--settle", type=_nonneg_float, default=2.0, metavar="S",
-                   help="seconds flown (hovering) after the last waypoint is reached (default 2)")
+    s.add_argument("--settle", type=_nonneg_float, default=5.0, metavar="S",
+                   help="seconds flown (hovering) after the last waypoint is reached (default 5)")
     s.add_argument("--workers", type=_positive_int, default=None,
                    help="worker processes (default: the CPU cores; 1 = in this process)")
     s.add_argument("--chunk-size", type=_positive_int, default=None,
@@ -169,12 +169,11 @@ def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance
     The mission's home row is the origin of local NED (unless ``origin`` is given). ``obstacles_path``
     "none" flies without obstacles. Default files: the bundled paper mission and obstacles.
     """
-    from mavguide.files.obstacles import load_obstacles
-
     from mavguide.config import ConfigError
     from mavguide.files import bundled_path
     from mavguide.files.geodesy import GeoPoint
     from mavguide.files.mission import load_mission
+    from mavguide.files.obstacles import load_obstacles
     from mavguide.files.plan import plan_mission
 
     mpath = str(bundled_path(PAPER_MISSION)) if mission_path is None else mission_path
@@ -194,7 +193,7 @@ def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance
     opath = ""
     if obstacles_path is None or obstacles_path.lower() != "none":
         opath = str(bundled_path(PAPER_OBSTACLES)) if obstacles_path is None else obstacles_path
-        obstacles = list(load_obstacles(opath, origin=origin))
+        obstacles = list(load_obstacles(opath, origin=origin, box_top_d=float(guidance.r_min_ned[2])))
     return Scenario(
         waypoints_ned=np.asarray(plan.waypoints_ned, dtype=float),
         obstacles=tuple(o.polytope for o in obstacles),
