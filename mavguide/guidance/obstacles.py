@@ -5,12 +5,12 @@ normals, so ``A r - b`` is the signed distance of ``r`` to each face plane.
 
 Decisions the paper leaves open (all tested in ``tests/guidance/test_obstacles.py``):
 
-* Distance (15) is the exact Euclidean distance to the closed polytope (0 inside or on it). It is
-  computed without any solver: the projection of an outside point onto a convex polytope lies in the
-  relative interior of a face, of an edge or at a vertex, so the distance is the smallest over the
-  face-plane projections that are feasible, the clamped edge projections and the vertices (all of
-  which are points of the polytope). The edges are precomputed by ``Polytope``; axis-aligned boxes use
-  the closed form ``|max(lo - p, 0, p - hi)|``.
+* Distance (15) is the exact Euclidean distance to the closed polytope (0 inside or on it),
+  computed without any solver: the projection of an outside point lies inside a facet (then that
+  facet has the largest residual and the distance is that residual), on an edge or at a vertex (the
+  smallest clamped edge projection). Edges and the other per-polytope arrays are precomputed by
+  ``Polytope``; axis-aligned boxes use the closed form ``|max(lo - p, 0, p - hi)|``. Cross-checked
+  against an independent least-distance solve (scipy NNLS) in the tests.
 * Perception (14) uses ``d <= beta``; ``beta <= 0`` turns it off (nothing is ever perceived). The
   largest face residual ``max(A p - b)`` is a lower bound of the distance and screens far obstacles
   out before the exact distance is computed.
@@ -24,6 +24,10 @@ Decisions the paper leaves open (all tested in ``tests/guidance/test_obstacles.p
   ``A_s p - b_s``) is imposed instead: it keeps the vehicle on the side it is on, and it is the row
   closest to being satisfied. If the vehicle is inside, that is the face with the shallowest
   penetration, the nearest way out. Such rows are flagged in :attr:`ObstacleRows.fallback`.
+
+Speed: :class:`ObstacleSet` stacks the faces of all obstacles, so one step costs one 3-column matrix
+product plus exact distances only for the obstacles whose largest residual is within beta. Plain
+tuples are stacked once and memoised; lists are stacked per call.
 """
 
 from __future__ import annotations

@@ -11,6 +11,14 @@ Decisions the paper leaves open (tested in ``tests/guidance/test_reference.py``)
   flies the (22)-style reference ``w_j`` meanwhile. ``h = 0``: switch immediately.
 * The last waypoint: once its ball is reached ``finished`` latches and the reference is (22) forever;
   its hold time is irrelevant (the hover never ends) and ``holding`` stays False.
+* ``mode="paper"`` takes (20) literally. Its parabola peaks at the waypoint at t = 2d/v and then
+  runs back, fast when d is small: with v = 3 m/s, N T = 2 s and d = lambda = 0.5 m the last
+  reference point is 12 m behind the vehicle (s(2 s) = 6 - 9 * 4 / 2 = -12 m). ``"hold_at_waypoint"``
+  caps t at 2d/v, so the reference stops at w_j. Measured on the design model (paper limits,
+  disturbance N(0, 0.1^2) m/s^2 per axis, 10 to 20 seeds), the two differ little: hold_at_waypoint
+  finishes about 0.1 s sooner per decelerated approach but reaches the waypoint faster and passes
+  closer to a wall beside it (0.51 m against 0.73 m in a corridor case); the literal turn-back acts
+  as extra braking. The literal form stays the default.
 * The vehicle exactly at the waypoint (``d = |w_j - y_k| < 1e-9`` m): ``n_k`` is undefined, the
   reference is the waypoint itself (as (22)); this is the limit of the decelerated form (20)-(21).
 """
@@ -31,7 +39,8 @@ class WaypointSwitcher:
 
     ``update(p_ned)`` is called once per step before the reference is built and returns the 0-based
     index of the waypoint being flown to. ``previous_ned`` is w_{j-1}, or for j = 0 the position
-    passed to the first update() (the start of the first leg, used by the face selection (16)-(17)).
+    passed to the first update() (the start of the first leg, used by the face selection (16)-(17));
+    before the first update() it is w_0.
     """
 
     __slots__ = ("_w", "_r", "_hold", "index", "finished", "holding", "previous_ned", "_left", "_started")

@@ -147,3 +147,13 @@ def test_single_waypoint_mission():
 def test_switcher_refuses_bad_input(kwargs, match):
     with pytest.raises(ValueError, match=match):
         WaypointSwitcher(**kwargs)
+
+
+def test_literal_deceleration_runs_far_back_when_close_and_hold_mode_does_not():
+    # d = 0.5 m (lambda), v = 3: a = -9 m/s^2, s(2 s) = 3 * 2 - 4.5 * 4 = -12 m
+    p = np.zeros(3)
+    w = np.array([0.5, 0.0, 0.0])
+    lit = reference_trajectory(p, w, 3.0, N, T, decelerate=True, hold=False, mode="paper")
+    assert lit[-1, 0] == pytest.approx(-12.0)
+    held = reference_trajectory(p, w, 3.0, N, T, decelerate=True, hold=False, mode="hold_at_waypoint")
+    assert held[:, 0].min() > 0.0 and held[-1, 0] == pytest.approx(0.5)
