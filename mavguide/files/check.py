@@ -1,0 +1,447 @@
+"""``mavguide check``: explain a mission (and its obstacles / fence) before flight, and find what would fail.
+
+Prints each waypoint in local NED with its lambda and v-bar, each obstacle as halfspaces, and every
+problem: a command that cannot be flown, a waypoint inside an obstacle or closer than its safety
+margin, a leg that passes through an obstacle (or its margin), a point outside the position box.
+Warnings (skipped commands, capped speeds, a perceived obstacle with no face separating a leg's two
+waypoints (16)-(17)) do not make the mission unflyable.
+
+Exit status: 0 flyable, 1 readable but not flyable, 2 unreadable input (or bad options).
+With ``--json`` stdout is exactly one JSON object (see :func:`report_json`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import numpy.typing as npt
+
+from mavguide.config import ConfigError, GuidanceConfig, load_model, load_yaml_file
+from mavguide.files.fence import load_fence
+from mavguide.files.geodesy import GeoPoint
+from mavguide.files.mission import Mission, MissionError, Problem, command_label, format_problem, load_mission
+from mavguide.files.obstacles import NamedObstacle, load_obstacles
+from mavguide.files.plan import DEFAULT_BOX_MARGIN_M, FlightPlan, mission_box, plan_mission
+from mavguide.guidance.polytope import Polytope
+
+FloatArray = npt.NDArray[np.float64]
+_TOL = 1e-9
+
+
+class UsageError(Exception):
+    """A bad option value (exit 2)."""
+
+
+# -- geometry -------------------------------------------------------------------------------------------
+def segment_enters(poly: Polytope, a: npt.ArrayLike, b: npt.ArrayLike) -> bool:
+    """Whether the segment [a, b] passes through the open interior {A p < b} (Cyrus-Beck clipping)."""
+    p0 = np.asarray(a, dtype=float)
+    d = np.asarray(b, dtype=float) - p0
+    num = poly.b - poly.A @ p0
+    den = poly.A @ d
+    t_lo, t_hi = 0.0, 1.0
+    for n_i, d_i in zip(num, den, strict=True):
+        if abs(d_i) < 1e-15:
+            if n_i <= _TOL:
+                return False
+        elif d_i > 0:
+            t_hi = min(t_hi, n_i / d_i)
+        else:
+            t_lo = max(t_lo, n_i / d_i)
+        if t_lo >= t_hi:
+            return False
+    mid = p0 + 0.5 * (t_lo + t_hi) * d
+    return poly.penetration(mid) > _TOL
+
+
+def separating_face(poly: Polytope, a: npt.ArrayLike, b: npt.ArrayLike) -> int | None:
+    """The first face s with both points in its external side (16) (A_s p >= b_s), or None."""
+    s = (poly.A @ np.asarray(a, dtype=float) - poly.b >= -_TOL) & (
+        poly.A @ np.asarray(b, dtype=float) - poly.b >= -_TOL
+    )
+    idx = np.flatnonzero(s)
+    return int(idx[0]) if idx.size else None
+
+
+# -- the report -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Finding:
+    """A problem or warning, with the kind of file its line refers to ("mission", "fence", "obstacles")."""
+
+    file: str
+    problem: Problem
+
+
+@dataclass(frozen=True)
+class Report:
+    plan: FlightPlan
+    obstacles: list[NamedObstacle]
+    box_lo: FloatArray
+    box_hi: FloatArray
+    box_source: str
+    origin: GeoPoint | None
+    origin_source: str
+    start_ned: FloatArray
+    problems: list[Finding]
+    warnings: list[Finding]
+
+
+def _wp_name(plan: FlightPlan, i: int) -> str:
+    kind = plan.kinds[i] if i < len(plan.kinds) else "waypoint"
+    label = {"takeoff": "takeoff point", "land_approach": "landing point"}.get(kind, "waypoint")
+    return f"{label} {i + 1}"
+
+
+def analyse(
+    plan: FlightPlan,
+    obstacles: list[NamedObstacle],
+    box: tuple[FloatArray, FloatArray],
+    start_ned: FloatArray,
+    perception_m: float,
+) -> tuple[list[Problem], list[Problem]]:
+    """Geometric problems and warnings of a plan against obstacles and the position box (lines: mission)."""
+    problems: list[Problem] = []
+    warnings: list[Problem] = []
+    lo, hi = box
+    pts = [start_ned] + [np.asarray(p) for p in plan.waypoints_ned]
+    names = ["the start point"] + [_wp_name(plan, i) for i in range(len(plan.lines))]
+    lines: list[int | None] = [None, *plan.lines]
+
+    def fmt(p: FloatArray) -> str:
+        return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
+
+    for p, name, line in zip(pts, names, lines, strict=True):
+        if np.any(p < lo - _TOL) or np.any(p > hi + _TOL):
+            problems.append(
+                Problem(
+                    line,
+                    f"{name} {fmt(p)} is outside the position box "
+                    f"N [{lo[0]:.1f}, {hi[0]:.1f}], E [{lo[1]:.1f}, {hi[1]:.1f}], "
+                    f"D [{lo[2]:.1f}, {hi[2]:.1f}]",
+                )
+            )
+        for ob in obstacles:
+            raw = ob.raw()
+            if raw.contains(p):
+                problems.append(
+                    Problem(
+                        line,
+                        f"{name} {fmt(p)} is inside obstacle '{ob.name}' ({raw.penetration(p):.2f} m deep)",
+                    )
+                )
+            elif ob.polytope.contains(p):
+                problems.append(
+                    Problem(
+                        line,
+                        f"{name} {fmt(p)} is closer to obstacle '{ob.name}' than its "
+                        f"safety margin of {ob.margin_m:g} m",
+                    )
+                )
+    for k in range(1, len(pts)):
+        a, b = pts[k - 1], pts[k]
+        leg = f"the leg from {names[k - 1]} to {names[k]}"
+        for ob in obstacles:
+            if segment_enters(ob.raw(), a, b):
+                problems.append(Problem(lines[k], f"{leg} passes through obstacle '{ob.name}'"))
+            elif ob.margin_m > 0 and segment_enters(ob.polytope, a, b):
+                problems.append(
+                    Problem(
+                        lines[k],
+                        f"{leg} passes closer to obstacle '{ob.name}' than its "
+                        f"safety margin of {ob.margin_m:g} m",
+                    )
+                )
+            elif (
+                perception_m > 0
+                and separating_face(ob.polytope, a, b) is None
+                and segment_enters(ob.polytope.expanded(perception_m), a, b)
+            ):
+                warnings.append(
+                    Problem(
+                        lines[k],
+                        f"{leg} passes within the perception radius of obstacle "
+                        f"'{ob.name}', but no face of it has both waypoints outside "
+                        "(paper (16)-(17)): its constraint cannot be formed there",
+                    )
+                )
+    return problems, warnings
+
+
+def _parse_triple(text: str, what: str) -> tuple[float, float, float]:
+    parts = [p.strip() for p in text.split(",")]
+    vals = [float(p) if p else math.nan for p in parts] if len(parts) == 3 else []
+    if len(vals) != 3 or not all(math.isfinite(v) for v in vals):
+        raise UsageError(f"{what} must be three numbers separated by commas, got {text!r}")
+    return vals[0], vals[1], vals[2]
+
+
+def parse_origin(text: str) -> GeoPoint:
+    """``lat,lon,alt`` (degrees, degrees, metres AMSL) -> GeoPoint; UsageError if malformed."""
+    try:
+        lat, lon, alt = _parse_triple(text, "--origin (lat,lon,alt)")
+    except ValueError:
+        raise UsageError(f"--origin must be lat,lon,alt in degrees and metres AMSL, got {text!r}") from None
+    try:
+        return GeoPoint(lat, lon, alt)
+    except ValueError as e:
+        raise UsageError(f"--origin: {e}") from None
+
+
+def load_guidance_config(path: str | Path) -> tuple[GuidanceConfig, bool]:
+    """A GuidanceConfig from YAML (its ``guidance:`` section if any), and whether it sets the box."""
+    raw = load_yaml_file(path)
+    if isinstance(raw, dict) and "guidance" in raw:
+        raw = raw["guidance"]
+        if raw is None:
+            raw = {}
+        if not isinstance(raw, dict):
+            raise ConfigError(f"{path}: guidance: expected a mapping of settings")
+    cfg = load_model(path, GuidanceConfig, data=raw if raw is not None else {})
+    sets_box = bool({"r_min_ned", "r_max_ned"} & cfg.model_fields_set)
+    return cfg, sets_box
+
+
+def build_report(args: argparse.Namespace) -> Report:
+    """Everything ``check`` prints; raises ConfigError / UsageError for unreadable input."""
+    config, config_box = load_guidance_config(args.config) if args.config else (GuidanceConfig(), False)
+    mission: Mission = load_mission(args.mission)
+    start = np.array(_parse_triple(args.start, "--start (N,E,D)") if args.start else (0.0, 0.0, 0.0))
+    if args.origin:
+        origin: GeoPoint | None = parse_origin(args.origin)
+        origin_source = "--origin"
+    elif mission.home is not None and mission.home.frame in (0, 5, 3, 6):
+        h = mission.home
+        origin = GeoPoint(h.x, h.y, h.z if h.frame in (0, 5) else 0.0)
+        origin_source = f"the home row (line {h.line})"
+    else:
+        origin, origin_source = None, "none"
+    findings_w: list[Finding] = []
+    needs_geo = any(
+        it.frame != 1 for it in mission.items if it.command in (16, 21, 22, 0) or it.frame in (0, 3)
+    )
+    if origin is None:
+        if needs_geo:
+            raise UsageError(
+                f"{args.mission}: the mission has no home row to take the origin from: "
+                "give --origin lat,lon,alt"
+            )
+        origin_geo = GeoPoint(0.0, 0.0, 0.0)
+    else:
+        origin_geo = origin
+    if mission.home is not None and mission.home.frame in (3, 6) and not args.origin:
+        if any(it.frame in (0, 5) for it in mission.items if it.command in (16, 21, 22)):
+            findings_w.append(
+                Finding(
+                    "mission",
+                    Problem(
+                        mission.home.line,
+                        "the home row has a relative altitude, so AMSL (frame 0) items are placed as if home "
+                        "were at 0 m AMSL: give --origin lat,lon,alt",
+                    ),
+                )
+            )
+    plan = plan_mission(
+        mission,
+        origin=origin_geo,
+        home=origin_geo,
+        start_ned=start,
+        config=config,
+        max_speed_mps=args.max_speed,
+    )
+    margin = args.box_margin
+    if not (math.isfinite(margin) and margin > 0):
+        raise UsageError(f"--box-margin must be a positive number of metres, got {margin}")
+    lo, hi = mission_box(plan.waypoints_ned, margin, start_ned=start)
+    box_source = f"the mission's bounding box + {margin:g} m"
+    fence_obstacles: list[NamedObstacle] = []
+    if args.fence:
+        if origin is None:
+            raise UsageError(f"{args.fence}: a fence needs the origin: give --origin lat,lon,alt")
+        fence = load_fence(args.fence, origin=origin, d_range=(float(lo[2]), float(hi[2])))
+        fence_obstacles = fence.obstacles
+        findings_w += [Finding("fence", w) for w in fence.warnings]
+        if fence.inclusion_box_ned is not None:
+            lo, hi = fence.inclusion_box_ned
+            box_source = "the inclusion fence"
+    if config_box:
+        lo, hi = np.array(config.r_min_ned), np.array(config.r_max_ned)
+        box_source = "the configuration (r_min_ned, r_max_ned)"
+    obstacles = list(fence_obstacles)
+    if args.obstacles:
+        obstacles += load_obstacles(args.obstacles, origin=origin, box_top_d=float(lo[2]))
+    names = [o.name for o in obstacles]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise UsageError(f"obstacle names used twice (fence and obstacle file): {', '.join(dup)}")
+    geo_problems, geo_warnings = analyse(plan, obstacles, (lo, hi), start, config.perception_m)
+    problems = [Finding("mission", p) for p in plan.problems] + [Finding("mission", p) for p in geo_problems]
+    warnings = (
+        [Finding("mission", w) for w in plan.warnings]
+        + findings_w
+        + [Finding("mission", w) for w in geo_warnings]
+    )
+    return Report(
+        plan,
+        obstacles,
+        np.asarray(lo, float),
+        np.asarray(hi, float),
+        box_source,
+        origin,
+        origin_source,
+        start,
+        problems,
+        warnings,
+    )
+
+
+def _finding_json(f: Finding) -> dict[str, Any]:
+    return {"line": f.problem.line, "message": f.problem.message, "file": f.file}
+
+
+def report_json(r: Report) -> dict[str, Any]:
+    """The ``--json`` object: waypoints_ned, obstacles (name, A, b; interior A p <= b, margin applied),
+    problems and warnings (line, message, file kind), plus radius_m, speed_mps, hold_s, lines, kinds,
+    end_action, position_box_ned, origin and flyable. No file paths appear in it."""
+    p = r.plan
+    return {
+        "flyable": not r.problems and len(p.lines) > 0,
+        "waypoints_ned": p.waypoints_ned.tolist(),
+        "radius_m": p.radius_m.tolist(),
+        "speed_mps": p.speed_mps.tolist(),
+        "hold_s": p.hold_s.tolist(),
+        "lines": list(p.lines),
+        "kinds": list(p.kinds),
+        "end_action": p.end_action,
+        "start_ned": r.start_ned.tolist(),
+        "origin": None
+        if r.origin is None
+        else {"lat_deg": r.origin.lat_deg, "lon_deg": r.origin.lon_deg, "alt_m": r.origin.alt_m},
+        "position_box_ned": {"lo": r.box_lo.tolist(), "hi": r.box_hi.tolist()},
+        "obstacles": [
+            {"name": o.name, "A": o.polytope.A.tolist(), "b": o.polytope.b.tolist(), "margin_m": o.margin_m}
+            for o in r.obstacles
+        ],
+        "problems": [_finding_json(f) for f in r.problems],
+        "warnings": [_finding_json(f) for f in r.warnings],
+    }
+
+
+def _paths(args: argparse.Namespace) -> dict[str, str]:
+    return {
+        "mission": args.mission,
+        "fence": args.fence or "fence",
+        "obstacles": args.obstacles or "obstacles",
+    }
+
+
+def report_text(r: Report, args: argparse.Namespace) -> str:
+    """The human-readable report."""
+    p, paths = r.plan, _paths(args)
+    out: list[str] = []
+    o = r.origin
+    where = f"{o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_m:.2f} m AMSL" if o else "none (local frame only)"
+    out.append(f"mission {args.mission}: {len(p.lines)} waypoint(s), origin {where} from {r.origin_source}")
+    out.append(f"start point (NED): ({r.start_ned[0]:.2f}, {r.start_ned[1]:.2f}, {r.start_ned[2]:.2f})")
+    out.append("   #  line  kind           N m       E m       D m   lambda m  v-bar m/s  hold s")
+    for i, w in enumerate(p.waypoints_ned):
+        out.append(
+            f"{i + 1:4d}  {p.lines[i]:4d}  {p.kinds[i]:<12s}{w[0]:9.2f} {w[1]:9.2f} {w[2]:9.2f} "
+            f"{p.radius_m[i]:9.2f} {p.speed_mps[i]:10.2f} {p.hold_s[i]:7.1f}"
+        )
+    end = {"hover": "hover at the last waypoint", "land": "hand over to LAND", "rtl": "hand over to RTL"}
+    out.append(f"end: {end[p.end_action]}")
+    lo, hi = r.box_lo, r.box_hi
+    out.append(
+        f"position box ({r.box_source}): N [{lo[0]:.2f}, {hi[0]:.2f}]  E [{lo[1]:.2f}, {hi[1]:.2f}]  "
+        f"D [{lo[2]:.2f}, {hi[2]:.2f}]"
+    )
+    if r.obstacles:
+        out.append(f"obstacles: {len(r.obstacles)} (interior: A p <= b, local NED, margin applied)")
+        for ob in r.obstacles:
+            out.append(f"  {ob.name}: {ob.polytope.A.shape[0]} faces, margin {ob.margin_m:g} m")
+            for a, b in zip(ob.polytope.A, ob.polytope.b, strict=True):
+                out.append(f"    {a[0]:+.4f} N {a[1]:+.4f} E {a[2]:+.4f} D <= {b:+.4f}")
+    for title, items in (("warnings", r.warnings), ("problems", r.problems)):
+        if items:
+            out.append(f"{title}:")
+            out += [f"  {format_problem(paths[f.file], f.problem)}" for f in items]
+    if r.problems:
+        out.append(f"NOT FLYABLE: {len(r.problems)} problem(s)")
+    else:
+        out.append("flyable")
+    return "\n".join(out)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--mission", required=True, metavar="FILE", help="Mission Planner waypoint file (QGC WPL 110)"
+    )
+    parser.add_argument("--obstacles", metavar="FILE", help="obstacle YAML file")
+    parser.add_argument(
+        "--fence", metavar="FILE", help="Mission Planner fence file (QGC WPL fence items or lat lon)"
+    )
+    parser.add_argument(
+        "--origin",
+        metavar="LAT,LON,ALT",
+        help="the EKF origin (degrees, degrees, m AMSL); default: the mission's home row",
+    )
+    parser.add_argument(
+        "--config", metavar="FILE", help="GuidanceConfig YAML (its guidance: section if it has one)"
+    )
+    parser.add_argument(
+        "--start", metavar="N,E,D", help="the vehicle's start point in local NED (default 0,0,0)"
+    )
+    parser.add_argument(
+        "--box-margin",
+        type=float,
+        default=DEFAULT_BOX_MARGIN_M,
+        metavar="M",
+        help=f"margin around the mission's bounding box (default {DEFAULT_BOX_MARGIN_M:g} m)",
+    )
+    parser.add_argument(
+        "--max-speed",
+        type=float,
+        default=None,
+        metavar="M/S",
+        help="cap every speed here (besides lambda / T)",
+    )
+    parser.add_argument(
+        "--json", action="store_true", help="print one JSON object on stdout and nothing else"
+    )
+
+
+def main(args: argparse.Namespace) -> int:
+    try:
+        if args.max_speed is not None and not (math.isfinite(args.max_speed) and args.max_speed > 0):
+            raise UsageError(f"--max-speed must be a positive speed in m/s, got {args.max_speed}")
+        report = build_report(args)
+    except (ConfigError, UsageError) as e:
+        return _fail(args, str(e), e.problems if isinstance(e, MissionError) else ())
+    except Exception as e:  # a bug: still no traceback for the user, but say what happened
+        return _fail(args, f"internal error while checking (please report): {type(e).__name__}: {e}", ())
+    if args.json:
+        print(json.dumps(report_json(report)))
+    else:
+        print(report_text(report, args))
+    return 1 if report.problems or not report.plan.lines else 0
+
+
+def _fail(args: argparse.Namespace, message: str, problems: tuple[Problem, ...]) -> int:
+    print(message, file=sys.stderr)
+    if getattr(args, "json", False):
+        print(
+            json.dumps(
+                {"error": message, "problems": [{"line": p.line, "message": p.message} for p in problems]}
+            )
+        )
+    return 2
+
+
+__all__ = ["add_arguments", "analyse", "command_label", "main", "segment_enters", "separating_face"]
