@@ -219,7 +219,18 @@ class ObstacleRows:
 
     @classmethod
     def empty(cls) -> ObstacleRows:
-        return cls(np.zeros((0, 3)), np.zeros(0), _empty_int(), _empty_int(), np.zeros(0, dtype=bool))
+        """No rows (a shared instance: its arrays are read-only)."""
+        return _EMPTY_ROWS
+
+
+def _make_empty() -> ObstacleRows:
+    arrays = (np.zeros((0, 3)), np.zeros(0), _empty_int(), _empty_int(), np.zeros(0, dtype=bool))
+    for a in arrays:
+        a.setflags(write=False)
+    return ObstacleRows(*arrays)
+
+
+_EMPTY_ROWS = _make_empty()
 
 
 def obstacle_constraints(

@@ -25,6 +25,8 @@ Decisions the paper leaves open (tested in ``tests/guidance/test_reference.py``)
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 import numpy.typing as npt
 
@@ -32,6 +34,13 @@ FloatArray = npt.NDArray[np.float64]
 
 _D_EPS_M = 1e-9
 REFERENCE_MODES = ("paper", "hold_at_waypoint")
+
+
+@lru_cache(maxsize=32)
+def _times(horizon_n: int, sample_time_s: float) -> FloatArray:
+    t = np.arange(1, horizon_n + 1, dtype=float) * sample_time_s
+    t.setflags(write=False)
+    return t
 
 
 class WaypointSwitcher:
@@ -148,7 +157,7 @@ def reference_trajectory(
     if not v > 0.0:
         raise ValueError("speed_mps must be > 0")
     n = dv / d
-    t = np.arange(1, horizon_n + 1, dtype=float) * sample_time_s
+    t = _times(int(horizon_n), float(sample_time_s))
     if decelerate:
         a = -v * v / (2.0 * d)  # (21)
         if mode == "hold_at_waypoint":
