@@ -1,0 +1,175 @@
+"""The simulated quadrotor's parameters: the paper's Table 1 (Section 4.1) and its uncertainty.
+
+The nominal vehicle is the midpoint of every interval of Table 1:
+
+* mass m = 1 kg, arm (frame radius) l = 0.2 m, motor time constant tau = 0.01 s,
+  omega_max = 10000 rpm;
+* J = (J_min + J_max) / 2 = diag(0.020, 0.020, 0.030) kg m^2 (the off-diagonal intervals are
+  symmetric about 0);
+* k_f = 3.13e-5 N s^2 (midpoint of U(2.09, 4.17) 1e-5), k_t = 7.5e-7 N m s^2 (midpoint of
+  U(5, 10) 1e-7).
+
+Throttle. Normalized throttle t in [0, 1] gives a total thrust that is linear in t, with
+``full_throttle_thrust_n`` = 2.5 x the NOMINAL vehicle's weight at t = 1 (ArduPilot's thrust
+linearisation and a thrust-to-weight ratio of 2.5, typical of ArduCopter frames). The ESC turns a
+thrust demand into a rotor speed with the NOMINAL k_f, so a vehicle whose true k_f was drawn
+differently produces k_f / k_f_nominal times the demanded thrust and its true hover throttle is
+``0.4 * k_f_nominal / k_f`` (the paper's parametric uncertainty). The paper's k_f together with
+omega_max would allow a thrust-to-weight ratio of 9 to 18; full throttle here needs
+omega = sqrt(24.525 / 4 / 3.13e-5) = 442.6 rad/s = 4227 rpm, well under omega_max, which is kept
+as a hard clip on the rotor speed.
+
+Drag. A linear aerodynamic drag in body axes: ``drag_n_per_mps`` across the rotor discs (N and E
+when level) and ``drag_vertical_n_per_mps`` along the rotor axis. The vertical coefficient
+0.85 N s/m is fitted to real ArduCopter SITL (quad "+", GUID_OPTIONS = 8): 0.7 throttle climbs
+to about 8 m/s in 3 s. For the nominal vehicle that is a = (0.7 * 24.525 - 9.81) N / 1 kg =
+7.3575 m/s^2 of excess thrust, v(t) = (F / c)(1 - exp(-c t / m)), v(3 s) = 7.98 m/s with
+c = 0.85 (terminal 8.66 m/s; at full throttle 17.3 m/s). It stands for the loss of rotor thrust
+with climb speed (inflow) that ArduPilot's SITL models. The horizontal coefficient is small,
+0.1 N s/m (0.3 N at the paper's 3 m/s reference speed, well inside the MPC's 1 N lateral
+authority), so the MPC's drag-free design model stays a fair model of the vehicle.
+
+Uncertainty (``sample_params``). The six upper-triangle entries of J are drawn from
+U(J_min_ij, J_max_ij) in the order J11, J22, J33, J12, J13, J23, mirrored, and the whole draw of
+six is repeated until J is positive definite; then k_f, then k_t, from one ``numpy`` Generator.
+Everything else stays nominal. The paper asks only for PD; the triangle inequalities of a real rigid
+body's principal moments (J1 + J2 >= J3, ...) are not enforced, as in the paper.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+import numpy.typing as npt
+
+from mavguide.config import GRAVITY_MPS2
+
+FloatArray = npt.NDArray[np.float64]
+
+MASS_KG = 1.0
+ARM_M = 0.2
+MOTOR_TAU_S = 0.01
+OMEGA_MAX_RADPS = 10000.0 * 2.0 * math.pi / 60.0
+J_MIN_KGM2 = np.array([[0.013, -0.007, -0.007], [-0.007, 0.013, -0.007], [-0.007, -0.007, 0.023]])
+J_MAX_KGM2 = np.array([[0.027, 0.007, 0.007], [0.007, 0.027, 0.007], [0.007, 0.007, 0.037]])
+KF_RANGE = (2.09e-5, 4.17e-5)
+KT_RANGE = (5.00e-7, 10.00e-7)
+KF_NOMINAL = 0.5 * (KF_RANGE[0] + KF_RANGE[1])
+KT_NOMINAL = 0.5 * (KT_RANGE[0] + KT_RANGE[1])
+THRUST_TO_WEIGHT = 2.5
+DRAG_N_PER_MPS = 0.1
+DRAG_VERTICAL_N_PER_MPS = 0.85
+
+# Order in which sample_params draws the upper triangle of J.
+_J_UPPER = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def _frozen_matrix(a: npt.ArrayLike) -> FloatArray:
+    m = np.array(a, dtype=float).reshape(3, 3)
+    m.setflags(write=False)
+    return m
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleParams:
+    """One quadrotor (SI units, body FRD). Equality compares every field (arrays by value).
+
+    mass_kg: m. J_kgm2: the full 3x3 inertia matrix about the centre of mass in body FRD (read-only).
+    kf: rotor thrust constant, thrust = kf omega^2 (N s^2/rad^2). kt: rotor drag-torque constant,
+    torque = kt omega^2 (N m s^2/rad^2). arm_m: centre-to-rotor distance l. motor_tau_s: first-order
+    lag of the rotor speed. omega_max_radps: hard limit of the rotor speed. drag_n_per_mps /
+    drag_vertical_n_per_mps: linear drag across / along the rotor axis (N per m/s).
+    full_throttle_thrust_n: total thrust the ESCs command at throttle 1 (computed with the nominal
+    kf, so the true thrust is kf / KF_NOMINAL times it). gravity_mps2: g.
+    """
+
+    mass_kg: float = MASS_KG
+    J_kgm2: FloatArray = field(default_factory=lambda: _frozen_matrix(0.5 * (J_MIN_KGM2 + J_MAX_KGM2)))
+    kf: float = KF_NOMINAL
+    kt: float = KT_NOMINAL
+    arm_m: float = ARM_M
+    motor_tau_s: float = MOTOR_TAU_S
+    omega_max_radps: float = OMEGA_MAX_RADPS
+    drag_n_per_mps: float = DRAG_N_PER_MPS
+    drag_vertical_n_per_mps: float = DRAG_VERTICAL_N_PER_MPS
+    full_throttle_thrust_n: float = THRUST_TO_WEIGHT * MASS_KG * GRAVITY_MPS2
+    gravity_mps2: float = GRAVITY_MPS2
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "J_kgm2", _frozen_matrix(self.J_kgm2))
+        for name in ("mass_kg", "kf", "kt", "arm_m", "motor_tau_s", "omega_max_radps",
+                     "full_throttle_thrust_n", "gravity_mps2"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"VehicleParams.{name} must be a positive finite number, got {value!r}")
+        for name in ("drag_n_per_mps", "drag_vertical_n_per_mps"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"VehicleParams.{name} must be >= 0, got {value!r}")
+        if not np.allclose(self.J_kgm2, self.J_kgm2.T) or np.linalg.eigvalsh(self.J_kgm2)[0] <= 0.0:
+            raise ValueError("VehicleParams.J_kgm2 must be symmetric positive definite")
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, VehicleParams):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+
+    def __hash__(self) -> int:
+        return hash(tuple(self.J_kgm2.ravel()) + tuple(
+            getattr(self, f.name) for f in fields(self) if f.name != "J_kgm2"))
+
+    @property
+    def weight_n(self) -> float:
+        """m g."""
+        return self.mass_kg * self.gravity_mps2
+
+    @property
+    def true_full_throttle_thrust_n(self) -> float:
+        """The thrust this vehicle really produces at throttle 1 (the ESC assumed the nominal kf)."""
+        return self.full_throttle_thrust_n * self.kf / KF_NOMINAL
+
+    @property
+    def hover_throttle(self) -> float:
+        """The TRUE hover throttle of this vehicle: m g / (full-throttle thrust x kf / kf_nominal).
+
+        0.4 for the nominal vehicle; a weaker drawn kf needs more throttle. Within Table 1 it lies
+        between 0.4 x 3.13 / 4.17 = 0.300 and 0.4 x 3.13 / 2.09 = 0.599. Above 1 the vehicle
+        cannot hover.
+        """
+        return self.weight_n / self.true_full_throttle_thrust_n
+
+
+def nominal_params() -> VehicleParams:
+    """The midpoint of the paper's Table 1 (see the module docstring)."""
+    return VehicleParams()
+
+
+def sample_inertia(rng: np.random.Generator) -> FloatArray:
+    """J from Table 1: six upper-triangle entries U(J_min, J_max), mirrored, redrawn until PD."""
+    lo = np.array([J_MIN_KGM2[i, j] for i, j in _J_UPPER])
+    hi = np.array([J_MAX_KGM2[i, j] for i, j in _J_UPPER])
+    while True:
+        entries = rng.uniform(lo, hi)
+        J = np.empty((3, 3))
+        for (i, j), value in zip(_J_UPPER, entries, strict=True):
+            J[i, j] = J[j, i] = value
+        if np.linalg.eigvalsh(J)[0] > 0.0:
+            return J
+
+
+def sample_params(rng: np.random.Generator, base: VehicleParams | None = None) -> VehicleParams:
+    """A vehicle drawn from Table 1's uncertainty: J (see :func:`sample_inertia`), then kf, then kt.
+
+    Every other field is copied from ``base`` (default: the nominal vehicle).
+    """
+    J = sample_inertia(rng)
+    kf = float(rng.uniform(*KF_RANGE))
+    kt = float(rng.uniform(*KT_RANGE))
+    return replace(base if base is not None else nominal_params(), J_kgm2=J, kf=kf, kt=kt)
+
+
+def params_for_seed(seed: int) -> VehicleParams:
+    """``sample_params(np.random.default_rng(seed))``: same seed, same vehicle."""
+    return sample_params(np.random.default_rng(seed))

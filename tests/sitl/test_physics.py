@@ -1,0 +1,336 @@
+"""SITL physics against hand-derived facts (numbers computed here from physics, not from the code)."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from sitl.attitude_control import ARDUCOPTER_LIKE, PAPER, mix_plus, rpy_from_quat
+from sitl.params import nominal_params, params_for_seed
+from sitl.physics import Quad, QuadBatch
+from sitl.world import Disturbance
+
+G = 9.81
+LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
+NOMINAL_KF = 0.5 * (2.09e-5 + 4.17e-5)
+FULL_THRUST = 2.5 * 1.0 * G  # N, at throttle 1 with the nominal k_f
+
+
+def q_axis(axis: int, angle_rad: float) -> np.ndarray:
+    """Rotation by angle about body axis 0 (roll), 1 (pitch) or 2 (yaw), written out by hand."""
+    q = np.zeros(4)
+    q[0] = math.cos(angle_rad / 2)
+    q[1 + axis] = math.sin(angle_rad / 2)
+    return q
+
+
+def no_drag(**changes: float) -> object:
+    return dataclasses.replace(nominal_params(), drag_n_per_mps=0.0, drag_vertical_n_per_mps=0.0, **changes)
+
+
+# -- hover and free fall -------------------------------------------------------------------------------
+
+def test_nominal_vehicle_hovers_at_throttle_0_4() -> None:
+    quad = Quad(p0_ned=[1.0, 2.0, -10.0], throttle0=0.4)
+    quad.run(5.0, LEVEL, 0.4)
+    np.testing.assert_allclose(quad.p_ned, [1.0, 2.0, -10.0], atol=1e-9)
+    np.testing.assert_allclose(quad.v_ned, 0.0, atol=1e-9)
+    assert quad.batch.thrust_n[0] == pytest.approx(G, rel=1e-12)  # 0.4 * 2.5 m g
+    assert not quad.landed
+
+
+def test_drawn_kf_hovers_at_the_throttle_derived_by_hand() -> None:
+    kf = 2.5e-5
+    hover = 0.4 * NOMINAL_KF / kf  # ESC assumes the nominal k_f: thrust = t * 2.5 m g * kf / kf_nom
+    p = dataclasses.replace(nominal_params(), kf=kf)
+    quad = Quad(p, p0_ned=[0.0, 0.0, -10.0], throttle0=hover)
+    quad.run(5.0, LEVEL, hover)
+    np.testing.assert_allclose(quad.p_ned, [0.0, 0.0, -10.0], atol=1e-9)
+    # At the nominal 0.4 the weaker vehicle sinks: a_D = g - 0.4 * 2.5 g * kf / kf_nom at first.
+    sinking = Quad(p, p0_ned=[0.0, 0.0, -10.0], throttle0=0.4)
+    sinking.step(LEVEL, 0.4)
+    assert sinking.accel_ned[2] == pytest.approx(G - 0.4 * FULL_THRUST * kf / NOMINAL_KF, rel=1e-9)
+
+
+def test_free_fall_at_zero_throttle_is_g() -> None:
+    quad = Quad(no_drag(), p0_ned=[0.0, 0.0, -100.0])
+    quad.step(LEVEL, 0.0)
+    np.testing.assert_allclose(quad.accel_ned, [0.0, 0.0, G], atol=1e-12)
+    np.testing.assert_allclose(quad.specific_force_frd, 0.0, atol=1e-12)  # an IMU reads 0 in free fall
+    quad.run(1.0 - quad.dt_s, LEVEL, 0.0)
+    assert quad.v_ned[2] == pytest.approx(G, rel=1e-9)
+    assert quad.p_ned[2] == pytest.approx(-100.0 + 0.5 * G, abs=0.02)  # 1/2 g t^2 (Euler: +g dt t / 2)
+
+
+def test_free_fall_with_drag_follows_the_closed_form() -> None:
+    c = nominal_params().drag_vertical_n_per_mps
+    quad = Quad(p0_ned=[0.0, 0.0, -100.0])
+    quad.run(2.0, LEVEL, 0.0)
+    expected = G / c * (1.0 - math.exp(-c * 2.0))  # m v' = m g - c v, m = 1
+    assert quad.v_ned[2] == pytest.approx(expected, abs=0.01)
+
+
+# -- rotors, mixer, torque directions -------------------------------------------------------------
+
+# For each rotor (front, right, back, left) made faster: sign of (roll, pitch, yaw) torque in FRD.
+# Front up -> nose up (+pitch); right up -> right side lifts -> roll left (-roll); front/back spin
+# clockwise seen from above, so their drag torque pushes the body anticlockwise: -yaw; right/left +yaw.
+ROTOR_TORQUE_SIGNS = np.array([[0, 1, -1], [-1, 0, 1], [0, -1, -1], [1, 0, 1]])
+
+
+def test_speeding_up_one_rotor_gives_the_expected_torque() -> None:
+    p = dataclasses.replace(nominal_params(), motor_tau_s=1e9)  # rotor speeds stay where we put them
+    batch = QuadBatch([p] * 4, p0_ned=[0.0, 0.0, -10.0], throttle0=0.4)
+    w_h = math.sqrt(G / 4 / p.kf)  # hover rotor speed
+    dw = 50.0
+    omega = np.full((4, 4), w_h) + dw * np.eye(4)
+    batch.omega_radps = omega
+    batch.step(np.tile(LEVEL, (4, 1)), 0.4)
+    d_sq = (w_h + dw) ** 2 - w_h**2
+    expected = ROTOR_TORQUE_SIGNS * np.array([p.arm_m * p.kf * d_sq, p.arm_m * p.kf * d_sq, p.kt * d_sq])
+    np.testing.assert_allclose(batch.torque_frd, expected, rtol=1e-6, atol=1e-9)
+    # and the body starts turning that way: w = dt J^-1 tau (J nominal is diagonal)
+    np.testing.assert_allclose(batch.w_frd, batch.dt_s * expected / np.array([0.02, 0.02, 0.03]), rtol=1e-6)
+
+
+@pytest.mark.parametrize(("axis", "faster", "slower"), [
+    (0, 3, 1),  # roll right: left rotor up, right rotor down
+    (1, 0, 2),  # pitch up: front up, back down
+    (2, 1, 0),  # yaw right: the anticlockwise (right, left) rotors up, clockwise (front, back) down
+])
+def test_attitude_target_drives_the_right_rotors(axis: int, faster: int, slower: int) -> None:
+    quad = Quad(p0_ned=[0.0, 0.0, -10.0], throttle0=0.4)
+    quad.step(q_axis(axis, math.radians(10)), 0.4)
+    w_h = math.sqrt(G / 4 / NOMINAL_KF)
+    assert quad.omega_radps[faster] > w_h + 1.0
+    assert quad.omega_radps[slower] < w_h - 1.0
+    quad.run(0.05, q_axis(axis, math.radians(10)), 0.4)
+    assert quad.w_frd[axis] > 0.1
+    # the other axes barely move (the lag acts on omega, not omega^2, so the pair that splits
+    # apart does not keep omega_a^2 + omega_b^2 exactly constant: a tiny cross-coupling)
+    assert np.all(np.abs(np.delete(quad.w_frd, axis)) < 0.01 * quad.w_frd[axis])
+
+
+def test_mixer_saturation_keeps_roll_sign_and_rotor_range() -> None:
+    rotor_max = FULL_THRUST / 4
+    yaw_m = 7.5e-7 / NOMINAL_KF
+    # an impossible roll torque at hover: rotors stay in [0, max], left at max, right at 0
+    f = mix_plus(np.array([G]), np.array([[50.0, 0.0, 0.0]]), 0.2, yaw_m, rotor_max)[0]
+    assert f.min() >= 0.0 and f.max() <= rotor_max
+    assert f[3] == pytest.approx(rotor_max) and f[1] == pytest.approx(0.0)
+    # a huge yaw torque at hover: yaw gets only the room around the hover collective (lowest priority)
+    f = mix_plus(np.array([G]), np.array([[0.0, 0.0, 5.0]]), 0.2, yaw_m, rotor_max)[0]
+    assert f.sum() == pytest.approx(G)
+    np.testing.assert_allclose(f, [0.0, G / 2, 0.0, G / 2], atol=1e-12)
+    # unsaturated: exact inverse of tau = (l (F3 - F1), l (F0 - F2), yaw_m (F1 + F3 - F0 - F2))
+    tau = np.array([0.1, -0.05, 0.02])
+    f = mix_plus(np.array([G]), tau[None, :], 0.2, yaw_m, rotor_max)[0]
+    assert f.sum() == pytest.approx(G)
+    achieved = [0.2 * (f[3] - f[1]), 0.2 * (f[0] - f[2]), yaw_m * (f[1] + f[3] - f[0] - f[2])]
+    np.testing.assert_allclose(achieved, tau, rtol=1e-12)
+
+
+def test_rotor_speed_never_exceeds_omega_max() -> None:
+    p = dataclasses.replace(nominal_params(), omega_max_radps=300.0)  # below full-throttle 442.6 rad/s
+    quad = Quad(p)
+    quad.run(1.0, LEVEL, 1.0)
+    assert quad.omega_radps.max() == pytest.approx(300.0)
+    full = Quad()
+    full.run(1.0, LEVEL, 1.0)
+    np.testing.assert_allclose(full.omega_radps, math.sqrt(FULL_THRUST / 4 / NOMINAL_KF), rtol=1e-9)
+    assert full.omega_radps.max() < 10000 * 2 * math.pi / 60
+
+
+# -- attitude loop --------------------------------------------------------------------------------
+
+def test_default_attitude_step_response_is_critically_damped_and_settles_in_0_7_s() -> None:
+    step = math.radians(20)
+    quad = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    roll = []
+    for _ in range(600):  # 1.2 s
+        quad.step(q_axis(0, step), 0.4)
+        roll.append(rpy_from_quat(quad.q_frd2ned)[0])
+    t = quad.dt_s * np.arange(1, 601)
+    # theta'' + 20 theta' + 100 theta = 100 step: 1 - (1 + 10 t) e^(-10 t); the 10 ms motor lag and
+    # the 2 sin(e/2) error shift it by < 0.5 deg.
+    ideal = step * (1 - (1 + 10 * t) * np.exp(-10 * t))
+    assert np.max(np.abs(np.array(roll) - ideal)) < math.radians(0.5)
+    settled = np.array(roll)[t >= 0.7]
+    assert np.all(np.abs(settled - step) < 0.02 * step)
+    assert max(roll) < 1.01 * step
+
+
+def test_paper_gains_step_response_is_slower_and_settles_in_1_4_s() -> None:
+    step = math.radians(20)
+    quad = Quad(gains=PAPER, p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    pitch = []
+    for _ in range(1000):  # 2 s
+        quad.step(q_axis(1, step), 0.4)
+        pitch.append(rpy_from_quat(quad.q_frd2ned)[1])
+    t = quad.dt_s * np.arange(1, 1001)
+    # theta'' + 8 theta' + 20 theta = 20 step, poles -4 +/- 2j: 1 - e^(-4t) (cos 2t + 2 sin 2t)
+    ideal = step * (1 - np.exp(-4 * t) * (np.cos(2 * t) + 2 * np.sin(2 * t)))
+    assert np.max(np.abs(np.array(pitch) - ideal)) < math.radians(0.5)
+    p = np.array(pitch)
+    assert np.all(np.abs(p[t >= 1.4] - step) < 0.02 * step)
+    assert abs(p[np.searchsorted(t, 0.7)] - step) > 0.05 * step  # still far off where the default is done
+
+
+def test_yaw_step_settles_despite_the_weak_yaw_authority() -> None:
+    quad = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    target = math.radians(45)
+    quad.run(3.0, q_axis(2, target), 0.4)
+    assert rpy_from_quat(quad.q_frd2ned)[2] == pytest.approx(target, abs=math.radians(0.5))
+    # yaw is lowest priority: the collective was kept (what moves is the motor-lag transient only)
+    assert abs(quad.p_ned[2] + 50.0) < 0.2
+
+
+def test_euler_equation_conserves_momentum_and_energy_of_a_tumbling_body() -> None:
+    # Rotors stopped and frozen (tau -> huge): a torque-free rigid body with a full J. Its angular
+    # momentum in NED, R J w, and its energy w.J w / 2 are constant while w itself changes.
+    J = np.array([[0.02, 0.004, -0.003], [0.004, 0.017, 0.002], [-0.003, 0.002, 0.031]])
+    p = dataclasses.replace(nominal_params(), J_kgm2=J, motor_tau_s=1e9)
+    quad = Quad(p, dt_s=5e-4, p0_ned=[0.0, 0.0, -1000.0])
+    w0 = np.array([3.0, -1.0, 2.0])
+    quad.batch.w_frd = w0[None, :]
+
+    def momentum_and_energy() -> tuple[np.ndarray, float]:
+        from sitl.attitude_control import quat_to_rotmat
+        w = quad.w_frd
+        return quat_to_rotmat(quad.q_frd2ned) @ (J @ w), 0.5 * w @ J @ w
+
+    L0, E0 = momentum_and_energy()
+    quad.run(0.5, LEVEL, 0.0)
+    L1, E1 = momentum_and_energy()
+    np.testing.assert_allclose(L1, L0, rtol=2e-3, atol=1e-5)
+    assert E1 == pytest.approx(E0, rel=2e-3)
+    assert np.linalg.norm(quad.w_frd - w0) > 0.1  # the body rates did change (w x J w != 0)
+    assert np.linalg.norm(quad.q_frd2ned) == pytest.approx(1.0, abs=1e-12)
+
+
+# -- drag -----------------------------------------------------------------------------------------
+
+def test_climb_at_0_7_throttle_matches_the_closed_form_and_ardupilot_sitl() -> None:
+    c = nominal_params().drag_vertical_n_per_mps
+    quad = Quad(throttle0=0.7)
+    quad.run(3.0, LEVEL, 0.7)
+    excess = 0.7 * FULL_THRUST - G  # N, m = 1 kg
+    expected = excess / c * (1 - math.exp(-c * 3.0))
+    assert -quad.v_ned[2] == pytest.approx(expected, abs=0.02)
+    assert 7.5 < -quad.v_ned[2] < 8.5  # ArduCopter SITL: 0.7 throttle climbs to about 8 m/s in 3 s
+
+
+def test_full_throttle_reaches_a_terminal_climb_rate() -> None:
+    c = nominal_params().drag_vertical_n_per_mps
+    quad = Quad(throttle0=1.0)
+    quad.run(12.0, LEVEL, 1.0)
+    a = quad.accel_ned[2]
+    assert -quad.v_ned[2] == pytest.approx((FULL_THRUST - G) / c, rel=0.001)  # e^(-0.85*12) = 4e-5
+    assert abs(a) < 0.01
+
+
+def test_horizontal_drag_decays_a_level_glide() -> None:
+    c_h = nominal_params().drag_n_per_mps
+    quad = Quad(p0_ned=[0.0, 0.0, -50.0], v0_ned=[5.0, 0.0, 0.0], throttle0=0.4)
+    quad.run(1.0, LEVEL, 0.4)
+    assert quad.v_ned[0] == pytest.approx(5.0 * math.exp(-c_h * 1.0), abs=1e-3)
+    assert abs(quad.v_ned[2]) < 1e-9
+
+
+# -- ground ---------------------------------------------------------------------------------------
+
+def test_on_the_ground_below_hover_throttle_stays_put_and_reads_minus_g() -> None:
+    quad = Quad()
+    assert quad.landed
+    quad.run(2.0, q_axis(0, math.radians(15)), 0.3)  # thrust 7.4 N < weight; a tilt target is ignored
+    assert quad.landed
+    np.testing.assert_array_equal(quad.p_ned, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(quad.v_ned, [0.0, 0.0, 0.0])
+    np.testing.assert_allclose(quad.q_frd2ned, LEVEL, atol=1e-15)
+    np.testing.assert_allclose(quad.specific_force_frd, [0.0, 0.0, -G], atol=1e-12)
+
+
+def test_takes_off_when_thrust_exceeds_weight() -> None:
+    quad = Quad()
+    c = nominal_params().drag_vertical_n_per_mps
+    quad.run(1.0, LEVEL, 0.5)  # thrust 12.26 N > 9.81 N
+    assert not quad.landed
+    # m v' = F - c v, F = 2.4525 N: height (F / c) (t - (1 - e^(-c t)) / c) = 0.94 m at t = 1 s,
+    # a little less for the rotors' 10 ms spin-up from rest
+    f = 0.5 * FULL_THRUST - G
+    assert -quad.p_ned[2] == pytest.approx(f / c * (1.0 - (1.0 - math.exp(-c)) / c), rel=0.1)
+
+
+def test_lands_without_sinking_or_bouncing_and_sits_level() -> None:
+    quad = Quad(p0_ned=[3.0, 4.0, -2.0], throttle0=0.3)
+    max_d = -math.inf
+    for _ in range(1500):  # 3 s: falls at ~2.4 m/s^2, lands within ~1.4 s, then sits
+        quad.step(q_axis(0, math.radians(8)), 0.3)
+        max_d = max(max_d, quad.p_ned[2])
+    assert quad.landed
+    assert max_d <= 0.0  # never below the ground
+    assert quad.p_ned[2] == 0.0
+    np.testing.assert_array_equal(quad.v_ned, 0.0)
+    roll, pitch, _ = rpy_from_quat(quad.q_frd2ned)
+    assert abs(roll) < 1e-12 and abs(pitch) < 1e-12
+    quad.run(1.0, LEVEL, 0.35)  # still below weight: no bounce
+    assert quad.landed and quad.p_ned[2] == 0.0
+
+
+# -- batch, determinism, inputs --------------------------------------------------------------------
+
+def test_same_seed_same_flight() -> None:
+    def fly() -> np.ndarray:
+        seeds = [5, 6, 7]
+        batch = QuadBatch([params_for_seed(s) for s in seeds], p0_ned=[0.0, 0.0, -5.0], throttle0=0.4)
+        dist = Disturbance(seeds, wind_force_ned=(0.3, -0.2, 0.0))
+        for k in range(500):
+            target = np.tile(q_axis(0, 0.1 * math.sin(0.01 * k)), (3, 1))
+            batch.step(target, 0.45, dist.force_ned(batch.t_s))
+        return np.concatenate([batch.p_ned.ravel(), batch.q_frd2ned.ravel(), batch.omega_radps.ravel()])
+
+    np.testing.assert_array_equal(fly(), fly())
+
+
+def test_batch_equals_single_vehicles() -> None:
+    params = [params_for_seed(s) for s in (1, 2, 3)]
+    targets = np.array([q_axis(0, 0.2), q_axis(1, -0.3), q_axis(2, 0.5)])
+    throttles = np.array([0.45, 0.5, 0.0])
+    forces = np.array([[0.1, 0.0, 0.0], [0.0, -0.2, 0.05], [0.0, 0.0, 0.0]])
+    p0 = np.array([[0.0, 0.0, -5.0], [1.0, 1.0, -3.0], [0.0, 0.0, -0.5]])  # the third one lands
+    batch = QuadBatch(params, p0_ned=p0, throttle0=0.4)
+    singles = [Quad(p, p0_ned=p0[k], throttle0=0.4) for k, p in enumerate(params)]
+    for _ in range(1000):
+        batch.step(targets, throttles, forces)
+        for k, quad in enumerate(singles):
+            quad.step(targets[k], throttles[k], forces[k])
+    for k, quad in enumerate(singles):
+        np.testing.assert_allclose(batch.p_ned[k], quad.p_ned, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(batch.q_frd2ned[k], quad.q_frd2ned, rtol=1e-10, atol=1e-10)
+        np.testing.assert_allclose(batch.omega_radps[k], quad.omega_radps, rtol=1e-10, atol=1e-8)
+        assert batch.landed[k] == quad.landed
+    assert batch.landed[2] and not batch.landed[0]
+
+
+def test_bad_inputs_are_refused_with_a_message() -> None:
+    with pytest.raises(ValueError, match="dt_s"):
+        Quad(dt_s=0.01)  # 100 Hz is below the 500 Hz minimum
+    with pytest.raises(ValueError, match="at least one"):
+        QuadBatch([])
+    batch = QuadBatch([nominal_params()] * 2)
+    with pytest.raises(ValueError, match="q_target"):
+        batch.step(np.ones((3, 4)), 0.5)
+    with pytest.raises(ValueError, match="throttle"):
+        batch.step(LEVEL, [0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match="f_ext"):
+        batch.step(LEVEL, 0.5, np.zeros((2, 2)))
+    with pytest.raises(ValueError, match="p0_ned"):
+        QuadBatch([nominal_params()], p0_ned=[0.0, math.nan, 0.0])
+
+
+def test_default_gains_are_the_documented_ones() -> None:
+    assert (ARDUCOPTER_LIKE.kp, ARDUCOPTER_LIKE.kd) == (100.0, 20.0)
+    assert (PAPER.kp, PAPER.kd) == (20.0, 8.0)
