@@ -86,3 +86,17 @@ def test_box_bounds_with_redundant_axis_rows_take_the_tightest():
     p = Polytope(np.vstack([eye, -eye, eye[:1]]), [2, 1, 1, 0, 0, 0, 1.5])
     np.testing.assert_array_equal(p.box_hi, [1.5, 1, 1])
     np.testing.assert_array_equal(p.box_lo, [0, 0, 0])
+
+
+def test_pickles_with_its_precomputed_data():
+    # the Monte Carlo ships obstacles to worker processes
+    import pickle
+
+    tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0, name="tri")
+    back = pickle.loads(pickle.dumps(tri))
+    assert back.name == "tri"
+    for attr in ("A", "b", "vertices", "edges"):
+        np.testing.assert_array_equal(getattr(back, attr), getattr(tri, attr))
+    for a, b in zip(back.distance_data, tri.distance_data, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert back.box_lo is None
