@@ -109,8 +109,9 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
         _progress(k + 1, steps)
     out: dict[str, Any] = {
         "steps": steps,
-        "formulation": "per-axis split QPs in U with exact row pruning and an unconstrained fast path; "
-                       "one coupled QP when a slanted face row can bind; PIQP set up once per row bucket",
+        "formulation": "per-axis split QPs in U with exact row pruning, an unconstrained fast path and a "
+                       "KKT-certified warm active set; one coupled QP when a slanted face row can bind; "
+                       "PIQP set up once per row bucket",
         "solver": f"piqp {piqp.__version__} DenseSolver",
         "step_us": _stats_us(step_s),
         "solve_us": _stats_us(solve_s),

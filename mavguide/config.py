@@ -94,7 +94,7 @@ class GuidanceConfig(_Strict):
             thrust_max_n=thrust_max_n,
             tilt_max_deg=tilt_max_deg,
             mass_kg=mass_kg,
-            **kwargs,  # type: ignore[arg-type]
+            **kwargs,
         )
 
 

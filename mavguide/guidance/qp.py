@@ -14,6 +14,12 @@ Formulation (the paper's problem, rewritten exactly; see the README section "Gui
   changes nothing and is left out.
 * Unconstrained fast path: the unconstrained optimum ``-H^{-1} c`` (H factored once) is checked
   against every row and the box first; on an axis where it is feasible it is the solution.
+* Warm active set (per axis): the active set of the previous step's answer, shifted by one step (the
+  receding horizon), and the clipped unconstrained optimum are tried as guesses. A guess is accepted
+  only with a KKT certificate for the hard QP: the equality-constrained solution on the guessed set is
+  primal feasible, every multiplier has the right sign, and the multipliers of each slack's rows sum
+  to less than the penalty (so it is the softened QP's optimum too). Otherwise PIQP solves the axis.
+  It is a certified shortcut, not a second solver: any doubt falls through to PIQP.
 * Softening (issue item 7): the position rows and the axis-aligned face rows of one axis and one side
   share a slack ``s >= 0`` (an L-infinity slack over the horizon), the other face rows one more slack;
   each slack costs ``slack_penalty * s``. This is an exact penalty: whenever the hard QP is feasible
@@ -52,6 +58,9 @@ _SOFT_TOL = 1e-6        # a plan violating a row by more than this is reported S
 _BRAKE_TAU_S = 1.0      # braking fallback: u = -v / tau, clipped to the input box
 _PAD_H = 1.0            # padding row 0 x <= 1: finite bound that cannot bind
 _BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
+_ACT_TOL = 1e-7         # a bound or row within this of binding belongs to the recorded active set
+_KKT_TOL = 1e-8         # primal and dual tolerance of the warm active-set certificate
+
 
 
 def input_bounds(config: GuidanceConfig) -> tuple[FloatArray, FloatArray]:
@@ -135,6 +144,17 @@ class MpcQp:
         self.penalty = float(config.slack_penalty)
         self._max_iter = int(config.qp_max_iter)
         self._solvers: dict[tuple[int, int], piqp.DenseSolver] = {}
+        # every per-axis constraint as a_i' U <= b_i: [I; -I; W; -W] (u box, then position rows)
+        Aall = np.vstack([np.eye(n), -np.eye(n), W, -W])
+        self._Aall = Aall
+        self._HiAt = self._Hinv @ Aall.T                    # H^-1 A'
+        self._Mall = Aall @ self._HiAt                      # A H^-1 A' (dual Hessian), constant
+        self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
+        self._umax_t = np.tile(self.u_max, (n, 1))
+        self._mumin_t = np.tile(-self.u_min, (n, 1))
+        self._lo0 = np.tile(np.asarray(config.r_min_ned, dtype=float), (n, 1))
+        self._hi0 = np.tile(np.asarray(config.r_max_ned, dtype=float), (n, 1))
+        self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
         self._P_axis = self._block_hessian(1, 2)
         self._P_full = self._block_hessian(3, 7)
 
@@ -167,11 +187,9 @@ class MpcQp:
     # -- per-step data -------------------------------------------------------------------------------
     def rows(self, z: FloatArray, u_prev: FloatArray, normals: FloatArray, offsets: FloatArray) -> _Rows:
         """Bounds of (28)-(31) for this step; axis-aligned faces become position bounds on their axis."""
-        cfg = self.config
-        n = self.n
         base = self.prediction.free_response_axes(z) - self._rowsum[:, None] * u_prev[None, :]
-        lo = np.tile(np.asarray(cfg.r_min_ned, dtype=float), (n, 1))
-        hi = np.tile(np.asarray(cfg.r_max_ned, dtype=float), (n, 1))
+        lo = self._lo0.copy()
+        hi = self._hi0.copy()
         other: list[int] = []
         for f in range(normals.shape[0]):
             nf, tf = normals[f], float(offsets[f])
@@ -217,17 +235,20 @@ class MpcQp:
         yr = np.asarray(y_ref, dtype=float).reshape(self.n, 3)
         nn = np.asarray(normals, dtype=float).reshape(-1, 3)
         oo = np.asarray(offsets, dtype=float).reshape(-1)
-        if not (np.all(np.isfinite(zz)) and np.all(np.isfinite(up)) and np.all(np.isfinite(yr))
-                and np.all(np.isfinite(nn)) and np.all(np.isfinite(oo))):
+        # one sum per array: any NaN or inf makes it non-finite
+        if not math.isfinite(float(zz.sum()) + float(up.sum()) + float(yr.sum()) + float(nn.sum())
+                             + float(oo.sum())):
+            self._active = [None, None, None]
             return self._braking(v_ned, None, t0, 0, 0)
         rows = self.rows(zz, up, nn, oo)
         c = self.gradient(rows, up, yr)
         umin, umax = self.u_min, self.u_max
         # unconstrained optimum, per axis
         Uu = -self._Hinv @ c
+        b = self._ball(rows)
+        r_u = self._Aall @ Uu - b          # every per-axis constraint at the unconstrained optimum
+        ok_axis: npt.NDArray[np.bool_] = np.asarray((r_u <= _FEAS_TOL).all(axis=0))
         Yu = rows.base + self._W @ Uu
-        ok_axis = (np.all(Uu >= umin - _FEAS_TOL, axis=0) & np.all(Uu <= umax + _FEAS_TOL, axis=0)
-                   & np.all(Yu <= rows.hi + _FEAS_TOL, axis=0) & np.all(Yu >= rows.lo - _FEAS_TOL, axis=0))
         faces_ok = True
         need_face = np.zeros((self.n, 0), dtype=bool)
         if rows.face_t.size:
@@ -236,7 +257,8 @@ class MpcQp:
             lo_gain = np.minimum(rows.face_n * umin, rows.face_n * umax).sum(axis=1)  # (k,)
             reach_min = rows.base @ rows.face_n.T + self._rowsum[:, None] * lo_gain[None, :]
             need_face = reach_min < rows.face_t[None, :]
-        if bool(np.all(ok_axis)) and faces_ok:
+        if ok_axis.all() and faces_ok:
+            self._active = [None, None, None]
             return QpSolution(np.clip(Uu[0], umin, umax), Uu, Yu, SolverStatus.UNCONSTRAINED, 0.0, 0, 0,
                               "unconstrained", time.perf_counter() - t0)
         # exact pruning: rows an admissible U cannot violate are left out
@@ -245,16 +267,22 @@ class MpcQp:
         if need_face.any():
             result = self._solve_full(rows, c, need_lo, need_hi, need_face)
             formulation = "full"
+            self._active = [None, None, None]
         else:
-            result = self._solve_axes(rows, c, need_lo, need_hi, ok_axis, Uu)
-            formulation = "per-axis"
+            result = self._solve_axes(rows, c, need_lo, need_hi, ok_axis, Uu, r_u)
+            formulation = "per-axis" if result[1] else "active-set"
         U, calls, iters = result
         if U is None:
+            self._active = [None, None, None]
             return self._braking(v_ned, rows, t0, calls, iters)
         U = np.clip(U, umin, umax)
         Y = rows.base + self._W @ U
         viol = self.violation(rows, Y)
         status = SolverStatus.SOFTENED if viol > _SOFT_TOL else SolverStatus.SOLVED
+        if formulation != "full":        # remember the active sets for the next step's guess
+            act = (self._Aall @ U - b) >= -_ACT_TOL
+            for a in range(3):
+                self._active[a] = None if (ok_axis[a] or viol > _SOFT_TOL) else act[:, a]
         return QpSolution(U[0].copy(), U, Y, status, viol, calls, iters, formulation,
                           time.perf_counter() - t0)
 
@@ -283,13 +311,18 @@ class MpcQp:
         return x
 
     def _solve_axes(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
-                    need_hi: npt.NDArray[np.bool_], ok_axis: npt.NDArray[np.bool_], Uu: FloatArray
-                    ) -> tuple[FloatArray | None, int, int]:
+                    need_hi: npt.NDArray[np.bool_], ok_axis: npt.NDArray[np.bool_], Uu: FloatArray,
+                    r_u: FloatArray) -> tuple[FloatArray | None, int, int]:
         n = self.n
         U = Uu.copy()
         calls = iters = 0
         for a in range(3):
             if ok_axis[a]:
+                continue
+            Ua = self._warm(a, c[:, a], Uu[:, a], r_u[:, a])
+            if Ua is not None:
+                self.warm_hits += 1
+                U[:, a] = Ua
                 continue
             ih = np.flatnonzero(need_hi[:, a])
             il = np.flatnonzero(need_lo[:, a])
@@ -321,6 +354,45 @@ class MpcQp:
                 return None, calls, iters
             U[:, a] = x[:n]
         return U, calls, iters
+
+    def _ball(self, rows: _Rows) -> FloatArray:
+        """(4N, 3) right-hand sides b of the per-axis constraints a_i' U <= b_i (see ``_Aall``)."""
+        return np.vstack([self._umax_t, self._mumin_t, rows.hi - rows.base, rows.base - rows.lo])
+
+    def _warm(self, a: int, c: FloatArray, Uu: FloatArray, r_u: FloatArray) -> FloatArray | None:
+        """Axis a by a KKT-certified guess of its active set, or None (then PIQP solves it).
+
+        Guesses: the previous step's active set shifted by one step, then the constraints the
+        unconstrained optimum violates. For a guess S, the multipliers solve
+        (A H^-1 A')_SS lam = (A U_u - b)_S and U = U_u - H^-1 A_S' lam; the guess is accepted when
+        lam >= 0 (dual feasible), A U <= b (primal feasible; complementarity holds by construction)
+        and the multipliers of each slack's rows sum below the penalty.
+        """
+        n = self.n
+        guesses: list[npt.NDArray[np.bool_]] = []
+        prev = self._active[a]
+        if prev is not None:
+            m = prev.reshape(4, n)                          # step i+1 becomes step i; the last stays
+            guesses.append(np.concatenate([m[:, 1:], m[:, -1:]], axis=1).reshape(-1))
+        guesses.append(r_u > _FEAS_TOL)
+        tol = _KKT_TOL * (1.0 + float(np.abs(c).max()))
+        for g in guesses:
+            S = np.flatnonzero(g)
+            if S.size == 0 or S.size > n:
+                continue
+            try:
+                lam = np.linalg.solve(self._Mall[S][:, S], r_u[S])
+            except np.linalg.LinAlgError:
+                continue
+            if not lam.min() >= -tol:                       # also rejects NaN
+                continue
+            # A U - b = (A U_u - b) - A H^-1 A_S' lam
+            if (r_u - self._Mall[:, S] @ lam).max() > _KKT_TOL:
+                continue
+            if lam[(S >= 2 * n) & (S < 3 * n)].sum() >= self.penalty or lam[S >= 3 * n].sum() >= self.penalty:
+                continue
+            return Uu - self._HiAt[:, S] @ lam
+        return None
 
     def _solve_full(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
                     need_hi: npt.NDArray[np.bool_], need_face: npt.NDArray[np.bool_]

@@ -106,9 +106,10 @@ def test_non_finite_sample_brakes_and_recovers() -> None:
 
 def test_solver_failure_brakes_within_limits() -> None:
     g = Guidance(CFG.model_copy(update={"qp_max_iter": 1}), PAPER_WPS, [])
-    cmd = g.step([5.0, 1.0, -1.0], [3.0, 0.0, 0.0])                 # needs a real QP solve
+    # below the position box (D = 5.5 > 5) and sinking: only a softened PIQP solve can answer
+    cmd = g.step([5.0, 1.0, 5.5], [3.0, 0.0, 0.5])
     assert cmd.solver_status == SolverStatus.BRAKING
-    np.testing.assert_allclose(cmd.accel_ned, [-1.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(cmd.accel_ned, [-1.0, 0.0, -0.5], atol=1e-6)   # clip(-v / 1 s)
 
 
 def test_hold_time_and_per_waypoint_speed() -> None:
