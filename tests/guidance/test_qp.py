@@ -223,3 +223,36 @@ def test_random_problems_agree_with_the_naive_formulation() -> None:
         assert a_.status == b_.status
         np.testing.assert_allclose(a_.accel_ned, b_.accel_ned, atol=1e-4)
         assert a_.violation_m == pytest.approx(b_.violation_m, abs=1e-4)
+
+
+def test_warm_active_set_answers_equal_piqp_along_a_flight() -> None:
+    """A receding-horizon flight (design model): the certified warm guesses are used and are exact."""
+    qp = MpcQp(CFG)
+    A, B, _ = design_model(T)
+    x, x_prev, up = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0]), None, np.zeros(3)
+    w = np.array([12.0, 4.0, -2.0])
+    face_n, face_t = np.array([[0.0, -1.0, 0.0]]), np.array([-3.0])   # E <= 3 (binds near the end)
+    kinds = set()
+    for _ in range(80):
+        z = np.concatenate([np.zeros(6) if x_prev is None else x - x_prev, x[:3]])
+        y_ref = straight_reference(x[:3], w) if np.linalg.norm(w - x[:3]) > 1e-6 else np.tile(w, (N, 1))
+        sol = qp.solve(z, up, y_ref, face_n, face_t, x[3:])
+        ref = solve_naive(qp, z, up, y_ref, face_n, face_t, x[3:])
+        np.testing.assert_allclose(sol.accel_ned, ref.accel_ned, atol=1e-6)
+        kinds.add(sol.formulation)
+        x_prev, up = x, sol.accel_ned
+        x = A @ x + B @ up
+    assert qp.warm_hits > 10 and "active-set" in kinds
+
+
+def test_a_wrong_warm_guess_is_rejected() -> None:
+    qp = MpcQp(CFG)
+    p, v, up = np.array([5.0, 1.0, -1.0]), np.array([0.5, 0.0, 0.0]), np.zeros(3)
+    z, y_ref = consistent_z(p, v, up), straight_reference(p, np.array([12.0, 1.0, -1.0]))
+    wrong = np.zeros(4 * N, dtype=bool)
+    wrong[N : 2 * N] = True                     # "every input at its lower bound": not optimal
+    qp._active = [wrong.copy(), None, None]
+    sol = qp.solve(z, up, y_ref, np.zeros((0, 3)), np.zeros(0), v)
+    ref = solve_naive(qp, z, up, y_ref, np.zeros((0, 3)), np.zeros(0), v)
+    np.testing.assert_allclose(sol.accel_ned, ref.accel_ned, atol=1e-6)
+    assert sol.accel_ned[0] > 0.0
