@@ -1,6 +1,8 @@
 """The inner attitude loop (the paper's saturated PD, Section 4.1), the "plus" mixer, quaternion helpers.
 
-Everything here works on batches: arrays of shape (n, ...) for n vehicles, no Python loop per vehicle.
+Everything here works on batches of n vehicles with no Python loop per vehicle. Functions ending in
+``_cf`` take component-first arrays (k, n), the layout :mod:`sitl.physics` steps in; the others
+take the usual row-major (n, k) or (..., k) arrays.
 
 Attitude loop. With the attitude error e (body FRD, rad) taken from q_err = q^-1 (x) q_target as
 e = 2 sign(q_err_w) vec(q_err) (the rotation vector for small errors, 2 sin(angle/2) along the axis
@@ -12,7 +14,9 @@ ArduCopter's angle P -> rate target -> rate loop:
     torque_demand = J_nominal alpha_demand
 
 The autopilot knows only the NOMINAL inertia (the true J of a drawn vehicle differs, that is the
-paper's uncertainty). The second saturation is what the rotors can deliver, in :func:`mix_plus`.
+paper's uncertainty). The second saturation is what the rotors can deliver, in :func:`mix_plus_cf`:
+each rotor's thrust stays in [0, full-throttle thrust / 4], with roll/pitch before collective thrust
+before yaw, as in ArduCopter's mixer.
 
 Rotors ("plus" frame, body FRD, looking down from above with the nose up the page):
 
@@ -157,7 +161,7 @@ def attitude_rate_target_cf(q_frd2ned: FloatArray, q_target_frd2ned: FloatArray,
     """
     qe = quat_conj_mul_cf(q_frd2ned, q_target_frd2ned)
     gain = 2.0 * gains.kp / gains.kd
-    rate = qe[1:] * np.where(qe[0] < 0.0, -gain, gain)
+    rate = qe[1:] * np.copysign(gain, qe[0])
     norm2 = np.dot(_ONES3, rate * rate)
     limit2 = gains.max_rate_radps * gains.max_rate_radps
     if np.maximum.reduce(norm2) > limit2:

@@ -32,8 +32,11 @@ authority), so the MPC's drag-free design model stays a fair model of the vehicl
 Uncertainty (``sample_params``). The six upper-triangle entries of J are drawn from
 U(J_min_ij, J_max_ij) in the order J11, J22, J33, J12, J13, J23, mirrored, and the whole draw of
 six is repeated until J is positive definite; then k_f, then k_t, from one ``numpy`` Generator.
-Everything else stays nominal. The paper asks only for PD; the triangle inequalities of a real rigid
-body's principal moments (J1 + J2 >= J3, ...) are not enforced, as in the paper.
+Everything else stays nominal. In fact every matrix of Table 1's box is positive definite (the
+smallest eigenvalue is concave in J, so its minimum over the box is at a vertex: 0.00145 kg m^2 at
+J_min itself), so the redraw is a safeguard that never fires with Table 1's bounds. The paper asks
+only for PD; the triangle inequalities of a real rigid body's principal moments (J1 + J2 >= J3,
+...) are not enforced (a drawn J33 up to 0.037 with J11 = J22 = 0.013 violates them), as in the paper.
 """
 
 from __future__ import annotations

@@ -12,8 +12,9 @@ State of vehicle k (arrays of shape (n, ...), SI units):
 One step of ``dt_s`` (default 1/500 s), inputs held over the step:
 
 1. Autopilot: attitude torque demand from the saturated PD (nominal J; zero while landed), the
-   collective thrust ``throttle * full_throttle_thrust_n``, the plus mixer with attitude priority
-   (:func:`sitl.attitude_control.mix_plus`), and the ESC: rotor speed command
+   collective thrust ``throttle * full_throttle_thrust_n``, the plus mixer, each rotor in
+   [0, full_throttle_thrust_n / 4], priority roll/pitch > collective > yaw
+   (:func:`sitl.attitude_control.mix_plus_cf`), and the ESC: rotor speed command
    omega_cmd = sqrt(F_cmd / k_f_nominal), clipped to omega_max.
 2. Motors: first-order lag discretised exactly, omega += (1 - exp(-dt / tau)) (omega_cmd - omega).
    This is the exact solution for a command held over the step, so it is stable and exact for any
@@ -22,11 +23,13 @@ One step of ``dt_s`` (default 1/500 s), inputs held over the step:
 3. Forces and torques of the TRUE vehicle: F_i = k_f omega_i^2, thrust -sum F_i along body z,
    tau = (l (F3 - F1), l (F0 - F2), k_t (omega1^2 + omega3^2 - omega0^2 - omega2^2)).
 4. Rotation, semi-implicit Euler: Euler's equation J w' = tau - w x J w with the full 3x3 J,
-   w += dt w', then q <- q (x) exp(w dt / 2) (exact rotation at the new rate) and renormalised.
+   w += dt w', then q <- q (x) (1, w dt / 2) at the new rate, renormalised (the rotation angle is
+   2 atan(|w| dt / 2): relatively (|w| dt)^2 / 12 short, 3e-6 at 3.5 rad/s).
    dt |lambda| stays below 0.05 for the loop poles and the body rates the loop allows (<= 3.5 rad/s
    target, rotor torque bounded), far inside the stability region.
-5. Translation, semi-implicit Euler: m a = m g e3 + R(q) (0, 0, -T) + drag + f_ext, with body-axis
-   linear drag -(c_h v_perp + c_v v_par) (v_par along the rotor axis); v += dt a, p += dt v.
+5. Translation, semi-implicit Euler: the paper's (1)-(2) in NED, m a = m g e3 + R(q) (0, 0, -T)
+   + f_ext, plus a body-axis linear drag -(c_h v_perp + c_v v_par) (v_par along the rotor axis,
+   see :mod:`sitl.params`); v += dt a, p += dt v.
 6. Ground at D = 0, flat, with friction: a landed vehicle stays put (p, v = 0, w = 0, level at its
    yaw) until the upward force (thrust + external) exceeds its weight; then it takes off. An
    airborne vehicle that reaches D >= 0 is stopped there (no sinking, no bounce: the downward speed
@@ -195,7 +198,7 @@ class QuadBatch:
 
     def _inputs(self, q_target: npt.ArrayLike, throttle: npt.ArrayLike,
                 f_ext: npt.ArrayLike | None) -> tuple[FloatArray, FloatArray, FloatArray | None]:
-        """Component-first (4, n) unit q_target, (n,) throttle in [0, 1], (3, n) force or None."""
+        """Component-first (4, n) q_target, (n,) throttle in [0, 1], (3, n) force or None."""
         n = self.n
         qt = np.asarray(q_target, dtype=float)
         if qt.shape == (4,):
@@ -204,7 +207,6 @@ class QuadBatch:
             qt = qt.T
         else:
             raise ValueError(f"q_target must have shape (4,) or ({n}, 4), got {qt.shape}")
-        qt = qt * (1.0 / np.sqrt(np.dot(_ONES4, qt * qt)))
         thr = np.asarray(throttle, dtype=float)
         if thr.shape != (n,):
             if thr.size != 1:
@@ -227,8 +229,13 @@ class QuadBatch:
              f_ext_ned: npt.ArrayLike | None = None) -> None:
         """Advance every vehicle by dt_s with the attitude target, throttle and external force held.
 
-        q_target_frd2ned: (n, 4) or (4,), normalised here; throttle: (n,) or scalar, clipped to
-        [0, 1]; f_ext_ned: external force (wind, disturbance) in N, (n, 3) or (3,), or None.
+        The translational part is the paper's (1)-(2) (plus drag and ground contact), see the module
+        docstring for the whole step.
+
+        q_target_frd2ned: (n, 4) or (4,), unit norm (it is not renormalised here, to save time:
+        the autopilot rejects non-unit targets as ArduCopter does; a norm off by d scales the attitude
+        error by 1 + d); throttle: (n,) or scalar, clipped to [0, 1]; f_ext_ned: external force
+        (wind, disturbance) in N, (n, 3) or (3,), or None.
         """
         qt, thr, f_ext = self._inputs(q_target_frd2ned, throttle, f_ext_ned)
         dt = self.dt_s
@@ -256,12 +263,11 @@ class QuadBatch:
         # 4. rotation: Euler's equation with the full J, then the exact rotation at the new rate
         gyro = cross_cf(w, np.einsum("ijn,jn->in", self._J, w))
         w_new = w + dt * np.einsum("ijn,jn->in", self._J_inv, wrench[:3] - gyro)
-        # dq = (cos h, sin(h) / h * w dt / 2), h = |w| dt / 2, by series in h^2 (error < h^6 / 720,
-        # 1.4e-9 at h = 0.1, i.e. 100 rad/s); q is renormalised after the product anyway.
-        h2 = (0.25 * dt * dt) * np.dot(_ONES3, w_new * w_new)
+        # q (x) (1, w dt / 2), renormalised: a rotation about w by 2 atan(|w| dt / 2) instead of
+        # |w| dt, a relative error of (|w| dt)^2 / 12 (3e-6 at 3.5 rad/s, 3e-5 at 10 rad/s).
         dq = np.empty((4, self.n))
-        dq[0] = 1.0 - h2 * (0.5 - h2 * (1.0 / 24.0))
-        dq[1:] = w_new * ((0.5 * dt) * (1.0 - h2 * (1.0 / 6.0 - h2 * (1.0 / 120.0))))
+        dq[0] = 1.0
+        dq[1:] = w_new * (0.5 * dt)
         q_new = quat_mul_cf(q, dq)
         q_new *= 1.0 / np.sqrt(np.dot(_ONES4, q_new * q_new))
         # 5. translation: gravity, thrust along -body z, body-axis linear drag, external force
