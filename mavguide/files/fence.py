@@ -138,7 +138,7 @@ def parse_fence(
             raise MissionError(path, [Problem(incl[0][1], "the inclusion areas do not overlap")])
         box = (np.array([lo[0], lo[1], d_top]), np.array([hi[0], hi[1], d_bottom]))
         for name, line, poly in incl:
-            if not _is_axis_rectangle(poly):
+            if "circle" in name or not _is_axis_rectangle(poly):
                 msg = f"{name}: the position box is its bounding box; the box outside it is not protected"
                 warnings.append(Problem(line, msg))
     return FenceSet(obstacles=obstacles, inclusion_box_ned=box, warnings=tuple(warnings))
@@ -208,7 +208,11 @@ def _parse_wpl_fence(text: str, path: str, origin: GeoPoint) -> tuple[list[Area]
             elif bad:
                 problems.extend(bad)
             else:
-                poly = _circumscribed(_ne(it.x, it.y, origin), it.param1)
+                c, r = _ne(it.x, it.y, origin), it.param1
+                if kind == "exclusion":  # covers the disc: conservative
+                    poly = _circumscribed(c, r)
+                else:  # only its bounding box is used: exactly the disc's
+                    poly = c + r * np.array([[-1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [1.0, -1.0]])
                 area = (f"{kind} circle (line {it.line})", it.line, poly)
                 (incl if kind == "inclusion" else excl).append(area)
         elif it.command == RETURN_POINT:

@@ -178,7 +178,8 @@ def parse_obstacles(
             loc = tuple(err["loc"])
             where = ".".join(str(p) for p in loc) or "(top level)"
             name = _name_at(data, loc)
-            problems.append(Problem(_line_of(node, loc), f"{where}{name}: {err['msg']}"))
+            msg = str(err["msg"]).removeprefix("Value error, ")
+            problems.append(Problem(_line_of(node, loc), f"{where}{name}: {msg}"))
         raise MissionError(path, problems) from None
     out: list[NamedObstacle] = []
     problems = []

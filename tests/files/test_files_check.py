@@ -1,0 +1,221 @@
+"""`mavguide check` as users run it (subprocess) and in-process: exit codes, JSON, problems found."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mavguide.cli import main as cli_main
+from mavguide.files import bundled_path
+from mavguide.files.check import segment_enters, separating_face
+from mavguide.guidance.polytope import Polytope
+
+DATA = Path(__file__).parent / "data"
+PAPER = bundled_path("paper.waypoints")
+PAPER_OBS = bundled_path("paper-obstacles.yaml")
+
+
+def run(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-m", "mavguide", "check", *args],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=cwd,
+    )
+
+
+def check_json(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, dict]:
+    rc = cli_main(["check", *args, "--json"])
+    out = capsys.readouterr().out
+    return rc, json.loads(out)
+
+
+def test_paper_mission_subprocess_json_is_the_papers_waypoints() -> None:
+    r = run("--mission", str(PAPER), "--obstacles", str(PAPER_OBS), "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)  # stdout is one JSON object and nothing else
+    # paper Section 4.2, Z-up (x, y, 1) -> NED (x, y, -1)
+    expected = [[1, 1, -1], [12.5, 1, -1], [12.5, 13, -1], [1, 13, -1]]
+    np.testing.assert_allclose(doc["waypoints_ned"], expected, atol=0.01)
+    assert doc["problems"] == [] and doc["flyable"] is True
+    assert [o["name"] for o in doc["obstacles"]] == ["wall_leg1", "corner_w2", "corner_w3", "pillar"]
+    for o in doc["obstacles"]:
+        A, b = np.array(o["A"]), np.array(o["b"])
+        for w in expected:  # every waypoint outside every obstacle: some row with A w > b
+            assert np.any(A @ np.array(w) > b)
+
+
+def test_paper_scenario_geometry_for_the_avoidance_experiment() -> None:
+    # issue 5: a perceived obstacle (beta = 1.5 m) well before each corner, overshoot regions covered
+    r = run("--mission", str(PAPER), "--obstacles", str(PAPER_OBS), "--json")
+    doc = json.loads(r.stdout)
+    polys = {o["name"]: Polytope(o["A"], o["b"]) for o in doc["obstacles"]}
+    boxes = [(P.vertices.min(axis=0), P.vertices.max(axis=0)) for P in polys.values()]
+
+    def perceived(p: np.ndarray) -> bool:  # Euclidean distance to the boxes (exact for boxes) <= beta
+        return any(np.linalg.norm(np.maximum(np.maximum(lo - p, 0.0), p - hi)) <= 1.5 for lo, hi in boxes)
+
+    leg1 = [np.array([n, 1.0, -1.0]) for n in np.linspace(1, 12.5, 116)]
+    seen = [p[0] for p in leg1 if perceived(p)]
+    assert seen and 12.5 - min(seen) >= 4.5  # perceived >= 4.5 m (the stopping distance) before w2
+    leg2 = [np.array([12.5, e, -1.0]) for e in np.linspace(1, 13, 121)]
+    seen2 = [p[1] for p in leg2 if perceived(p)]
+    assert seen2 and 13 - min(seen2) >= 4.5
+    assert min(seen) > 5.0  # but not from the very start of leg 1: the vehicle first reaches v-bar
+    # a vehicle overshooting w2 at 3 m/s (N + 3t - t^2/2, E + t^2/2) enters an obstacle within 1 s
+    t = np.linspace(0, 1, 50)
+    path = np.stack([12.0 + 3 * t - t**2 / 2, 1 + t**2 / 2, -np.ones_like(t)], axis=1)
+    assert any(polys["corner_w2"].contains(p) for p in path)
+    path3 = np.stack([12.5 - t**2 / 2, 12.5 + 3 * t - t**2 / 2, -np.ones_like(t)], axis=1)
+    assert any(polys["corner_w3"].contains(p) for p in path3)
+
+
+def test_crlf_copy_elsewhere_gives_identical_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    src = DATA / "ardupilot_autotest_DO_CHANGE_SPEED_mission.txt"
+    crlf = tmp_path / "deep" / "dir" / "m.waypoints"
+    crlf.parent.mkdir(parents=True)
+    crlf.write_bytes(src.read_bytes().replace(b"\n", b"\r\n"))
+    rc1, a = check_json(capsys, "--mission", str(src))
+    rc2, b = check_json(capsys, "--mission", str(crlf))
+    assert rc1 == rc2 == 0 and a == b
+    assert len(a["warnings"]) == 4  # three capped speeds (15, 10, 17 m/s > 5 m/s) + the last leg's 17
+    assert a["end_action"] == "rtl" and a["speed_mps"] == [3.0, 5.0, 5.0, 5.0, 5.0]
+    # takeoff point straight above the start, at 20 m
+    assert a["waypoints_ned"][0] == pytest.approx([0.0, 0.0, -20.0], abs=1e-9)
+    assert a["kinds"][0] == "takeoff"
+
+
+@pytest.mark.parametrize(
+    "name",
+    [
+        "4belito_uav-cyber-sim_mission.waypoints",
+        "FlightLabsUNSW_uas_lol_mission.waypoints",
+        "kuyash71_Lemniscate_mission.waypoints",
+    ],
+)
+def test_real_missions_are_flyable(name: str, capsys: pytest.CaptureFixture[str]) -> None:
+    rc, doc = check_json(capsys, "--mission", str(DATA / name))
+    assert rc == 0 and doc["problems"] == []
+
+
+def test_real_files_that_cannot_be_flown(capsys: pytest.CaptureFixture[str]) -> None:
+    # AMSL waypoints at 100 m with home at 133.7 m AMSL: 33.7 m underground
+    rc, doc = check_json(capsys, "--mission", str(DATA / "tj-uav_GroundStation_test.waypoints"))
+    assert rc == 1 and {p["line"] for p in doc["problems"]} == {3, 4, 5, 6}
+    assert "33.7 m below" in doc["problems"][0]["message"]
+    rc, doc = check_json(capsys, "--mission", str(DATA / "nxxvaa_fence_test_mission.waypoints"))
+    assert rc == 1 and "--fence" in doc["problems"][0]["message"]
+
+
+def test_origin_with_space_and_equals_and_fence(capsys: pytest.CaptureFixture[str]) -> None:
+    m = str(DATA / "FlightLabsUNSW_uas_lol_mission.waypoints")
+    rc1, a = check_json(capsys, "--mission", m, "--origin", "-35.363261,149.165235,584")
+    rc2, b = check_json(capsys, "--mission", m, "--origin=-35.363261,149.165235,584")
+    _, c = check_json(capsys, "--mission", m)
+    assert rc1 == rc2 == 0 and a == b
+    np.testing.assert_allclose(a["waypoints_ned"], c["waypoints_ned"], atol=1e-9)  # same as the home row
+    # a different origin moves every waypoint by the same offset
+    _, d = check_json(capsys, "--mission", m, "--origin", "-35.363161,149.165235,574")
+    shift = np.array(d["waypoints_ned"]) - np.array(a["waypoints_ned"])
+    np.testing.assert_allclose(shift, np.tile(shift[0], (len(shift), 1)), atol=0.01)
+    # 1e-4 deg further north: every waypoint 11.1 m further south; relative altitudes follow home = origin
+    assert shift[0][0] == pytest.approx(-11.09, abs=0.05) and shift[0][2] == pytest.approx(0.0, abs=0.01)
+    # the real fence (around the Canberra SITL field) gives the position box; waypoints are inside it
+    rc, e = check_json(capsys, "--mission", m, "--fence", str(DATA / "nxxvaa_fence_test_mission.waypoints"))
+    assert rc == 0 and any(w["file"] == "fence" for w in e["warnings"])
+    lo, hi = np.array(e["position_box_ned"]["lo"]), np.array(e["position_box_ned"]["hi"])
+    assert np.all(np.array(e["waypoints_ned"])[:, :2] > lo[:2]) and np.all(
+        np.array(e["waypoints_ned"])[:, :2] < hi[:2]
+    )
+
+
+def _write(p: Path, text: str) -> str:
+    p.write_text(text)
+    return str(p)
+
+
+def test_obstacle_problems_are_found(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    obs = _write(
+        tmp_path / "o.yaml",
+        """
+obstacles:
+  - name: on_w2
+    box: {min_ned: [12, 0.5, -2], max_ned: [13, 1.5, 0]}
+  - name: across_leg3
+    box: {min_ned: [5, 12, -2], max_ned: [6, 14, 0]}
+  - name: near_w1
+    box: {min_ned: [1.2, 0, -2], max_ned: [2, 2, 0]}
+    margin_m: 0.3
+""",
+    )
+    rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs)
+    assert rc == 1
+    msgs = [(p["line"], p["message"]) for p in doc["problems"]]
+    assert (4, "waypoint 2 (12.50, 1.00, -1.00) is inside obstacle 'on_w2' (0.50 m deep)") in msgs
+    assert any(
+        line == 6 and "waypoint 3 to waypoint 4 passes through obstacle 'across_leg3'" in m
+        for line, m in msgs
+    )
+    assert any(
+        line == 3 and "closer to obstacle 'near_w1' than its safety margin of 0.3 m" in m for line, m in msgs
+    )
+    # the margin is applied in the JSON: near_w1's min N face moved from 1.2 to 0.9
+    near = next(o for o in doc["obstacles"] if o["name"] == "near_w1")
+    row = near["A"].index([-1.0, -0.0, -0.0])
+    assert near["b"][row] == pytest.approx(-0.9)
+
+
+def test_outside_the_configured_box(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = _write(tmp_path / "c.yaml", "guidance:\n  r_min_ned: [-5, -5, -4]\n  r_max_ned: [10, 30, 5]\n")
+    rc, doc = check_json(capsys, "--mission", str(PAPER), "--config", cfg)
+    assert rc == 1 and [p["line"] for p in doc["problems"]] == [4, 5]
+    assert "outside the position box" in doc["problems"][0]["message"]
+
+
+def test_exit_2_for_unreadable_input_never_a_traceback(tmp_path: Path) -> None:
+    plan = _write(tmp_path / "m.plan", '{"fileType": "Plan"}')
+    bad_obs = _write(tmp_path / "o.yaml", "obstacles:\n  - name: x\n    box: {min_ned: [0, 0, 0]}\n")
+    cases = [
+        ("--mission", plan),
+        ("--mission", str(tmp_path / "missing.waypoints")),
+        ("--mission", str(PAPER), "--obstacles", bad_obs),
+        ("--mission", str(PAPER), "--origin", "-35.3,abc,584"),
+        ("--mission", str(PAPER), "--origin", "-95,149,584"),
+    ]
+    for args in cases:
+        r = run(*args)
+        assert r.returncode == 2, (args, r.stdout, r.stderr)
+        assert "Traceback" not in r.stderr and r.stderr.strip()
+    r = run("--mission", plan, "--json")
+    assert r.returncode == 2 and "m.plan:1:" in json.loads(r.stdout)["error"]
+    r = run("--mission", str(PAPER), "--obstacles", bad_obs)
+    assert f"{bad_obs}:3: obstacles.0.box.max_ned (obstacle 'x'): Field required" in r.stderr
+
+
+def test_human_report_and_exit_1(tmp_path: Path) -> None:
+    m = _write(
+        tmp_path / "j.waypoints",
+        "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t-35.36\t149.16\t584\t1\n"
+        "1\t0\t3\t16\t0\t0\t0\t0\t-35.3601\t149.16\t10\t1\n2\t0\t0\t177\t1\t2\t0\t0\t0\t0\t0\t1\n",
+    )
+    r = run("--mission", m)
+    assert r.returncode == 1
+    assert f"{m}:4: DO_JUMP (177): jumps cannot be flown" in r.stdout
+    assert "NOT FLYABLE" in r.stdout and "Traceback" not in r.stderr
+
+
+def test_segment_geometry_helpers() -> None:
+    box = Polytope.box([0, 0, 0], [1, 1, 1])
+    assert segment_enters(box, [-1, 0.5, 0.5], [2, 0.5, 0.5])
+    assert not segment_enters(box, [-1, 1.0, 0.5], [2, 1.0, 0.5])  # along a face: not the interior
+    assert not segment_enters(box, [-1, 0.5, 0.5], [-0.1, 0.5, 0.5])
+    # diagonal past a corner: misses the box, but no face has both ends outside
+    a, b = [-0.5, 0.4, 0.5], [0.4, -0.5, 0.5]
+    assert not segment_enters(box, a, b) and separating_face(box, a, b) is None
+    assert separating_face(box, [-1, 0, 0], [-1, 5, 5]) is not None
