@@ -1,0 +1,165 @@
+"""Helpers of the end-to-end tests: the real SITL and the real service as subprocesses, UDP on 127.0.0.1.
+
+A test talks to the SITL itself as a second ground station (``Gcs``) to play the pilot or to cut
+the position stream; the SITL's stream rates are shared by the peers of its UDP endpoint, as on one
+ArduPilot serial port, so turning LOCAL_POSITION_NED off there freezes it for the service too.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from pymavlink import mavutil
+
+DATA = Path(__file__).parent / "data"
+ml = mavutil.mavlink
+MODES = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "GUIDED_NOGPS": 20}
+
+
+class Proc:
+    """A subprocess whose combined output goes to a file that tests can poll."""
+
+    def __init__(self, args: list[str], log: Path, env: dict[str, str] | None = None) -> None:
+        self.log = log
+        self._f = open(log, "w", encoding="utf-8")  # noqa: SIM115
+        self.p = subprocess.Popen(args, stdout=self._f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                  env={**os.environ, **(env or {})})
+
+    def text(self) -> str:
+        return self.log.read_text(encoding="utf-8", errors="replace")
+
+    def wait_for(self, pattern: str, timeout_s: float) -> re.Match[str]:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            m = re.search(pattern, self.text())
+            if m:
+                return m
+            if self.p.poll() is not None:
+                m = re.search(pattern, self.text())
+                if m:
+                    return m
+                rc = self.p.returncode
+                raise AssertionError(f"process exited ({rc}) before {pattern!r}:\n{self.text()[-3000:]}")
+            time.sleep(0.05)
+        raise AssertionError(f"no {pattern!r} within {timeout_s} s:\n{self.text()[-3000:]}")
+
+    def wait(self, timeout_s: float) -> int:
+        try:
+            return self.p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            raise AssertionError(f"still running after {timeout_s} s:\n{self.text()[-3000:]}") from None
+
+    def signal(self, sig: int) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+
+    def stop(self) -> None:
+        if self.p.poll() is None:
+            self.p.send_signal(signal.SIGCONT)
+            self.p.terminate()
+            try:
+                self.p.wait(10)
+            except subprocess.TimeoutExpired:
+                self.p.kill()
+                self.p.wait()
+        self._f.close()
+
+
+def start_sitl(tmp: Path, speedup: float, *extra: str) -> tuple[Proc, int]:
+    """``python -m sitl`` on a free loopback port (it picks it: --udp 127.0.0.1:0)."""
+    proc = Proc([sys.executable, "-m", "sitl", "--udp", "127.0.0.1:0", "--speedup", f"{speedup:g}",
+                 "--log", str(tmp / "truth.npz"), *extra], tmp / "sitl.out")
+    m = proc.wait_for(r"SITL ready: udp 127\.0\.0\.1:(\d+)", 30)
+    return proc, int(m.group(1))
+
+
+def write_config(tmp: Path, port: int, mission: Path, *, time_scale: float = 1.0,
+                 obstacles: Path | None = None, extra: str = "") -> Path:
+    cfg = tmp / "config.yaml"
+    lines = [
+        f"link: {{connection: 'udpout:127.0.0.1:{port}', time_scale: {time_scale:g}}}",
+        f"mission: {{file: '{mission}'" + (f", obstacles: '{obstacles}'" if obstacles else "") + "}",
+        "log: {directory: logs}",
+        extra,
+    ]
+    cfg.write_text("\n".join(lines) + "\n")
+    return cfg
+
+
+def start_service(tmp: Path, cfg: Path) -> Proc:
+    return Proc([sys.executable, "-m", "mavguide", "run", "--config", str(cfg)], tmp / "service.out")
+
+
+def read_truth(tmp: Path) -> dict[str, Any]:
+    """The SITL's ground truth (written when the SITL exits)."""
+    path = tmp / "truth.npz"
+    t0 = time.monotonic()
+    while not path.exists() and time.monotonic() - t0 < 10:
+        time.sleep(0.1)
+    with np.load(path, allow_pickle=False) as z:
+        return {k: z[k] for k in z.files}
+
+
+class Gcs:
+    """A second MAVLink peer of the SITL (system 255): the pilot's ground station."""
+
+    def __init__(self, port: int) -> None:
+        self.c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=255,
+                                            source_component=190)
+        self.c.mav.heartbeat_send(ml.MAV_TYPE_GCS, ml.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        self.mode = -1
+        self.armed = False
+
+    def pump(self, timeout_s: float = 0.1) -> None:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            m = self.c.recv_match(blocking=True, timeout=0.02)
+            if m is not None and m.get_type() == "HEARTBEAT" and m.get_srcSystem() == 1:
+                self.mode = int(m.custom_mode)
+                self.armed = bool(m.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED)
+
+    def set_mode(self, mode: int) -> None:
+        self.c.mav.command_long_send(1, 1, ml.MAV_CMD_DO_SET_MODE, 0, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                                     mode, 0, 0, 0, 0, 0)
+
+    def message_interval(self, msg_id: int, interval_us: float) -> None:
+        self.c.mav.command_long_send(1, 1, ml.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, interval_us,
+                                     0, 0, 0, 0, 0)
+
+    def wait_mode(self, mode: int, timeout_s: float) -> bool:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            self.pump(0.1)
+            if self.mode == mode:
+                return True
+        return False
+
+    def close(self) -> None:
+        self.c.close()
+
+
+def tilt_deg(q: np.ndarray) -> np.ndarray:
+    """Angle between body z and NED down for quaternions (w, x, y, z) in rows."""
+    q = np.atleast_2d(q)
+    c = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def commands_outside_guided(truth: dict[str, Any], grace_s: float = 1.1) -> np.ndarray:
+    """Times of attitude targets that arrived while the vehicle was disarmed or not in a guided mode,
+    more than ``grace_s`` after it last was (the service learns the mode from the 1 Hz heartbeat)."""
+    t, mode, armed = truth["t_s"], truth["mode"], truth["armed"]
+    ok = (armed > 0.5) & np.isin(mode, (4, 20))
+    last_ok = np.maximum.accumulate(np.where(ok, t, -1e9))
+    idx = np.searchsorted(t, truth["cmd_t_s"]).clip(0, len(t) - 1)
+    tc = np.asarray(truth["cmd_t_s"])
+    bad = ~ok[idx] & (tc - last_ok[idx] > grace_s)
+    return tc[bad]

@@ -1,0 +1,220 @@
+"""End-to-end: the real SITL (`python -m sitl`) and the real service (`mavguide run` / `mavguide demo`)
+as subprocesses, MAVLink over UDP on 127.0.0.1 only. Expectations come from the mission files, the
+paper's limits and the SITL's ground-truth log, never from the service's own numbers.
+
+Timing-sensitive tests (stale position, link loss) run at real time; the others use the SITL's speedup.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from e2e_helpers import (
+    DATA,
+    MODES,
+    Gcs,
+    commands_outside_guided,
+    read_truth,
+    start_service,
+    start_sitl,
+    tilt_deg,
+    write_config,
+)
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+# the paper's w1..w4 in frame 3 around the SITL's default home
+SQUARE = DATA / "square.waypoints"
+# paper Z-up (1,1,1), (12.5,1,1), (12.5,13,1), (1,13,1) -> NED: D = -Z
+PAPER_W_NED = np.array([[1, 1, -1], [12.5, 1, -1], [12.5, 13, -1], [1, 13, -1]], dtype=float)
+
+
+def _bundled(name: str) -> Path:
+    import mavguide.missions as m
+
+    return Path(m.__file__).parent / name
+
+
+def test_paper_mission_demo_flies_to_the_end(tmp_path: Path) -> None:
+    mission, obstacles = _bundled("paper.waypoints"), _bundled("paper-obstacles.yaml")
+    if not (mission.is_file() and obstacles.is_file()):
+        pytest.skip("the bundled paper mission/obstacles are not in missions/ yet")
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "mavguide", "demo", "--out", str(out), "--speedup", "5"],
+                       capture_output=True, text=True, timeout=240)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    assert "Traceback" not in r.stdout + r.stderr
+    from mavguide.files.geodesy import GeoPoint
+    from mavguide.files.obstacles import load_obstacles
+    from mavguide.service.flightlog import read_flight_csv
+
+    log = read_flight_csv(next(out.glob("flight-*/flight.csv")))
+    # every waypoint in order: the index only ever steps by one, up to the last
+    wi = log["waypoint_index"][log["waypoint_index"] >= 0].astype(int)
+    assert set(np.diff(wi)) <= {0, 1} and wi[0] == 0 and wi[-1] == 3
+    with np.load(out / "sitl-truth.npz") if (out / "sitl-truth.npz").exists() else _csv_truth(out) as z:
+        p = np.asarray(z["p_ned"])
+    # hover at w4 = (1, 13, 1) Z-up = (1, 13, -1) NED
+    assert np.linalg.norm(p[-1] - PAPER_W_NED[3]) < 0.5
+    # each waypoint passed within its radius (0.5 m), in order
+    t_hit = [int(np.argmax(np.linalg.norm(p - w, axis=1) < 0.5 + 1e-6)) for w in PAPER_W_NED]
+    assert all(np.linalg.norm(p[i] - w) < 0.5 + 1e-6 for i, w in zip(t_hit, PAPER_W_NED, strict=True))
+    assert t_hit == sorted(t_hit)
+    # the true position never inside an obstacle (A p <= b on every face = inside)
+    home = GeoPoint(-35.363261, 149.165230, 584.0)
+    for ob in load_obstacles(obstacles, origin=home):
+        A, b = np.asarray(ob.polytope.A), np.asarray(ob.polytope.b)
+        depth = np.min(b[None, :] - p @ A.T, axis=1)          # > 0 strictly inside
+        assert depth.max() <= 1e-3, ob.name
+    # limits of the paper: |F| <= 20 N -> throttle <= t_hover * 20 / (m g); tilt <= atan(sqrt 2 / 2)
+    cmd = np.loadtxt(out / "sitl-truth.commands.csv", delimiter=",", skiprows=1, usecols=(2, 3, 4, 5, 9))
+    assert cmd.shape[0] > 100
+    assert cmd[:, 4].max() <= 0.4 * 20.0 / 9.81 + 2e-3
+    assert tilt_deg(cmd[:, :4]).max() <= math.degrees(math.atan(math.sqrt(2) / 2)) + 0.5
+    assert (out / "flight.png").is_file()
+
+
+class _csv_truth:
+    """sitl-truth.csv read as the npz's p_ned (the demo writes CSV)."""
+
+    def __init__(self, out: Path) -> None:
+        a = np.loadtxt(out / "sitl-truth.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))
+        self.d = {"p_ned": a}
+
+    def __enter__(self) -> dict[str, np.ndarray]:
+        return self.d
+
+    def __exit__(self, *a: object) -> None:
+        pass
+
+
+def test_real_mission_planner_file_global_frame_with_land_at_the_end(tmp_path: Path) -> None:
+    """4belito's file (Zurich, frame 3): TAKEOFF to 10 m, one waypoint 5 m north, LAND."""
+    mission = DATA / "4belito_uav-cyber-sim_mission.waypoints"
+    sitl, port = start_sitl(tmp_path, 5.0, "--home", "47.397742,8.545594,488")
+    svc = None
+    try:
+        cfg = write_config(tmp_path, port, mission, time_scale=5.0,
+                           extra="behaviour: {set_guid_options: true}")
+        svc = start_service(tmp_path, cfg)
+        code = svc.wait(90)
+        assert code == 0, svc.text()[-3000:]
+        assert "handed over: vehicle in LAND" in svc.text()
+        sitl.wait_for("Land complete", 60)          # the autopilot lands it and disarms
+    finally:
+        if svc is not None:
+            svc.stop()
+        sitl.stop()
+    z = read_truth(tmp_path)
+    p, mode = z["p_ned"], z["mode"]
+    assert -p[:, 2].max() == pytest.approx(0.0, abs=0.1)          # started on the ground
+    # the takeoff point, 10 m above home, is reached within its radius (0.5 m), before any northing
+    i_top = int(np.argmax(np.linalg.norm(p - [0.0, 0.0, -10.0], axis=1) < 0.5))
+    assert np.linalg.norm(p[i_top] - [0.0, 0.0, -10.0]) < 0.5
+    assert (-p[:, 2]).max() < 15.0                                # the box: mission + 5 m margin
+    i_land = int(np.argmax(mode == MODES["LAND"]))
+    # handed over at the waypoint: 0.000045 deg of latitude north of home = 5.0 m (WGS84 at 47.4 deg)
+    north_m = math.radians(47.397787 - 47.397742) * 6_367_000
+    assert p[i_land, 0] == pytest.approx(north_m, abs=0.6)
+    assert abs(p[i_land, 1]) < 0.6
+    assert p[-1, 2] == pytest.approx(0.0, abs=0.05) and not z["armed"][-1]
+    assert len(commands_outside_guided(z)) == 0
+
+
+def _fly_square(tmp_path: Path, speedup: float, extra: str = "") -> tuple[object, int, object, Gcs]:
+    sitl, port = start_sitl(tmp_path, speedup)
+    cfg = write_config(tmp_path, port, SQUARE, time_scale=speedup,
+                       extra="behaviour: {set_guid_options: true}\n" + extra)
+    svc = start_service(tmp_path, cfg)
+    gcs = Gcs(port)
+    return sitl, port, svc, gcs
+
+
+def test_pilot_takeover_hands_off_at_once(tmp_path: Path) -> None:
+    sitl, _, svc, gcs = _fly_square(tmp_path, 2.0)
+    try:
+        svc.wait_for("waypoint 1/4 reached", 60)
+        gcs.set_mode(MODES["LOITER"])
+        assert gcs.wait_mode(MODES["LOITER"], 5)
+        svc.wait_for(r"pilot took over \(mode LOITER\)", 5)
+        gcs.pump(1.0)
+        gcs.set_mode(MODES["LAND"])
+        svc.wait_for("flight over", 60)
+        assert svc.wait(10) == 0
+    finally:
+        gcs.close()
+        svc.stop()
+        sitl.stop()
+    z = read_truth(tmp_path)
+    assert len(commands_outside_guided(z, grace_s=1.3)) == 0
+    i_loiter = int(np.argmax(z["mode"] == MODES["LOITER"]))
+    assert z["cmd_t_s"].max() < z["t_s"][i_loiter] + 1.3        # nothing after the next heartbeat
+
+
+def test_stale_position_commands_land_within_half_a_second_of_the_bound(tmp_path: Path) -> None:
+    sitl, _, svc, gcs = _fly_square(tmp_path, 1.0)
+    try:
+        svc.wait_for("waypoint 1/4 reached", 60)
+        gcs.message_interval(32, -1)                  # LOCAL_POSITION_NED off on the shared endpoint
+        svc.wait_for("FAILSAFE: position stale", 5)
+        assert gcs.wait_mode(MODES["LAND"], 5)
+        sitl.wait_for("Land complete", 60)
+        assert svc.wait(20) == 1                      # the mission failed
+    finally:
+        gcs.close()
+        svc.stop()
+        sitl.stop()
+    z = read_truth(tmp_path)
+    i_land = int(np.argmax(z["mode"] == MODES["LAND"]))
+    t_land = z["t_s"][i_land]
+    t_last_cmd = z["cmd_t_s"].max()
+    # the service stopped streaming at the trip and LAND came within bound + 0.5 s of the last sample,
+    # whose time is at most one sample period (0.1 s) before the last command it answered
+    assert t_land - t_last_cmd <= 0.5 + 0.5 + 0.1
+    assert t_last_cmd < t_land
+    assert len(commands_outside_guided(z)) == 0
+
+
+def test_link_loss_failsafe_and_no_resume(tmp_path: Path) -> None:
+    sitl, _, svc, gcs = _fly_square(tmp_path, 1.0)
+    try:
+        svc.wait_for("waypoint 1/4 reached", 60)
+        sitl.signal(signal.SIGSTOP)                   # the vehicle goes silent both ways
+        svc.wait_for("FAILSAFE: position stale", 5)
+        svc.wait_for("link lost", 8)
+        sitl.signal(signal.SIGCONT)
+        svc.wait_for("link back", 10)
+        assert gcs.wait_mode(MODES["LAND"], 5)        # the failsafe mode reached the vehicle
+        sitl.wait_for("Land complete", 60)
+        assert svc.wait(20) == 1
+    finally:
+        gcs.close()
+        svc.stop()
+        sitl.stop()
+    z = read_truth(tmp_path)
+    assert len(commands_outside_guided(z)) == 0
+    i_land = int(np.argmax(z["mode"] == MODES["LAND"]))
+    # the SITL's clock stood still while stopped: whatever the service sent before it went silent
+    # arrived before LAND; nothing was sent after the link came back
+    assert z["cmd_t_s"].max() < z["t_s"][i_land]
+    assert "resuming" not in svc.text()
+
+
+def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path) -> None:
+    sitl, _, svc, gcs = _fly_square(tmp_path, 2.0)
+    try:
+        svc.wait_for("waypoint 1/4 reached", 60)
+        svc.signal(signal.SIGTERM)
+        assert svc.wait(10) == 0
+        assert gcs.wait_mode(MODES["LAND"], 5)
+        assert "SIGTERM" in svc.text()
+    finally:
+        gcs.close()
+        svc.stop()
+        sitl.stop()
