@@ -21,6 +21,7 @@ import time
 from typing import Any
 
 import numpy as np
+import numpy.typing as npt
 import piqp
 
 from mavguide.config import GuidanceConfig
@@ -140,12 +141,63 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
     return out
 
 
+def _mode_scenarios() -> list[tuple[str, npt.NDArray[np.float64], list[Polytope], dict[str, Any]]]:
+    leg = np.array([(0.0, 0.0, -1.0), (10.0, 0.0, -1.0)])
+    wall = [Polytope.box((6.0, 1.0, -3.0), (11.0, 2.0, 0.0), name="wall")]
+    return [
+        ("bench mission", PAPER_WAYPOINTS_NED, bench_obstacles(), {}),
+        ("wall beside the last 4 m, v=3", leg, wall, {}),
+        ("wall beside the last 4 m, v=1", leg, wall, {"speed_mps": 1.0}),
+        ("same, 3 m/s^2 lateral, v=3", leg, wall, {"f_min_ned": (-3.0, -3.0, -20.0),
+                                                   "f_max_ned": (3.0, 3.0, -2.0)}),
+    ]
+
+
+def compare_reference_modes() -> list[dict[str, Any]]:
+    """Fly each scenario with reference_mode 'paper' and 'hold_at_waypoint' on the design model.
+
+    Per flight: time until the last waypoint's ball is reached, how far the vehicle then goes past
+    the last waypoint along the last leg, the distance to it 5 s later, the closest approach to an
+    obstacle and the number of softened steps.
+    """
+    out: list[dict[str, Any]] = []
+    for name, wps, obstacles, overrides in _mode_scenarios():
+        for mode in ("paper", "hold_at_waypoint"):
+            cfg = GuidanceConfig(reference_mode=mode, **overrides)
+            A, B, _ = design_model(cfg.sample_time_s)
+            g = Guidance(cfg, wps, obstacles)
+            x = np.concatenate([wps[0], np.zeros(3)])
+            xs, soft, k_fin = [x], 0, -1
+            for k in range(1200):
+                cmd = g.step(x[:3], x[3:])
+                soft += cmd.solver_status == SolverStatus.SOFTENED
+                x = A @ x + B @ cmd.accel_ned
+                xs.append(x)
+                if cmd.finished and k_fin < 0:
+                    k_fin = k + 1
+                if k_fin >= 0 and k + 1 >= k_fin + round(5.0 / cfg.sample_time_s):
+                    break
+            traj = np.array(xs)[:, :3]
+            last = (wps[-1] - wps[-2]) / np.linalg.norm(wps[-1] - wps[-2])
+            out.append({
+                "scenario": name, "reference_mode": mode,
+                "finish_s": round(k_fin * cfg.sample_time_s, 2) if k_fin >= 0 else None,
+                "past_last_waypoint_m": round(float(np.max((traj[k_fin:] - wps[-1]) @ last)), 3),
+                "error_5s_after_m": round(float(np.linalg.norm(traj[-1] - wps[-1])), 3),
+                "min_obstacle_distance_m": round(min(distance(o, p) for o in obstacles for p in traj), 3),
+                "softened_steps": int(soft),
+            })
+    return out
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--steps", type=int, default=300, help="number of guidance steps to time (>= 1)")
     p.add_argument("--reference-mode", choices=("paper", "hold_at_waypoint"), default="paper",
                    help="reference (20) taken literally or held at the waypoint")
     p.add_argument("--no-naive", action="store_true", help="skip the naive comparison")
+    p.add_argument("--compare-reference-modes", action="store_true",
+                   help="instead of timing: fly a few scenarios with both reference modes, print a table")
 
 
 def _table(res: dict[str, Any]) -> str:
@@ -171,6 +223,16 @@ def main(args: argparse.Namespace) -> int:
     if args.steps < 1:
         print("mavguide bench: --steps must be at least 1", file=sys.stderr)
         return 2
+    if args.compare_reference_modes:
+        table = compare_reference_modes()
+        if args.json:
+            print(json.dumps(table, indent=2))
+        else:
+            keys = list(table[0])
+            print(" | ".join(keys))
+            for r in table:
+                print(" | ".join(str(r[k]) for k in keys))
+        return 0
     res = run(args.steps, GuidanceConfig(reference_mode=args.reference_mode), naive=not args.no_naive)
     print(json.dumps(res, indent=2) if args.json else _table(res))
     return 0
