@@ -19,13 +19,14 @@ omega_max would allow a thrust-to-weight ratio of 9 to 18; full throttle here ne
 omega = sqrt(24.525 / 4 / 3.13e-5) = 442.6 rad/s = 4227 rpm, well under omega_max, which is kept
 as a hard clip on the rotor speed.
 
-Drag. A linear aerodynamic drag in body axes: ``drag_n_per_mps`` across the rotor discs (N and E
-when level) and ``drag_vertical_n_per_mps`` along the rotor axis. The vertical coefficient
+Drag. A linear aerodynamic drag in NED axes (independent of attitude, so it never turns forward
+speed into a vertical force): ``drag_n_per_mps`` on the N and E velocity and
+``drag_vertical_n_per_mps`` on the D velocity. The vertical coefficient
 0.85 N s/m is fitted to real ArduCopter SITL (quad "+", GUID_OPTIONS = 8): 0.7 throttle climbs
 to about 8 m/s in 3 s. For the nominal vehicle that is a = (0.7 * 24.525 - 9.81) N / 1 kg =
 7.3575 m/s^2 of excess thrust, v(t) = (F / c)(1 - exp(-c t / m)), v(3 s) = 7.98 m/s with
-c = 0.85 (terminal 8.66 m/s; at full throttle 17.3 m/s). It stands for the loss of rotor thrust
-with climb speed (inflow) that ArduPilot's SITL models. The horizontal coefficient is small,
+c = 0.85 (terminal 8.66 m/s; at full throttle 17.3 m/s). It stands mostly for the loss of rotor
+thrust with climb speed (inflow) that ArduPilot's SITL models. The horizontal coefficient is small,
 0.1 N s/m (0.3 N at the paper's 3 m/s reference speed, well inside the MPC's 1 N lateral
 authority), so the MPC's drag-free design model stays a fair model of the vehicle.
 
@@ -83,7 +84,7 @@ class VehicleParams:
     kf: rotor thrust constant, thrust = kf omega^2 (N s^2/rad^2). kt: rotor drag-torque constant,
     torque = kt omega^2 (N m s^2/rad^2). arm_m: centre-to-rotor distance l. motor_tau_s: first-order
     lag of the rotor speed. omega_max_radps: hard limit of the rotor speed. drag_n_per_mps /
-    drag_vertical_n_per_mps: linear drag across / along the rotor axis (N per m/s).
+    drag_vertical_n_per_mps: linear drag on horizontal / vertical NED velocity (N per m/s).
     full_throttle_thrust_n: total thrust the ESCs command at throttle 1 (computed with the nominal
     kf, so the true thrust is kf / KF_NOMINAL times it). gravity_mps2: g.
     """

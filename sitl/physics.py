@@ -28,8 +28,8 @@ One step of ``dt_s`` (default 1/500 s), inputs held over the step:
    dt |lambda| stays below 0.05 for the loop poles and the body rates the loop allows (<= 3.5 rad/s
    target, rotor torque bounded), far inside the stability region.
 5. Translation, semi-implicit Euler: the paper's (1)-(2) in NED, m a = m g e3 + R(q) (0, 0, -T)
-   + f_ext, plus a body-axis linear drag -(c_h v_perp + c_v v_par) (v_par along the rotor axis,
-   see :mod:`sitl.params`); v += dt a, p += dt v.
+   + f_ext, plus a linear drag -(c_h v_N, c_h v_E, c_v v_D) in NED axes (see :mod:`sitl.params`);
+   v += dt a, p += dt v.
 6. Ground at D = 0, flat, with friction: a landed vehicle stays put (p, v = 0, w = 0, level at its
    yaw) until the upward force (thrust + external) exceeds its weight; then it takes off. An
    airborne vehicle that reaches D >= 0 is stopped there (no sinking, no bounce: the downward speed
@@ -63,7 +63,6 @@ BoolArray = npt.NDArray[np.bool_]
 
 DEFAULT_DT_S = 1.0 / 500.0
 _LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
-_ONES3 = np.ones(3)
 _ONES4 = np.ones(4)
 _MIN = np.minimum.reduce  # faster than ndarray.min on small arrays
 _MAX = np.maximum.reduce
@@ -154,7 +153,7 @@ class QuadBatch:
         self._omega_max = col("omega_max_radps")
         self._omega_clip = bool((np.sqrt(self._rotor_max_n / KF_NOMINAL) > self._omega_max).any())
         self._c_h = col("drag_n_per_mps")
-        self._c_vh = col("drag_vertical_n_per_mps") - self._c_h
+        self._drag = np.stack([self._c_h, self._c_h, col("drag_vertical_n_per_mps")])  # (3, n)
         # _WRENCH @ f_rotor times this gives (tau_x, tau_y, tau_z, thrust) (k_t omega^2 = k_t/k_f F)
         self._wrench_scale = np.stack([self._arm, self._arm, self._kt / self._kf, np.ones(n)])
         J = np.stack([p.J_kgm2 for p in params])
@@ -270,10 +269,9 @@ class QuadBatch:
         dq[1:] = w_new * (0.5 * dt)
         q_new = quat_mul_cf(q, dq)
         q_new *= 1.0 / np.sqrt(np.dot(_ONES4, q_new * q_new))
-        # 5. translation: gravity, thrust along -body z, body-axis linear drag, external force
+        # 5. translation: gravity, thrust along -body z, linear drag in NED axes, external force
         b3 = _B3 @ (q[_B3_I] * q[_B3_J])
-        v_par = np.dot(_ONES3, b3 * v)
-        force = b3 * (-thrust - self._c_vh * v_par) - self._c_h * v
+        force = b3 * -thrust - self._drag * v
         if f_ext is not None:
             force += f_ext
         accel = force * self._inv_mass

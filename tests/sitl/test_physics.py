@@ -240,6 +240,22 @@ def test_horizontal_drag_decays_a_level_glide() -> None:
     assert abs(quad.v_ned[2]) < 1e-9
 
 
+@pytest.mark.parametrize(("axis", "angle_deg", "moves"), [(1, -15.0, 0), (0, 15.0, 1)])
+def test_tilt_accelerates_the_way_ardupilot_does(axis: int, angle_deg: float, moves: int) -> None:
+    # ArduCopter SITL: pitch -15 deg (nose down) accelerates north, roll +15 deg accelerates east.
+    # Held at the tilt with throttle 0.4 / cos(15 deg), the vertical thrust is exactly m g and the
+    # horizontal force m g tan(15 deg): v(t) = (F / c_h)(1 - e^(-c_h t)) with the horizontal drag.
+    c_h = nominal_params().drag_n_per_mps
+    tilt = math.radians(angle_deg)
+    thr = 0.4 / math.cos(tilt)
+    quad = Quad(p0_ned=[0.0, 0.0, -20.0], q0_frd2ned=q_axis(axis, tilt), throttle0=thr)
+    quad.run(2.0, q_axis(axis, tilt), thr)
+    f = G * math.tan(abs(tilt))
+    assert quad.v_ned[moves] == pytest.approx(f / c_h * (1 - math.exp(-2.0 * c_h)), rel=1e-3)
+    assert abs(quad.v_ned[1 - moves]) < 1e-9
+    assert abs(quad.v_ned[2]) < 1e-9
+
+
 # -- ground ---------------------------------------------------------------------------------------
 
 def test_on_the_ground_below_hover_throttle_stays_put_and_reads_minus_g() -> None:
