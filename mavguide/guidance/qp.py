@@ -100,10 +100,19 @@ class _Rows:
     """The per-step row data shared by both formulations (all arrays (N, 3) unless noted)."""
 
     base: FloatArray      # F z - W 1 u_{k-1}: predicted positions for U = 0
-    lo: FloatArray        # position lower bounds: r_min and axis-aligned faces (+e_a: y_a >= theta)
-    hi: FloatArray        # position upper bounds: r_max and axis-aligned faces (-e_a: y_a <= -theta)
+    lo: FloatArray        # (3,) position lower bounds: r_min and axis-aligned faces (+e_a: y_a >= theta)
+    hi: FloatArray        # (3,) position upper bounds: r_max and axis-aligned faces (-e_a: y_a <= -theta)
     face_n: FloatArray    # (k, 3) the other face normals: face_n y >= face_t
     face_t: FloatArray    # (k,)
+
+
+def _aligned_axis(nf: list[float]) -> int:
+    """The axis a when the unit normal is +-e_a (within _ALIGN_TOL), else -1."""
+    ax = [abs(v) for v in nf]
+    a = ax.index(max(ax))
+    if abs(ax[a] - 1.0) <= _ALIGN_TOL and sum(ax) - ax[a] <= _ALIGN_TOL:
+        return a
+    return -1
 
 
 def _key_bucket(m: int) -> int:
@@ -152,8 +161,11 @@ class MpcQp:
         self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
         self._umax_t = np.tile(self.u_max, (n, 1))
         self._mumin_t = np.tile(-self.u_min, (n, 1))
-        self._lo0 = np.tile(np.asarray(config.r_min_ned, dtype=float), (n, 1))
-        self._hi0 = np.tile(np.asarray(config.r_max_ned, dtype=float), (n, 1))
+        self._r_min = tuple(float(v) for v in config.r_min_ned)
+        self._r_max = tuple(float(v) for v in config.r_max_ned)
+        self._F1 = pr.F1
+        assert np.array_equal(D[0], np.eye(n)[0])          # dU_0 = U_0 - u_{k-1}
+        self._two_rho = 2.0 * float(config.rho)
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
         self._P_axis = self._block_hessian(1, 2)
         self._P_full = self._block_hessian(3, 7)
@@ -187,26 +199,27 @@ class MpcQp:
     # -- per-step data -------------------------------------------------------------------------------
     def rows(self, z: FloatArray, u_prev: FloatArray, normals: FloatArray, offsets: FloatArray) -> _Rows:
         """Bounds of (28)-(31) for this step; axis-aligned faces become position bounds on their axis."""
-        base = self.prediction.free_response_axes(z) - self._rowsum[:, None] * u_prev[None, :]
-        lo = self._lo0.copy()
-        hi = self._hi0.copy()
+        base = self._F1 @ z.reshape(3, 3) - np.outer(self._rowsum, u_prev)   # rows: dp, dv, y
+        lo, hi = list(self._r_min), list(self._r_max)
         other: list[int] = []
-        for f in range(normals.shape[0]):
-            nf, tf = normals[f], float(offsets[f])
-            a = int(np.argmax(np.abs(nf)))
-            if abs(abs(nf[a]) - 1.0) <= _ALIGN_TOL and np.sum(np.abs(nf)) - abs(nf[a]) <= _ALIGN_TOL:
-                if nf[a] > 0:                      # y_a >= theta
-                    np.maximum(lo[:, a], tf, out=lo[:, a])
-                else:                              # -y_a >= theta
-                    np.minimum(hi[:, a], -tf, out=hi[:, a])
-            else:
+        for f, (nf, tf) in enumerate(zip(normals.tolist(), offsets.tolist(), strict=True)):
+            a = _aligned_axis(nf)
+            if a < 0:
                 other.append(f)
-        return _Rows(base, lo, hi, normals[other].reshape(-1, 3), offsets[other].reshape(-1))
+            elif nf[a] > 0:                        # y_a >= theta
+                lo[a] = max(lo[a], tf)
+            else:                                  # -y_a >= theta
+                hi[a] = min(hi[a], -tf)
+        if len(other) == normals.shape[0]:
+            face_n, face_t = normals, offsets
+        else:
+            face_n, face_t = normals[other].reshape(-1, 3), offsets[other].reshape(-1)
+        return _Rows(base, np.array(lo), np.array(hi), face_n, face_t)
 
     def gradient(self, rows: _Rows, u_prev: FloatArray, y_ref: FloatArray) -> FloatArray:
         """Linear term of (35) per axis, (N, 3): 2 W'(base - Y_ref) - 2 rho D' e_0 u_{k-1}."""
         c = 2.0 * self._W.T @ (rows.base - y_ref)
-        c -= 2.0 * self.config.rho * np.outer(self._D[0], u_prev)
+        c[0] -= self._two_rho * u_prev                                  # D' e_0 = e_0
         return c
 
     def violation(self, rows: _Rows, Y: FloatArray) -> float:
@@ -340,10 +353,10 @@ class MpcQp:
                 k = ih.size
                 Gm[:k, :n] = self._W[ih]
                 Gm[:k, n + 1] = -1.0                                   # s_hi
-                h[:k] = rows.hi[ih, a] - rows.base[ih, a]
+                h[:k] = rows.hi[a] - rows.base[ih, a]
                 Gm[k:m, :n] = -self._W[il]
                 Gm[k:m, n] = -1.0                                      # s_lo
-                h[k:m] = rows.base[il, a] - rows.lo[il, a]
+                h[k:m] = rows.base[il, a] - rows.lo[a]
                 cc = np.concatenate([c[:, a], [self.penalty, self.penalty]])
                 xl = np.concatenate([np.full(n, self.u_min[a]), [0.0, 0.0]])
                 xu = np.concatenate([np.full(n, self.u_max[a]), [np.inf, np.inf]])
@@ -411,13 +424,13 @@ class MpcQp:
             k = ih.size
             Gm[r : r + k, a * n : (a + 1) * n] = self._W[ih]
             Gm[r : r + k, 3 * n + 3 + a] = -1.0
-            h[r : r + k] = rows.hi[ih, a] - rows.base[ih, a]
+            h[r : r + k] = rows.hi[a] - rows.base[ih, a]
             r += k
             il = np.flatnonzero(need_lo[:, a])
             k = il.size
             Gm[r : r + k, a * n : (a + 1) * n] = -self._W[il]
             Gm[r : r + k, 3 * n + a] = -1.0
-            h[r : r + k] = rows.base[il, a] - rows.lo[il, a]
+            h[r : r + k] = rows.base[il, a] - rows.lo[a]
             r += k
         for f in range(rows.face_t.size):
             it = np.flatnonzero(need_face[:, f])
@@ -487,9 +500,8 @@ def solve_naive(
         nf = nn[f]
         O = np.kron(np.eye(n), nf[None, :])                   # (N, 3N)
         S = np.zeros((n, 7))
-        a = int(np.argmax(np.abs(nf)))
-        aligned = abs(abs(nf[a]) - 1.0) <= _ALIGN_TOL and np.sum(np.abs(nf)) - abs(nf[a]) <= _ALIGN_TOL
-        S[:, (a if nf[a] > 0 else 3 + a) if aligned else 6] = -1.0
+        a = _aligned_axis(nf.tolist())              # the slack this row shares (as in MpcQp)
+        S[:, 6 if a < 0 else (a if nf[a] > 0 else 3 + a)] = -1.0
         blocks.append(np.hstack([-O @ G, S]))
         rhs.append(-np.full(n, oo[f]) + O @ Fz)
     # (33) as two one-sided blocks
