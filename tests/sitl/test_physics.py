@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from sitl.attitude_control import ARDUCOPTER_LIKE, PAPER, mix_plus, rpy_from_quat
-from sitl.params import nominal_params, params_for_seed
+from sitl.params import VehicleParams, nominal_params, params_for_seed
 from sitl.physics import Quad, QuadBatch
 from sitl.world import Disturbance
 
@@ -27,8 +27,8 @@ def q_axis(axis: int, angle_rad: float) -> np.ndarray:
     return q
 
 
-def no_drag(**changes: float) -> object:
-    return dataclasses.replace(nominal_params(), drag_n_per_mps=0.0, drag_vertical_n_per_mps=0.0, **changes)
+def no_drag() -> VehicleParams:
+    return dataclasses.replace(nominal_params(), drag_n_per_mps=0.0, drag_vertical_n_per_mps=0.0)
 
 
 # -- hover and free fall -------------------------------------------------------------------------------
@@ -188,6 +188,30 @@ def test_yaw_step_settles_despite_the_weak_yaw_authority() -> None:
     assert abs(quad.p_ned[2] + 50.0) < 0.2
 
 
+def test_drawn_vehicles_still_settle_with_the_nominal_tuning() -> None:
+    # The autopilot assumes the nominal J; Table 1's J differs by up to +-35 % on the diagonal and
+    # has products of inertia. A PD with that gain error stays stable and settles (slower or faster).
+    n = 20
+    batch = QuadBatch([params_for_seed(s) for s in range(n)], p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    target = np.tile(q_axis(0, math.radians(20)), (n, 1))
+    hover = np.array([p.hover_throttle for p in batch.params])
+    batch.run(1.5, target, hover)
+    rpy = rpy_from_quat(batch.q_frd2ned)
+    np.testing.assert_allclose(rpy[:, 0], math.radians(20), atol=0.03 * math.radians(20))
+    np.testing.assert_allclose(rpy[:, 1:], 0.0, atol=math.radians(0.5))
+    np.testing.assert_allclose(batch.w_frd, 0.0, atol=0.02)
+
+
+def test_attitude_error_takes_the_short_way_round() -> None:
+    quad = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    quad.run(0.1, q_axis(2, math.radians(200)), 0.4)  # 200 deg right = 160 deg left: turn left
+    assert quad.w_frd[2] < -0.1
+    # the same rotation with the quaternion's sign flipped (q and -q are one attitude)
+    other = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    other.run(0.1, -q_axis(2, math.radians(200)), 0.4)
+    np.testing.assert_allclose(other.w_frd, quad.w_frd, atol=1e-12)
+
+
 def test_euler_equation_conserves_momentum_and_energy_of_a_tumbling_body() -> None:
     # Rotors stopped and frozen (tau -> huge): a torque-free rigid body with a full J. Its angular
     # momentum in NED, R J w, and its energy w.J w / 2 are constant while w itself changes.
@@ -209,6 +233,21 @@ def test_euler_equation_conserves_momentum_and_energy_of_a_tumbling_body() -> No
     assert E1 == pytest.approx(E0, rel=2e-3)
     assert np.linalg.norm(quad.w_frd - w0) > 0.1  # the body rates did change (w x J w != 0)
     assert np.linalg.norm(quad.q_frd2ned) == pytest.approx(1.0, abs=1e-12)
+
+
+def test_500_hz_agrees_with_a_four_times_finer_step() -> None:
+    # The fixed 500 Hz step is accurate, not just stable: the same manoeuvre at 2 kHz lands within
+    # a centimetre and a tenth of a degree after 2 s.
+    def fly(dt: float) -> Quad:
+        quad = Quad(params_for_seed(9), dt_s=dt, p0_ned=[0.0, 0.0, -10.0], throttle0=0.45)
+        quad.run(1.0, q_axis(0, math.radians(20)), 0.5)
+        quad.run(1.0, q_axis(1, math.radians(-10)), 0.45)
+        return quad
+
+    coarse, fine = fly(1 / 500), fly(1 / 2000)
+    np.testing.assert_allclose(coarse.p_ned, fine.p_ned, atol=0.01)
+    np.testing.assert_allclose(rpy_from_quat(coarse.q_frd2ned), rpy_from_quat(fine.q_frd2ned),
+                               atol=math.radians(0.1))
 
 
 # -- drag -----------------------------------------------------------------------------------------
