@@ -108,7 +108,7 @@ class CampaignSettings:
     physics_dt_s: float = 0.002
     store_hz: float = 50.0
     max_time_s: float = 60.0
-    settle_s: float = 5.0
+    settle_s: float = 4.0
 
     def validate(self) -> None:
         if self.runs < 1:
@@ -300,8 +300,11 @@ def _gains(name: str) -> Any:
     return attitude_control.PAPER if name == "paper" else attitude_control.ARDUCOPTER_LIKE
 
 
-RunHook = Callable[[int, bool], None]
-"""on_run_done(run_index, collided): called as soon as a run has ended (for the progress line)."""
+RunHook = Callable[[str, int, float], None]
+"""hook(event, key, value), for the progress line: ("run", run_index, collided 0/1) as soon as a run has
+ended; ("time", first run index of the chunk, simulated time s) every TICK_S of simulated time."""
+
+TICK_S = 1.0
 
 _RUN_HOOK: RunHook | None = None
 """Set in the parent before its own process pool forks; the forked workers inherit it (a queue's put)."""
@@ -391,10 +394,13 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
             hover_throttle_commanded=commanded_hover[j],
         )
         if hook is not None:
-            hook(task.run_indices[j], collided)
+            hook("run", task.run_indices[j], float(collided))
 
+    tick_every = max(1, int(round(TICK_S / dt)))
     for k in range(max_steps + 1):
         t = k * dt
+        if hook is not None and k % tick_every == 0:
+            hook("time", task.run_indices[0], t)
         if k % steps_per_control == 0:
             for j in np.flatnonzero(active):
                 cmd = guidances[j].step(batch.p_ned[j].copy(), batch.v_ned[j].copy())
@@ -428,8 +434,64 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
 # --------------------------------------------------------------------------------------------------
 # The campaign: chunks over an executor
 # --------------------------------------------------------------------------------------------------
-ProgressFn = Callable[[int, int, int, float], None]
-"""progress(runs_done, runs_total, collided_so_far, elapsed_s)."""
+ProgressFn = Callable[[int, int, int, float, float | None], None]
+"""progress(runs_done, runs_total, collided_so_far, elapsed_s, time_left_s or None)."""
+
+
+class _Tracker:
+    """Turns run/time events into progress calls with an estimate of the time left.
+
+    All runs of a chunk fly at once, so runs end in bursts; the estimate uses simulated time instead:
+    each chunk must fly until its last run ends, expected at ``expected_s`` of simulated time (from the
+    mission's length until runs have ended, then from the longest run seen).
+    """
+
+    def __init__(self, tasks: Sequence[ChunkTask], expected_s: float, progress: ProgressFn | None,
+                 t0: float) -> None:
+        self.total = sum(len(t.run_indices) for t in tasks)
+        self.sim = {t.run_indices[0]: 0.0 for t in tasks}
+        self.sizes = {t.run_indices[0]: len(t.run_indices) for t in tasks}
+        self.left = dict(self.sizes)
+        self.chunk_of = {i: t.run_indices[0] for t in tasks for i in t.run_indices}
+        self.expected_s = expected_s
+        self.longest_s = 0.0
+        self.done = 0
+        self.collided = 0
+        self.progress = progress
+        self.t0 = t0
+
+    def __call__(self, event: str, key: int, value: float) -> None:
+        if event == "time":
+            self.sim[key] = max(self.sim.get(key, 0.0), value)
+        else:
+            self.done += 1
+            self.collided += int(value > 0)
+            c = self.chunk_of.get(key)
+            if c is not None:
+                self.left[c] -= 1
+                self.longest_s = max(self.longest_s, self.sim[c])
+        if self.progress is not None:
+            self.progress(self.done, self.total, self.collided, time.monotonic() - self.t0, self.eta())
+
+    def eta(self) -> float | None:
+        if self.done >= self.total:
+            return 0.0
+        longest = max((self.sim[c] for c in self.sim if self.left[c] > 0), default=0.0)
+        expected = max(self.expected_s if self.done == 0 else self.longest_s, longest)
+        flown = sum(self.sim.values())
+        remaining = sum(max(0.0, expected - self.sim[c]) for c in self.sim if self.left[c] > 0)
+        if flown <= 0.0:
+            return None
+        rate = flown / max(time.monotonic() - self.t0, 1e-6)  # simulated s per wall s, all workers
+        return remaining / rate
+
+
+def expected_flight_s(scenario: Scenario, settings: CampaignSettings) -> float:
+    """A rough flight time for the first progress estimates: legs at v-bar, 2 s per corner, settle."""
+    pts = np.vstack([scenario.start(), np.asarray(scenario.waypoints_ned, dtype=float)])
+    length = float(np.sum(np.linalg.norm(np.diff(pts, axis=0), axis=1)))
+    t = length / settings.guidance.speed_mps + 2.0 * len(pts) + settings.settle_s
+    return min(t, settings.max_time_s)
 
 
 def chunk_indices(runs: int, chunk_size: int) -> list[list[int]]:
@@ -472,14 +534,7 @@ def run_campaign(
     chunks = chunk_indices(settings.runs, chunk_size)
     tasks = [_make_task(scenario, settings, c) for c in chunks]
     results: list[RunResult] = []
-    counts = {"done": 0, "collided": 0}
-
-    def on_run(_index: int, collided: bool) -> None:
-        counts["done"] += 1
-        counts["collided"] += int(collided)
-        if progress is not None:
-            progress(counts["done"], settings.runs, counts["collided"], time.monotonic() - t0)
-
+    on_run = _Tracker(tasks, expected_flight_s(scenario, settings), progress, t0)
     if in_process or (executor is None and len(tasks) == 1):
         name = "in-process"
         for task in tasks:
@@ -501,7 +556,7 @@ def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, work
         ex, queue = _process_pool(workers)
         if queue is not None:
             put = queue.put
-            _RUN_HOOK = lambda i, c: put((i, c))  # noqa: E731 - inherited by the workers forked below
+            _RUN_HOOK = lambda e, k, v: put((e, k, v))  # noqa: E731 - inherited by the workers forked below
     else:
         ex = executor
     name = type(ex).__name__
@@ -519,7 +574,7 @@ def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, work
                     results.extend(rs)
                     if queue is None:
                         for r in rs:
-                            on_run(r.index, r.collided)
+                            on_run("run", r.index, float(r.collided))
         except BaseException:
             for fut in futures:
                 fut.cancel()
@@ -729,19 +784,34 @@ def load_campaign(path: str | Path) -> Campaign:
 # Progress line
 # --------------------------------------------------------------------------------------------------
 class ProgressLine:
-    """``runs done, collisions so far, time left`` on stderr (rewritten in place on a terminal)."""
+    """``runs done, collisions so far, time left`` on stderr.
 
-    def __init__(self, label: str, stream: Any = None) -> None:
+    On a terminal the line is rewritten in place (at most 5 times a second); otherwise one line is
+    printed at most every ``every_s`` seconds, and always the last one.
+    """
+
+    def __init__(self, label: str, stream: Any = None, every_s: float = 5.0) -> None:
         self.label = label
         self.stream = sys.stderr if stream is None else stream
         self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.every_s = 0.2 if self.tty else every_s
+        self._last = -math.inf
 
-    def __call__(self, done: int, total: int, collided: int, elapsed_s: float) -> None:
-        left = elapsed_s / done * (total - done) if done else float("nan")
-        left_txt = f"~{left:.0f} s left" if done < total else f"done in {elapsed_s:.1f} s"
+    def __call__(self, done: int, total: int, collided: int, elapsed_s: float,
+                 left_s: float | None = None) -> None:
+        final = done >= total
+        if not final and elapsed_s - self._last < self.every_s:
+            return
+        self._last = elapsed_s
+        if final:
+            left_txt = f"done in {elapsed_s:.1f} s"
+        elif left_s is None:
+            left_txt = "time left unknown"
+        else:
+            left_txt = f"~{left_s:.0f} s left"
         line = f"{self.label}: {done}/{total} runs, {collided} collided, {left_txt}"
         if self.tty:
-            self.stream.write("\r" + line + ("\n" if done >= total else ""))
+            self.stream.write("\r\033[K" + line + ("\n" if final else ""))
         else:
             self.stream.write(line + "\n")
         self.stream.flush()

@@ -108,8 +108,8 @@ def _add_common_flight_options(p: argparse.ArgumentParser) -> None:
                    help="rate of the stored samples in runs.npz, >= 50 (default 50)")
     s.add_argument("--max-time", type=_positive_float, default=60.0, metavar="S",
                    help="a run that has not reached the last waypoint by then stops (default 60 s)")
-    s.add_argument("--settle", type=_nonneg_float, default=5.0, metavar="S",
-                   help="seconds flown (hovering) after the last waypoint is reached (default 5)")
+    s.add_argument("--settle", type=_nonneg_float, default=4.0, metavar="S",
+                   help="seconds flown (hovering) after the last waypoint is reached (default 4)")
     s.add_argument("--workers", type=_positive_int, default=None,
                    help="worker processes (default: the CPU cores; 1 = in this process)")
     s.add_argument("--chunk-size", type=_positive_int, default=None,

@@ -239,12 +239,28 @@ def test_progress_line_reports_done_collisions_and_time_left() -> None:
     import io
 
     buf = io.StringIO()
-    p = ProgressLine("mc", stream=buf)
-    p(25, 100, 3, 5.0)
-    p(100, 100, 4, 20.0)
-    lines = buf.getvalue().splitlines()
-    assert lines[0] == "mc: 25/100 runs, 3 collided, ~15 s left"  # 5 s for 25 runs: 15 s for 75 more
-    assert lines[1].startswith("mc: 100/100 runs, 4 collided, done")
+    p = ProgressLine("mc", stream=buf, every_s=5.0)
+    p(25, 100, 3, 5.0, 15.0)
+    p(26, 100, 3, 6.0, 14.0)  # within 5 s of the last line: not printed
+    p(100, 100, 4, 7.0, 0.0)  # the last line always is
+    assert buf.getvalue().splitlines() == ["mc: 25/100 runs, 3 collided, ~15 s left",
+                                           "mc: 100/100 runs, 4 collided, done in 7.0 s"]
+
+
+def test_time_left_comes_from_simulated_time() -> None:
+    from sitl.montecarlo import _make_task, _Tracker
+
+    tasks = [_make_task(_scenario(), _settings(), [0, 1]), _make_task(_scenario(), _settings(), [2, 3])]
+    calls: list[tuple[Any, ...]] = []
+    tr = _Tracker(tasks, expected_s=20.0, progress=lambda *a: calls.append(a), t0=0.0)
+    tr("time", 0, 5.0)
+    tr("time", 2, 5.0)
+    # 10 s flown of the 40 expected: three times as long again as it took so far
+    elapsed = calls[-1][3]
+    assert calls[-1][:3] == (0, 4, 0) and calls[-1][4] == pytest.approx(3.0 * elapsed, rel=0.05)
+    tr("time", 0, 10.0)
+    tr("run", 0, 1.0)  # run 0 ended (collided) at 10 s: the runs now look 10 s long
+    assert calls[-1][:3] == (1, 4, 1)
 
 
 # ---------------------------------------------------------------------------------------------- CLI
