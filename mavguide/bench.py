@@ -5,9 +5,11 @@ waypoints (NED (1,1,-1), (12.5,1,-1), (12.5,13,-1), (1,13,-1)) with four obstacl
 clear of the straight legs. Whenever a lap finishes (the last waypoint's ball is reached) a new lap
 starts from w1 at rest with a fresh Guidance, so every timed step is a flying step.
 
-On every step the same QP is also solved the naive way (the condensed QP (34)-(35) in dU with every
-row, handed to a fresh dense PIQP solver), outside the timed step: its time, the step time with it
-in place of the fast solve, and the largest difference between the two answers are reported.
+The QP of every step is recorded and, after the flight, solved again the naive way (the condensed
+QP (34)-(35) in dU with every row, handed to a fresh dense PIQP solver): its time, the step time with
+it in place of the fast solve, and the largest difference between the two answers are reported.
+Wall-clock figures (``*_us``) depend on what else runs on the machine: the thread CPU time of the
+step (``step_cpu_us``) and the 1-minute load average are reported next to them.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import platform
 import sys
 import time
@@ -63,6 +66,8 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
     A, B, _ = design_model(cfg.sample_time_s)
     x0 = np.concatenate([PAPER_WAYPOINTS_NED[0], np.zeros(3)])
     step_s: list[float] = []
+    cpu_s: list[float] = []
+    problems = []
     solve_s: list[float] = []
     naive_solve_s: list[float] = []
     naive_step_s: list[float] = []
@@ -76,9 +81,11 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
     x = x0.copy()
     lap_start, lap_max_speed, lap_min_dist = 0, 0.0, math.inf
     for k in range(steps):
+        c0 = time.thread_time()
         t0 = time.perf_counter()
         cmd = g.step(x[:3], x[3:])
         dt = time.perf_counter() - t0
+        cpu_s.append(time.thread_time() - c0)
         sol = g.last_solution
         step_s.append(dt)
         solve_s.append(cmd.solve_time_s)
@@ -86,15 +93,8 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
         if sol is not None:
             paths[sol.formulation] = paths.get(sol.formulation, 0) + 1
         max_violation = max(max_violation, cmd.constraint_violation)
-        prob = g.last_problem
-        if naive and prob is not None:
-            t1 = time.perf_counter()
-            ref = solve_naive(g.qp, prob.z, prob.u_prev, prob.y_ref, prob.normals, prob.offsets, prob.v_ned)
-            tn = time.perf_counter() - t1
-            naive_solve_s.append(tn)
-            naive_step_s.append(dt - cmd.solve_time_s + tn)
-            if ref.status != SolverStatus.BRAKING and cmd.solver_status != SolverStatus.BRAKING:
-                max_diff = max(max_diff, float(np.max(np.abs(ref.accel_ned - cmd.accel_ned))))
+        if naive and g.last_problem is not None:
+            problems.append((g.qp, g.last_problem, cmd, dt))
         x = A @ x + B @ cmd.accel_ned
         lap_max_speed = max(lap_max_speed, float(np.linalg.norm(x[3:])))
         d = min(distance(o, x[:3]) for o in obstacles)
@@ -108,6 +108,14 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
             x = x0.copy()
             lap_start, lap_max_speed, lap_min_dist = k + 1, 0.0, math.inf
         _progress(k + 1, steps)
+    for qp, prob, cmd, dt in problems:          # the naive way, on the very same QPs
+        t1 = time.perf_counter()
+        ref = solve_naive(qp, prob.z, prob.u_prev, prob.y_ref, prob.normals, prob.offsets, prob.v_ned)
+        tn = time.perf_counter() - t1
+        naive_solve_s.append(tn)
+        naive_step_s.append(dt - cmd.solve_time_s + tn)
+        if ref.status != SolverStatus.BRAKING and cmd.solver_status != SolverStatus.BRAKING:
+            max_diff = max(max_diff, float(np.max(np.abs(ref.accel_ned - cmd.accel_ned))))
     out: dict[str, Any] = {
         "steps": steps,
         "formulation": "per-axis split QPs in U with exact row pruning, an unconstrained fast path and a "
@@ -116,6 +124,9 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
         "solver": f"piqp {piqp.__version__} DenseSolver",
         "step_us": _stats_us(step_s),
         "solve_us": _stats_us(solve_s),
+        "step_cpu_us": _stats_us(cpu_s),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
         "paths": paths,
         "status": status_count,
         "laps_finished": len(laps),
@@ -210,12 +221,15 @@ def _table(res: dict[str, Any]) -> str:
 
     rows.append(line("step", res["step_us"]))
     rows.append(line("  solve", res["solve_us"]))
+    rows.append(line("step (thread CPU)", res["step_cpu_us"]))
     if "naive" in res:
         rows.append(line("naive step", res["naive"]["step_us"]))
         rows.append(line("  naive solve", res["naive"]["solve_us"]))
         rows.append(f"speed-up (median step): {res['speedup']['step_median']}x; largest |u - u_naive| = "
                     f"{res['naive']['max_abs_accel_difference_mps2']} m/s^2")
     rows.append(f"paths: {res['paths']}; status: {res['status']}")
+    rows.append(f"load average {res['load_average_1min']} on {res['cpus']} CPUs "
+                "(wall-clock figures depend on it)")
     return "\n".join(rows)
 
 

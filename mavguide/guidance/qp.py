@@ -169,6 +169,10 @@ class MpcQp:
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
         self._P_axis = self._block_hessian(1, 2)
         self._P_full = self._block_hessian(3, 7)
+        # the per-axis solvers flights use are set up now (~35 us each), not in flight; others lazily
+        self._solver(n, 0, np.asfortranarray(self._H))
+        for b in _BUCKETS[:6]:
+            self._solver(n + 2, b, self._P_axis)
 
     # -- construction helpers ------------------------------------------------------------------------
     def _block_hessian(self, axes: int, slacks: int) -> FloatArray:
@@ -341,7 +345,7 @@ class MpcQp:
             il = np.flatnonzero(need_lo[:, a])
             m = ih.size + il.size
             if m == 0:
-                s = self._solver(n, 0, self._P_axis[:n, :n].copy(order="F"))
+                s = self._solver(n, 0, np.asfortranarray(self._H))
                 xl = np.full(n, self.u_min[a])
                 xu = np.full(n, self.u_max[a])
                 x = self._run(s, c[:, a].copy(), None, None, xl, xu)
