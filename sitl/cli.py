@@ -246,19 +246,20 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.set_defaults(uncertainty=False, gusts=False)
 
 
-def _load_obstacles(path: Path) -> list[Any]:
+def _load_obstacles(path: Path, home: Any) -> list[Any]:
+    """The obstacles of ``path`` WITHOUT their safety margins (the SITL reports true contact)."""
     try:
-        mod = importlib.import_module("mavguide.files.obstacles")
-    except ImportError:
-        raise ConfigError(
-            f"{path}: obstacle files need mavguide.files.obstacles, which is not installed"
-        ) from None
-    result = mod.load_obstacles(path)
-    if hasattr(result, "polytopes"):
-        result = result.polytopes
-    elif hasattr(result, "obstacles"):
-        result = result.obstacles
-    return list(result)
+        from mavguide.files.geodesy import GeoPoint
+        from mavguide.files.obstacles import load_obstacles
+        from mavguide.guidance.polytope import Polytope
+    except ImportError as e:
+        raise ConfigError(f"{path}: reading obstacle files needs mavguide.files.obstacles ({e})") from None
+    origin = GeoPoint(home.lat_deg, home.lon_deg, home.alt_m)
+    out = []
+    for o in load_obstacles(path, origin=origin):
+        p = o.raw()
+        out.append(p if p.name == o.name else Polytope(p.A, p.b, name=o.name))
+    return out
 
 
 def run_sitl(args: argparse.Namespace) -> int:
@@ -266,15 +267,16 @@ def run_sitl(args: argparse.Namespace) -> int:
     from sitl.groundtruth import LogError
     from sitl.server import DEFAULT_HOME, Sitl, SitlConfig, fmt_info
 
+    home = args.home or DEFAULT_HOME
     try:
-        obstacles = _load_obstacles(args.obstacles) if args.obstacles is not None else []
+        obstacles = _load_obstacles(args.obstacles, home) if args.obstacles is not None else []
     except ConfigError as e:
         print(f"mavguide-sitl: error: {e}", file=sys.stderr)
         return 2
     cfg = SitlConfig(
         udp=args.udp,
         outs=list(args.out),
-        home=args.home or DEFAULT_HOME,
+        home=home,
         seed=args.seed,
         uncertainty=args.uncertainty,
         wind_ned=args.wind,

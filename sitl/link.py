@@ -358,8 +358,25 @@ class Link:
                     m.get_srcSystem(), m.get_srcComponent(), 0, getattr(m, "mission_type", 0)
                 )
             )
+        elif t == "FILE_TRANSFER_PROTOCOL":
+            ch.send(self._ftp_nak(m))
         elif t == "TIMESYNC" and int(m.tc1) == 0:
             ch.send(ch.mav.timesync_encode(self._time_ns(), int(m.ts1)))
+
+    def _ftp_nak(self, m: Any) -> Any:
+        """No MAVFTP here: NAK every request (FileNotFound for an open) so that ground stations fall
+        back to the PARAM protocol at once instead of timing out."""
+        req = bytes(m.payload)
+        seq = int.from_bytes(req[0:2], "little") if len(req) >= 2 else 0
+        session = req[2] if len(req) > 2 else 0
+        opcode = req[3] if len(req) > 3 else 0
+        error = 10 if opcode in (4, 6, 13) else 1  # FileNotFound for OpenFileRO/W, Create; else Fail
+        header = (seq + 1).to_bytes(2, "little") + bytes([session, 129, 1, opcode, 0, 0]) + bytes(4)
+        payload = list(header + bytes([error]))
+        payload += [0] * (251 - len(payload))
+        return self.channels[0].mav.file_transfer_protocol_encode(
+            0, m.get_srcSystem(), m.get_srcComponent(), payload
+        )
 
     def _time_ns(self) -> int:
         return int((self._vs.t_s if self._vs is not None else 0.0) * 1e9)

@@ -1,0 +1,112 @@
+"""MAVProxy (from PyPI) as a real ground station against the SITL.
+
+MAVProxy reads no commands with ``--non-interactive`` (its ``--cmd`` ones run before the vehicle is
+detected, when mode names are still unknown), so it runs in its normal mode with its standard input
+a pipe: it needs no terminal for that, and the test types commands into it as a user would, each
+after the previous one has shown its effect.
+"""
+
+from __future__ import annotations
+
+import queue
+import re
+import shutil
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+
+
+def _mavproxy() -> str | None:
+    here = Path(sys.executable).parent / "mavproxy.py"
+    return str(here) if here.exists() else shutil.which("mavproxy.py")
+
+
+class MavProxy:
+    def __init__(self, exe: str, port: int, cwd: Path) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, exe, "--master", f"udpout:127.0.0.1:{port}"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            cwd=cwd,
+        )
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.proc.stdout is not None
+        for line in self.proc.stdout:
+            self.lines.put(line)
+
+    def until(self, pattern: str, timeout: float = 20.0, seen_before: bool = False) -> str:
+        """The next line matching ``pattern`` (or, with ``seen_before``, one already printed)."""
+        if seen_before:
+            for line in self.seen:
+                if re.search(pattern, line):
+                    return line
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.seen.append(line)
+            if re.search(pattern, line):
+                return line
+        pytest.fail(f"MAVProxy never printed /{pattern}/; it printed:\n{''.join(self.seen)}")
+
+    def send(self, command: str) -> None:
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def test_mavproxy_connects_shows_mode_lists_params_arms_and_changes_mode(sitl_factory, tmp_path):
+    exe = _mavproxy()
+    if exe is None:
+        pytest.skip("mavproxy.py is not installed (pip install -e '.[test]' installs MAVProxy)")
+    s = sitl_factory("--speedup", "2")
+    mp = MavProxy(exe, s.port, tmp_path)
+    try:
+        mp.until(r"online system 1")
+        mp.until(r"Mode STABILIZE")
+        mp.send("mode GUIDED_NOGPS")
+        mp.until(r"Mode GUIDED_NOGPS")
+        # MAVProxy fetches every parameter on connection (MAVFTP first: the SITL NAKs it)
+        n = int(
+            re.search(
+                r"Received (\d+) parameters", mp.until(r"Received \d+ parameters", 40, seen_before=True)
+            ).group(1)
+        )
+        assert n >= 6
+        mp.send("param show GUID_TIMEOUT")
+        assert float(mp.until(r"GUID_TIMEOUT\s+[0-9.]").split()[-1]) == pytest.approx(3.0)
+        parm = dict(
+            line.split()[:2] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()
+        )
+        assert float(parm["MOT_THST_HOVER"]) == pytest.approx(0.4), parm
+        mp.send("arm throttle")
+        mp.until(r"\bARMED")
+        mp.send("mode LOITER")
+        mp.until(r"Mode LOITER")
+    finally:
+        mp.stop()
+    out = s.output()
+    assert "Arming motors" in out and "mode LOITER, armed" in out
