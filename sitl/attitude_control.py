@@ -195,7 +195,8 @@ def mix_plus_cf(thrust_n: FloatArray, torque_nm: FloatArray, arm_m: float, yaw_m
     yaw_m = k_t / k_f (yaw torque per newton of rotor thrust). Unsaturated, rotor i gets
     T / 4 + rp_i + s_i y with the roll/pitch part rp = (ty, -tx, -ty, tx), tx = tau_x / (2 l),
     ty = tau_y / (2 l), the yaw part y = tau_z / (4 yaw_m) and s = YAW_SIGN. When that does not
-    fit in [0, rotor_max_n], the priority is ArduCopter's (yaw lowest):
+    fit in [0, rotor_max_n] (only those vehicles; the others get exactly that), the priority is
+    ArduCopter's (yaw lowest):
 
     1. roll and pitch: scaled down together (keeping their ratio) only if even they alone do not
        fit in one rotor's range (span 2 max(|tx|, |ty|) > rotor_max_n);
@@ -206,6 +207,11 @@ def mix_plus_cf(thrust_n: FloatArray, torque_nm: FloatArray, arm_m: float, yaw_m
     half = 0.5 / arm_m
     tx = torque_nm[0] * half
     ty = torque_nm[1] * half
+    y = torque_nm[2] * (0.25 / yaw_m)
+    plain = np.stack([ty - y, y - tx, -ty - y, tx + y]) + thrust_n * 0.25
+    fits = (np.minimum.reduce(plain, axis=0) >= 0.0) & (np.maximum.reduce(plain, axis=0) <= rotor_max_n)
+    if np.count_nonzero(fits) == fits.size:
+        return plain
     ax, ay = np.abs(tx), np.abs(ty)
     a_max = np.maximum(ax, ay)
     if np.count_nonzero(2.0 * a_max > rotor_max_n):
@@ -215,9 +221,9 @@ def mix_plus_cf(thrust_n: FloatArray, torque_nm: FloatArray, arm_m: float, yaw_m
     # rotors with s = +1 (right, left) carry rp in [-ax, ax], those with s = -1 (front, back) [-ay, ay]
     y_hi = np.minimum(rotor_max_n - c - ax, c - ay)
     y_lo = -np.minimum(c - ax, rotor_max_n - c - ay)
-    y = np.minimum(np.maximum(torque_nm[2] * (0.25 / yaw_m), y_lo), y_hi)
+    y = np.minimum(np.maximum(y, y_lo), y_hi)
     out = np.stack([ty - y, y - tx, -ty - y, tx + y]) + c
-    return np.minimum(np.maximum(out, 0.0), rotor_max_n)
+    return np.where(fits, plain, np.minimum(np.maximum(out, 0.0), rotor_max_n))
 
 
 def mix_plus(thrust_n: npt.ArrayLike, torque_nm: npt.ArrayLike, arm_m: float, yaw_m: float,

@@ -133,6 +133,33 @@ def test_mixer_saturation_keeps_roll_sign_and_rotor_range() -> None:
     np.testing.assert_allclose(achieved, tau, rtol=1e-12)
 
 
+def test_mixer_on_random_demands_stays_in_range_and_keeps_directions() -> None:
+    rng = np.random.default_rng(0)
+    rotor_max = FULL_THRUST / 4
+    yaw_m = 7.5e-7 / NOMINAL_KF
+    n = 5000
+    thrust = rng.uniform(-2.0, 30.0, n)
+    tau = rng.normal(0.0, [0.5, 0.5, 0.1], (n, 3)) * rng.choice([0.01, 1.0], (n, 1))
+    f = mix_plus(thrust, tau, 0.2, yaw_m, rotor_max)
+    assert f.min() >= 0.0 and f.max() <= rotor_max
+    got = np.stack([0.2 * (f[:, 3] - f[:, 1]), 0.2 * (f[:, 0] - f[:, 2]),
+                    yaw_m * (f[:, 1] + f[:, 3] - f[:, 0] - f[:, 2])], axis=1)
+    # never the wrong way round, never more than asked for
+    assert np.all(got * tau >= -1e-12)
+    assert np.all(np.abs(got) <= np.abs(tau) + 1e-12)
+    # roll and pitch keep their ratio (scaled together)
+    rp = np.abs(tau[:, 0]) > 1e-3
+    np.testing.assert_allclose(got[rp, 1] * tau[rp, 0], got[rp, 0] * tau[rp, 1], atol=1e-12)
+    # when the plain inverse fits, it is used exactly
+    plain = thrust[:, None] / 4 + np.stack([tau[:, 1] / 0.4 - tau[:, 2] / (4 * yaw_m),
+                                            -tau[:, 0] / 0.4 + tau[:, 2] / (4 * yaw_m),
+                                            -tau[:, 1] / 0.4 - tau[:, 2] / (4 * yaw_m),
+                                            tau[:, 0] / 0.4 + tau[:, 2] / (4 * yaw_m)], axis=1)
+    fits = np.all((plain >= 0.0) & (plain <= rotor_max), axis=1)
+    assert fits.sum() > 100
+    np.testing.assert_allclose(f[fits], plain[fits], atol=1e-12)
+
+
 def test_rotor_speed_never_exceeds_omega_max() -> None:
     p = dataclasses.replace(nominal_params(), omega_max_radps=300.0)  # below full-throttle 442.6 rad/s
     quad = Quad(p)
