@@ -208,8 +208,45 @@ def load_guidance_config(path: str | Path) -> tuple[GuidanceConfig, bool]:
     return cfg, sets_box
 
 
+def _number(section: dict[str, Any], key: str, path: str) -> float | None:
+    v = section.get(key)
+    if v is None:
+        return None
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v <= 0:
+        raise ConfigError(f"{path}: mission.{key}: expected a positive number, got {v!r}")
+    return float(v)
+
+
+def apply_service_config(args: argparse.Namespace) -> None:
+    """Fill what the command line left open from a service configuration's ``mission:`` section.
+
+    ``file``, ``obstacles``, ``fence`` (relative to the configuration file), ``box_margin_m`` and
+    ``max_speed_mps``: so ``mavguide check --config CONFIG`` checks what ``mavguide run`` would fly.
+    """
+    if not args.config:
+        return
+    raw = load_yaml_file(args.config)
+    section = raw.get("mission") if isinstance(raw, dict) else None
+    if not isinstance(section, dict):
+        return
+    base = Path(args.config).parent
+    for key, attr in (("file", "mission"), ("obstacles", "obstacles"), ("fence", "fence")):
+        value = section.get(key)
+        if getattr(args, attr) is None and isinstance(value, str) and value:
+            setattr(args, attr, str(base / value))
+    if args.box_margin is None:
+        args.box_margin = _number(section, "box_margin_m", str(args.config))
+    if args.max_speed is None:
+        args.max_speed = _number(section, "max_speed_mps", str(args.config))
+
+
 def build_report(args: argparse.Namespace) -> Report:
     """Everything ``check`` prints; raises ConfigError / UsageError for unreadable input."""
+    apply_service_config(args)
+    if not args.mission:
+        raise UsageError("give --mission FILE (or a --config whose mission: section names the file)")
+    if args.box_margin is None:
+        args.box_margin = DEFAULT_BOX_MARGIN_M
     config, config_box = load_guidance_config(args.config) if args.config else (GuidanceConfig(), False)
     mission: Mission = load_mission(args.mission)
     start = np.array(_parse_triple(args.start, "--start (N,E,D)") if args.start else (0.0, 0.0, 0.0))
@@ -381,7 +418,7 @@ def report_text(r: Report, args: argparse.Namespace) -> str:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--mission", required=True, metavar="FILE", help="Mission Planner waypoint file (QGC WPL 110)"
+        "--mission", metavar="FILE", help="Mission Planner waypoint file (QGC WPL 110); default: the config's"
     )
     parser.add_argument("--obstacles", metavar="FILE", help="obstacle YAML file")
     parser.add_argument(
@@ -393,7 +430,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="the EKF origin (degrees, degrees, m AMSL); default: the mission's home row",
     )
     parser.add_argument(
-        "--config", metavar="FILE", help="GuidanceConfig YAML (its guidance: section if it has one)"
+        "--config",
+        metavar="FILE",
+        help="GuidanceConfig YAML, or a service config (its guidance: and mission: sections)",
     )
     parser.add_argument(
         "--start", metavar="N,E,D", help="the vehicle's start point in local NED (default 0,0,0)"
@@ -401,9 +440,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--box-margin",
         type=float,
-        default=DEFAULT_BOX_MARGIN_M,
+        default=None,
         metavar="M",
-        help=f"margin around the mission's bounding box (default {DEFAULT_BOX_MARGIN_M:g} m)",
+        help=f"margin (m) around the mission's box (default: the config's, else {DEFAULT_BOX_MARGIN_M:g})",
     )
     parser.add_argument(
         "--max-speed",

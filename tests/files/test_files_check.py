@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -219,3 +220,54 @@ def test_segment_geometry_helpers() -> None:
     a, b = [-0.5, 0.4, 0.5], [0.4, -0.5, 0.5]
     assert not segment_enters(box, a, b) and separating_face(box, a, b) is None
     assert separating_face(box, [-1, 0, 0], [-1, 5, 5]) is not None
+
+
+def test_service_config_supplies_files_margin_and_speed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    shutil.copy(PAPER, tmp_path / "p.waypoints")
+    shutil.copy(PAPER_OBS, tmp_path / "o.yaml")
+    cfg = _write(
+        tmp_path / "service.yaml",
+        "link: {connection: 'udpout:127.0.0.1:14550'}\n"
+        "mission: {file: p.waypoints, obstacles: o.yaml, box_margin_m: 2.0, max_speed_mps: 1.5}\n"
+        "guidance: {speed_mps: 3.0}\n",
+    )
+    rc, doc = check_json(capsys, "--config", cfg)
+    assert rc == 0 and len(doc["obstacles"]) == 4
+    assert doc["speed_mps"] == [1.5] * 4  # capped at the configured maximum, with warnings
+    np.testing.assert_allclose(doc["position_box_ned"]["lo"], [-2.0, -2.0, -3.0], atol=1e-3)
+    # the command line wins over the config
+    rc, doc = check_json(capsys, "--config", cfg, "--box-margin", "4")
+    np.testing.assert_allclose(doc["position_box_ned"]["lo"], [-4.0, -4.0, -5.0], atol=1e-3)
+    bad = _write(tmp_path / "bad.yaml", "mission: {file: p.waypoints, box_margin_m: -1}\n")
+    assert cli_main(["check", "--config", bad]) == 2
+    assert "mission.box_margin_m" in capsys.readouterr().err
+    bad = _write(tmp_path / "bad2.yaml", "guidance: {speed_mps: fast}\n")
+    assert cli_main(["check", "--mission", str(PAPER), "--config", bad]) == 2
+    assert "speed_mps" in capsys.readouterr().err
+
+
+def test_perceived_obstacle_without_a_separating_face_warns(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the first leg, start (0, 0, 0) -> w1 (1, 1, -1), passes 0.14 m from this box's vertical edge at
+    # (0.6, 0.4): it misses the box, but no face has both ends outside (start: only N <= 0.6; w1: only E >= 0.4)  # noqa: E501
+    obs = _write(
+        tmp_path / "o.yaml",
+        "obstacles:\n  - name: corner\n    box: {min_ned: [0.6, -1.0, -3.0], max_ned: [2.0, 0.4, 0.5]}\n",
+    )
+    rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs)
+    assert rc == 0, doc["problems"]
+    hits = [w for w in doc["warnings"] if "no face of it has both waypoints outside" in w["message"]]
+    assert len(hits) == 1 and hits[0]["line"] == 3 and "the start point to waypoint 1" in hits[0]["message"]
+
+
+def test_readme_obstacle_example_loads() -> None:
+    from mavguide.files.obstacles import parse_obstacles
+
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
+    section = readme[readme.index("## Mission files, obstacles and `mavguide check`") :]
+    start = section.index("```yaml") + len("```yaml")
+    obs = parse_obstacles(section[start : section.index("```", start)], "README", box_top_d=-20.0)
+    assert [o.name for o in obs] == ["tower", "hangar", "ramp"]

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mavguide.config import ConfigError
 from mavguide.files.fence import load_fence, parse_fence
@@ -135,3 +137,14 @@ def test_fence_errors(text: str, line: int | None, words: str) -> None:
     msg = str(ei.value)
     assert words in msg, msg
     assert msg.startswith(f"fence.txt:{line}: " if line is not None else "fence.txt: "), msg
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.text(alphabet="QGC WPL 110\n\t -.0123456789e5001234abc", max_size=300))
+def test_fuzz_only_config_errors(text: str) -> None:
+    try:
+        fs = parse_fence(text, "f", origin=ORIGIN, d_range=D)
+    except ConfigError as e:
+        assert str(e).startswith("f")
+        return
+    assert all(o.polytope.A.shape[1] == 3 for o in fs.obstacles)
