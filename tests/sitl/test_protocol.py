@@ -271,20 +271,31 @@ def test_params_read_list_set(sitl_factory, mav_client):
     s = sitl_factory("--speedup", "4")
     c = mav_client(s.port)
     c.mav.param_request_read_send(c.target_system, c.target_component, b"MOT_THST_HOVER", -1)
-    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MOT_THST_HOVER").param_value == pytest.approx(0.4)
+    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MOT_THST_HOVER").param_value == pytest.approx(
+        0.4
+    )
     c.mav.param_request_list_send(c.target_system, c.target_component)
     first = recv(c, "PARAM_VALUE")
     got = {first.param_id: first.param_value}
     while len(got) < first.param_count:
         m = recv(c, "PARAM_VALUE")
         got[m.param_id] = m.param_value
-    for name, value in {"GUID_OPTIONS": 0, "GUID_TIMEOUT": 3.0, "WPNAV_SPEED_UP": 250, "WPNAV_SPEED_DN": 150,
-                        "SYSID_THISMAV": 1}.items():
+    for name, value in {
+        "GUID_OPTIONS": 0,
+        "GUID_TIMEOUT": 3.0,
+        "WPNAV_SPEED_UP": 250,
+        "WPNAV_SPEED_DN": 150,
+        "SYSID_THISMAV": 1,
+    }.items():
         assert got[name] == pytest.approx(value), name
     c.mav.param_set_send(c.target_system, c.target_component, b"GUID_TIMEOUT", 1.5, ML.MAV_PARAM_TYPE_REAL32)
-    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == pytest.approx(1.5)
+    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == pytest.approx(
+        1.5
+    )
     c.mav.param_request_read_send(c.target_system, c.target_component, b"GUID_TIMEOUT", -1)
-    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == pytest.approx(1.5)
+    assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_TIMEOUT").param_value == pytest.approx(
+        1.5
+    )
 
 
 def count_rate(c: Any, kind: str, wall_s: float) -> float:
@@ -307,8 +318,19 @@ def test_message_interval_and_request_data_stream(sitl_factory, mav_client):
     assert count_rate(c, "LOCAL_POSITION_NED", 1.5) == pytest.approx(50, abs=8)
     assert command(c, ML.MAV_CMD_SET_MESSAGE_INTERVAL, ML.MAVLINK_MSG_ID_ATTITUDE, -1) == 0
     assert count_rate(c, "ATTITUDE", 1.0) == 0
-    c.mav.command_long_send(c.target_system, c.target_component, ML.MAV_CMD_GET_MESSAGE_INTERVAL, 0,
-                            ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 0, 0, 0, 0, 0, 0)
+    c.mav.command_long_send(
+        c.target_system,
+        c.target_component,
+        ML.MAV_CMD_GET_MESSAGE_INTERVAL,
+        0,
+        ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+    )
     assert recv(c, "MESSAGE_INTERVAL").interval_us == 20000
     # REQUEST_DATA_STREAM POSITION at 2 Hz, as Mission Planner does
     c.mav.request_data_stream_send(c.target_system, c.target_component, ML.MAV_DATA_STREAM_POSITION, 2, 1)
@@ -318,7 +340,11 @@ def test_message_interval_and_request_data_stream(sitl_factory, mav_client):
     assert recv(c, "AUTOPILOT_VERSION").capabilities & ML.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     assert command(c, ML.MAV_CMD_GET_HOME_POSITION) == ML.MAV_RESULT_ACCEPTED
     home = recv(c, "HOME_POSITION")
-    assert (home.latitude, home.longitude, home.altitude) == (round(-35.363261e7), round(149.165230e7), 584000)
+    assert (home.latitude, home.longitude, home.altitude) == (
+        round(-35.363261e7),
+        round(149.165230e7),
+        584000,
+    )
 
 
 def test_two_clients_at_once_and_an_out_listener(sitl_factory, mav_client):
@@ -353,8 +379,10 @@ def test_two_clients_at_once_and_an_out_listener(sitl_factory, mav_client):
             assert counts.get(kind, 0) >= 1, kind
         # commands arriving on the --out link are served too
         mav = ML.MAVLink(None, srcSystem=250)
-        listener.sendto(mav.command_long_encode(1, 1, ML.MAV_CMD_DO_SET_MODE, 0, 1, LOITER, 0, 0, 0, 0, 0)
-                        .pack(mav), ("127.0.0.1", _out_port_of(listener, parser)))
+        listener.sendto(
+            mav.command_long_encode(1, 1, ML.MAV_CMD_DO_SET_MODE, 0, 1, LOITER, 0, 0, 0, 0, 0).pack(mav),
+            ("127.0.0.1", _out_port_of(listener, parser)),
+        )
         heartbeat_with(a, lambda m: m.custom_mode == LOITER)
     finally:
         listener.close()
@@ -376,3 +404,58 @@ def test_land_descends_and_disarms(sitl_factory, mav_client):
     heartbeat_with(c, lambda m: not m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30)
     m = latest(c, "LOCAL_POSITION_NED")
     assert m.z > -0.05
+
+
+def test_rtl_returns_home_and_lands_and_global_position_matches_local(sitl_factory, mav_client):
+    speedup = 5.0
+    s = sitl_factory("--speedup", str(speedup), "--param", "RTL_ALT=500")
+    c = mav_client(s.port)
+    takeoff_nogps(c, speedup, 2.0)
+    fly(c, q_pitch(-10.0), 0.5, 2.5, speedup)
+    fly(c, [1, 0, 0, 0], 0.5, 1.5, speedup)
+    lp = latest(c, "LOCAL_POSITION_NED")
+    gp = latest(c, "GLOBAL_POSITION_INT")
+    assert lp.x > 2.0
+    # independent check of the geodesy: 1 deg of latitude is 110.947 km at -35.36 deg (WGS84 meridian radius)
+    north_m = (gp.lat * 1e-7 - (-35.363261)) * 110_947.0
+    assert north_m == pytest.approx(lp.x, abs=0.2)
+    assert gp.relative_alt / 1000.0 == pytest.approx(-lp.z, abs=0.2)
+    assert gp.alt / 1000.0 == pytest.approx(584.0 - lp.z, abs=0.2)
+    assert set_mode(c, RTL) == 0
+    # climbs to RTL_ALT = 5 m above home, then comes back over home
+    recv(c, "LOCAL_POSITION_NED", 20, lambda m: m.z < -4.7)
+    recv(c, "LOCAL_POSITION_NED", 20, lambda m: math.hypot(m.x, m.y) < 1.0 and m.z < -3.0)
+    heartbeat_with(c, lambda m: not m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30)
+    m = latest(c, "LOCAL_POSITION_NED")
+    assert m.z > -0.05 and math.hypot(m.x, m.y) < 1.0
+
+
+def test_brake_stops_and_holds(sitl_factory, mav_client):
+    speedup = 5.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    takeoff_nogps(c, speedup, 2.0)
+    fly(c, q_pitch(-15.0), 0.5, 2.0, speedup)
+    assert latest(c, "LOCAL_POSITION_NED").vx > 3.0
+    assert set_mode(c, BRAKE) == 0
+    time.sleep(4.0 / speedup)
+    a = latest(c, "LOCAL_POSITION_NED")
+    assert math.hypot(a.vx, a.vy) < 0.3 and abs(a.vz) < 0.3
+    time.sleep(2.0 / speedup)
+    b = latest(c, "LOCAL_POSITION_NED")
+    assert math.dist((a.x, a.y, a.z), (b.x, b.y, b.z)) < 0.3
+
+
+def test_guided_takeoff_command_climbs_to_the_altitude(sitl_factory, mav_client):
+    speedup = 5.0
+    s = sitl_factory("--speedup", str(speedup))
+    c = mav_client(s.port)
+    assert set_mode(c, GUIDED) == 0
+    assert arm(c) == 0
+    assert command(c, ML.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == 0
+    recv(c, "LOCAL_POSITION_NED", 20, lambda m: m.z < -2.9)
+    time.sleep(3.0 / speedup)
+    m = latest(c, "LOCAL_POSITION_NED")
+    assert m.z == pytest.approx(-3.0, abs=0.2) and math.hypot(m.x, m.y) < 0.3
+    # flying: a normal disarm is refused
+    assert arm(c, 0.0) == ML.MAV_RESULT_FAILED
