@@ -59,7 +59,7 @@ def q_pitch(deg: float) -> list[float]:
 
 
 def fly(c: Any, q: list[float], thrust: float, seconds_sim: float, speedup: float, mask: int = 7) -> Any:
-    """Send the target at ~20 Hz wall for ``seconds_sim`` simulated seconds; returns the last LOCAL_POSITION_NED."""
+    """Send the target at ~20 Hz for ``seconds_sim`` simulated s; returns the last LOCAL_POSITION_NED."""
     last = None
     deadline = time.monotonic() + seconds_sim / speedup
     while time.monotonic() < deadline:
