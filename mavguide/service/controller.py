@@ -87,6 +87,7 @@ class Service:
         self.link = Link(cfg.link, self._on_message, self._on_raw)
         self.last_cmd: Command | None = None
         self.latencies_s: list[float] = []
+        self.step_times_s: list[float] = []    # of which Guidance.step
         self.steps = 0
         self.exit_code: int | None = None
         self.failsafe_reason: str | None = None
@@ -113,6 +114,7 @@ class Service:
         try:
             self._open_logs()
             self.link.open()
+            self.notifier.ready("connecting to the vehicle")
             background = [asyncio.create_task(self._heartbeat_task()),
                           asyncio.create_task(self._monitor_task())]
             startup = asyncio.create_task(self._startup())
@@ -260,7 +262,7 @@ class Service:
         self.phase = Phase.HOVERING if finished else Phase.FLYING
         self.out(why)
         self.link.statustext(f"mavguide: {why}")
-        self.notifier.ready(why)
+        self.notifier.status(why)
 
     async def _wait_state(self, pred: Callable[[Any], bool], timeout_s: float,
                           resend: Callable[[], None] | None = None) -> bool:
@@ -364,7 +366,9 @@ class Service:
             return  # the stream is faster than T: keep the step period at T
         self._last_step_ms = s.time_boot_ms
         prev = self.last_cmd
+        t_step = time.perf_counter()
         cmd: Command = self.guidance.step(s.p_ned, s.v_ned)
+        self.step_times_s.append(time.perf_counter() - t_step)
         ok = s.armed and s.in_mode(self.cfg.guided_mode)
         sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
         latency = time.perf_counter() - t_recv

@@ -16,14 +16,14 @@ class StaleWatch:
     """Position stale when no new sample arrived for ``bound_s`` vehicle seconds.
 
     Two clocks: the vehicle's own (other messages' ``time_boot_ms`` running on past the last
-    position sample: exact whatever the simulation speed) and, for a silent link, the wall clock
-    (``bound_s / time_scale``, never less than ``wall_floor_s`` so a loaded machine running a sped-up
-    SITL does not trip it on a scheduling hiccup).
+    position sample: exact whatever the simulation speed) and, for a link gone silent, the wall
+    clock: ``bound_s`` wall seconds (``bound_s / time_scale`` when the vehicle runs slower than real
+    time). A sped-up SITL that stalls on a loaded machine is indistinguishable from a silent link, so
+    the wall bound is never shortened by the speed-up.
     """
 
     bound_s: float
     time_scale: float = 1.0
-    wall_floor_s: float = 0.3
     last_wall_s: float | None = None
     last_sample_ms: int | None = None
     clock_ms: int | None = None
@@ -58,7 +58,7 @@ class StaleWatch:
     def stale(self, now_wall_s: float) -> bool:
         if self.last_wall_s is None:
             return False
-        wall_bound = max(self.bound_s / self.time_scale, min(self.wall_floor_s, self.bound_s))
+        wall_bound = max(self.bound_s / self.time_scale, self.bound_s)
         return self.vehicle_age_s() > self.bound_s or now_wall_s - self.last_wall_s > wall_bound
 
 

@@ -26,6 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
     p.add_argument("--steps", type=int, default=300, help="guidance steps to measure (default 300)")
     p.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1: real time)")
+    p.add_argument("--verbose", action="store_true", help="show the service's output (on stderr)")
 
 
 def measure(steps: int, speedup: float = 1.0, quiet: bool = True) -> dict[str, float | int | bool]:
@@ -47,7 +48,9 @@ def measure(steps: int, speedup: float = 1.0, quiet: bool = True) -> dict[str, f
     if service is None:
         raise RuntimeError("the SITL did not start")
     s = latency_summary(service.latencies_s)
-    return {**s, "target_median_ms": TARGET_MEDIAN_MS, "ok": bool(s["median_ms"] <= TARGET_MEDIAN_MS),
+    g = latency_summary(service.step_times_s)
+    return {**s, "guidance_step_median_ms": g["median_ms"], "guidance_step_p99_ms": g["p99_ms"],
+            "target_median_ms": TARGET_MEDIAN_MS, "ok": bool(s["median_ms"] <= TARGET_MEDIAN_MS),
             "speedup": speedup}
 
 
@@ -59,7 +62,7 @@ def main(args: argparse.Namespace) -> int:
         print(f"measuring {args.steps} guidance steps against the SITL at speed-up {args.speedup:g} ...",
               file=sys.stderr)
     try:
-        r = measure(args.steps, args.speedup, quiet=args.json)
+        r = measure(args.steps, args.speedup, quiet=args.json or not args.verbose)
     except RuntimeError as e:
         print(f"error: {e}", file=sys.stderr)
         return 1
@@ -68,5 +71,7 @@ def main(args: argparse.Namespace) -> int:
     else:
         print(f"LOCAL_POSITION_NED -> SET_ATTITUDE_TARGET over {r['samples']} steps: median "
               f"{r['median_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms "
-              f"(target median <= {TARGET_MEDIAN_MS:g} ms: {'met' if r['ok'] else 'NOT met'})")
+              f"(target median <= {TARGET_MEDIAN_MS:g} ms: {'met' if r['ok'] else 'NOT met'}); of which "
+              f"the guidance step: median {r['guidance_step_median_ms']:.3f} ms, "
+              f"p99 {r['guidance_step_p99_ms']:.3f} ms")
     return 0

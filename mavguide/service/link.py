@@ -90,8 +90,8 @@ class Link:
             self.on_raw(bytes(msg.get_msgbuf()), True)
 
     def _readable(self) -> None:
-        t = time.perf_counter()
         for _ in range(200):
+            t = time.perf_counter()  # the receipt of the datagram this message comes in
             try:
                 msg = self.conn.recv_msg()
             except (OSError, ValueError):

@@ -165,9 +165,12 @@ def test_stale_watch_on_a_silent_link_uses_the_wall_clock() -> None:
     w = StaleWatch(bound_s=0.5)                               # real time: the bound itself
     w.feed(100.0, time_boot_ms=1000)
     assert not w.stale(100.49) and w.stale(100.51)
-    fast = StaleWatch(bound_s=0.5, time_scale=5.0, wall_floor_s=0.3)
-    fast.feed(100.0, time_boot_ms=1000)                       # sped up: 0.1 s wall, floored at 0.3 s
-    assert not fast.stale(100.29) and fast.stale(100.31)
+    fast = StaleWatch(bound_s=0.5, time_scale=5.0)
+    fast.feed(100.0, time_boot_ms=1000)                       # sped up: still 0.5 s of wall time
+    assert not fast.stale(100.49) and fast.stale(100.51)
+    slow = StaleWatch(bound_s=0.5, time_scale=0.5)
+    slow.feed(100.0, time_boot_ms=1000)                       # slow motion: 1 s of wall time
+    assert not slow.stale(100.99) and slow.stale(101.01)
 
 
 def test_stale_watch_forgets_the_clock_when_the_vehicle_reboots() -> None:
