@@ -26,7 +26,15 @@ import numpy.typing as npt
 from mavguide.config import ConfigError, GuidanceConfig, load_model, load_yaml_file
 from mavguide.files.fence import load_fence
 from mavguide.files.geodesy import GeoPoint
-from mavguide.files.mission import Mission, MissionError, Problem, command_label, format_problem, load_mission
+from mavguide.files.mission import (
+    GLOBAL_FRAMES,
+    Mission,
+    MissionError,
+    Problem,
+    command_label,
+    format_problem,
+    load_mission,
+)
 from mavguide.files.obstacles import NamedObstacle, load_obstacles
 from mavguide.files.plan import DEFAULT_BOX_MARGIN_M, FlightPlan, mission_box, plan_mission
 from mavguide.guidance.polytope import Polytope
@@ -114,6 +122,14 @@ def analyse(
     names = ["the start point"] + [_wp_name(plan, i) for i in range(len(plan.lines))]
     lines: list[int | None] = [None, *plan.lines]
 
+    raws = [ob.raw() for ob in obstacles]
+    seen: dict[int, Polytope] = {}  # obstacle index -> grown by beta (faces moved out: conservative)
+
+    def perceived(i: int) -> Polytope:
+        if i not in seen:
+            seen[i] = obstacles[i].polytope.expanded(perception_m)
+        return seen[i]
+
     def fmt(p: FloatArray) -> str:
         return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
 
@@ -127,8 +143,7 @@ def analyse(
                     f"D [{lo[2]:.1f}, {hi[2]:.1f}]",
                 )
             )
-        for ob in obstacles:
-            raw = ob.raw()
+        for ob, raw in zip(obstacles, raws, strict=True):
             if raw.contains(p):
                 problems.append(
                     Problem(
@@ -147,8 +162,8 @@ def analyse(
     for k in range(1, len(pts)):
         a, b = pts[k - 1], pts[k]
         leg = f"the leg from {names[k - 1]} to {names[k]}"
-        for ob in obstacles:
-            if segment_enters(ob.raw(), a, b):
+        for i, (ob, raw) in enumerate(zip(obstacles, raws, strict=True)):
+            if segment_enters(raw, a, b):
                 problems.append(Problem(lines[k], f"{leg} passes through obstacle '{ob.name}'"))
             elif ob.margin_m > 0 and segment_enters(ob.polytope, a, b):
                 problems.append(
@@ -161,7 +176,7 @@ def analyse(
             elif (
                 perception_m > 0
                 and separating_face(ob.polytope, a, b) is None
-                and segment_enters(ob.polytope.expanded(perception_m), a, b)
+                and segment_enters(perceived(i), a, b)
             ):
                 warnings.append(
                     Problem(
@@ -260,8 +275,9 @@ def build_report(args: argparse.Namespace) -> Report:
     else:
         origin, origin_source = None, "none"
     findings_w: list[Finding] = []
-    needs_geo = any(
-        it.frame != 1 for it in mission.items if it.command in (16, 21, 22, 0) or it.frame in (0, 3)
+    needs_geo = any(  # a position given as latitude/longitude
+        it.command in (0, 16, 21) and it.frame in GLOBAL_FRAMES and not (it.x == 0.0 and it.y == 0.0)
+        for it in mission.items
     )
     if origin is None:
         if needs_geo:

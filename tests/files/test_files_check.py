@@ -271,3 +271,19 @@ def test_readme_obstacle_example_loads() -> None:
     start = section.index("```yaml") + len("```yaml")
     obs = parse_obstacles(section[start : section.index("```", start)], "README", box_top_d=-20.0)
     assert [o.name for o in obs] == ["tower", "hangar", "ramp"]
+
+
+def test_origin_needed_only_for_global_positions(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    local = _write(
+        tmp_path / "local.waypoints",
+        "QGC WPL 110\n1\t0\t3\t22\t0\t0\t0\t0\t0\t0\t5\t1\n2\t0\t0\t178\t1\t2\t0\t0\t0\t0\t0\t1\n"
+        "3\t0\t1\t16\t0\t0\t0\t0\t4\t-2\t-5\t1\n",
+    )
+    rc, doc = check_json(capsys, "--mission", local)
+    assert rc == 0 and doc["origin"] is None
+    assert doc["waypoints_ned"] == [[0.0, 0.0, -5.0], [4.0, -2.0, -5.0]]
+    glob = _write(tmp_path / "g.waypoints", "QGC WPL 110\n1\t0\t3\t16\t0\t0\t0\t0\t-35.36\t149.16\t5\t1\n")
+    assert cli_main(["check", "--mission", glob]) == 2
+    assert "give --origin" in capsys.readouterr().err
+    rc, doc = check_json(capsys, "--mission", glob, "--origin", "-35.36,149.16,500")
+    assert rc == 0 and doc["waypoints_ned"][0] == pytest.approx([0.0, 0.0, -5.0], abs=1e-6)
