@@ -156,8 +156,8 @@ class MpcQp:
         # every per-axis constraint as a_i' U <= b_i: [I; -I; W; -W] (u box, then position rows)
         Aall = np.vstack([np.eye(n), -np.eye(n), W, -W])
         self._Aall = Aall
-        self._HiAt = self._Hinv @ Aall.T                    # H^-1 A'
-        self._Mall = Aall @ self._HiAt                      # A H^-1 A' (dual Hessian), constant
+        self._AHi = np.ascontiguousarray(Aall @ self._Hinv)  # A H^-1 (rows taken per guess)
+        self._Mall = np.ascontiguousarray(self._AHi @ Aall.T)  # A H^-1 A' (dual Hessian), symmetric
         self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
         self._umax_t = np.tile(self.u_max, (n, 1))
         self._mumin_t = np.tile(-self.u_min, (n, 1))
@@ -265,7 +265,8 @@ class MpcQp:
         b = self._ball(rows)
         r_u = self._Aall @ Uu - b          # every per-axis constraint at the unconstrained optimum
         ok_axis: npt.NDArray[np.bool_] = np.asarray((r_u <= _FEAS_TOL).all(axis=0))
-        Yu = rows.base + self._W @ Uu
+        n = self.n
+        Yu = r_u[2 * n : 3 * n] + rows.hi  # rows 2N..3N are Y - hi
         faces_ok = True
         need_face = np.zeros((self.n, 0), dtype=bool)
         if rows.face_t.size:
@@ -278,26 +279,27 @@ class MpcQp:
             self._active = [None, None, None]
             return QpSolution(np.clip(Uu[0], umin, umax), Uu, Yu, SolverStatus.UNCONSTRAINED, 0.0, 0, 0,
                               "unconstrained", time.perf_counter() - t0)
-        # exact pruning: rows an admissible U cannot violate are left out
-        need_hi = rows.base + self._rowsum[:, None] * umax[None, :] > rows.hi
-        need_lo = rows.base + self._rowsum[:, None] * umin[None, :] < rows.lo
         if need_face.any():
+            need_lo, need_hi = self._needed(rows)
             result = self._solve_full(rows, c, need_lo, need_hi, need_face)
             formulation = "full"
             self._active = [None, None, None]
         else:
-            result = self._solve_axes(rows, c, need_lo, need_hi, ok_axis, Uu, r_u)
+            result = self._solve_axes(rows, c, ok_axis, Uu, r_u)
             formulation = "per-axis" if result[1] else "active-set"
         U, calls, iters = result
         if U is None:
             self._active = [None, None, None]
             return self._braking(v_ned, rows, t0, calls, iters)
         U = np.clip(U, umin, umax)
-        Y = rows.base + self._W @ U
-        viol = self.violation(rows, Y)
+        r = self._Aall @ U - b
+        Y = r[2 * n : 3 * n] + rows.hi
+        viol = max(float(r[2 * n :].max()), 0.0)      # position rows (axis-aligned faces included)
+        if rows.face_t.size:
+            viol = max(viol, float(np.max(rows.face_t[None, :] - Y @ rows.face_n.T)))
         status = SolverStatus.SOFTENED if viol > _SOFT_TOL else SolverStatus.SOLVED
         if formulation != "full":        # remember the active sets for the next step's guess
-            act = (self._Aall @ U - b) >= -_ACT_TOL
+            act = r >= -_ACT_TOL
             for a in range(3):
                 self._active[a] = None if (ok_axis[a] or viol > _SOFT_TOL) else act[:, a]
         return QpSolution(U[0].copy(), U, Y, status, viol, calls, iters, formulation,
@@ -327,12 +329,18 @@ class MpcQp:
             return None
         return x
 
-    def _solve_axes(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
-                    need_hi: npt.NDArray[np.bool_], ok_axis: npt.NDArray[np.bool_], Uu: FloatArray,
+    def _needed(self, rows: _Rows) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
+        """Exact pruning: (need_lo, need_hi), the position rows some admissible U can violate."""
+        need_hi = rows.base + np.outer(self._rowsum, self.u_max) > rows.hi
+        need_lo = rows.base + np.outer(self._rowsum, self.u_min) < rows.lo
+        return need_lo, need_hi
+
+    def _solve_axes(self, rows: _Rows, c: FloatArray, ok_axis: npt.NDArray[np.bool_], Uu: FloatArray,
                     r_u: FloatArray) -> tuple[FloatArray | None, int, int]:
         n = self.n
         U = Uu.copy()
         calls = iters = 0
+        need: tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]] | None = None
         for a in range(3):
             if ok_axis[a]:
                 continue
@@ -341,6 +349,9 @@ class MpcQp:
                 self.warm_hits += 1
                 U[:, a] = Ua
                 continue
+            if need is None:
+                need = self._needed(rows)
+            need_lo, need_hi = need
             ih = np.flatnonzero(need_hi[:, a])
             il = np.flatnonzero(need_lo[:, a])
             m = ih.size + il.size
@@ -397,18 +408,20 @@ class MpcQp:
             S = np.flatnonzero(g)
             if S.size == 0 or S.size > n:
                 continue
+            M_S = self._Mall.take(S, axis=0)
             try:
-                lam = np.linalg.solve(self._Mall[S][:, S], r_u[S])
+                lam = np.linalg.solve(M_S.take(S, axis=1), r_u.take(S))
             except np.linalg.LinAlgError:
                 continue
             if not lam.min() >= -tol:                       # also rejects NaN
                 continue
-            # A U - b = (A U_u - b) - A H^-1 A_S' lam
-            if (r_u - self._Mall[:, S] @ lam).max() > _KKT_TOL:
+            # A U - b = (A U_u - b) - A H^-1 A_S' lam  (M symmetric)
+            if (r_u - lam @ M_S).max() > _KKT_TOL:
                 continue
-            if lam[(S >= 2 * n) & (S < 3 * n)].sum() >= self.penalty or lam[S >= 3 * n].sum() >= self.penalty:
+            if S[-1] >= 2 * n and (lam[(S >= 2 * n) & (S < 3 * n)].sum() >= self.penalty
+                                   or lam[S >= 3 * n].sum() >= self.penalty):
                 continue
-            return Uu - self._HiAt[:, S] @ lam
+            return Uu - lam @ self._AHi.take(S, axis=0)
         return None
 
     def _solve_full(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
