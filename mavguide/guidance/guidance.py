@@ -27,7 +27,7 @@ import numpy.typing as npt
 
 from mavguide.config import GuidanceConfig
 from mavguide.guidance.attitude import command_limits, force_to_attitude
-from mavguide.guidance.model import Prediction, augmented_state
+from mavguide.guidance.model import Prediction
 from mavguide.guidance.obstacles import ObstacleSet, obstacle_constraints
 from mavguide.guidance.polytope import Polytope
 from mavguide.guidance.qp import MpcQp, QpSolution, braking_accel
@@ -110,6 +110,7 @@ class Guidance:
         self._yaw_rad = math.radians(config.yaw_deg)
         self._g = np.array([0.0, 0.0, config.gravity_mps2])
         self._x_prev: FloatArray | None = None
+        self._dx0 = np.zeros(6)
         self._u_prev = np.zeros(3)
         self._last_solution: QpSolution | None = None
         self._last_problem: QpProblem | None = None
@@ -167,7 +168,7 @@ class Guidance:
         cfg = self._config
         p = np.asarray(p_ned, dtype=float).reshape(3)
         v = np.asarray(v_ned, dtype=float).reshape(3)
-        if not (np.all(np.isfinite(p)) and np.all(np.isfinite(v))):
+        if not math.isfinite(float(p.sum()) + float(v.sum())):      # any NaN or inf
             u = braking_accel(v, self._qp.u_min, self._qp.u_max)
             self._x_prev = None
             self._last_problem = None
@@ -183,7 +184,7 @@ class Guidance:
             mode=cfg.reference_mode,
         )                                                                   # (19)-(22)
         x = np.concatenate([p, v])
-        z = augmented_state(x, self._x_prev)
+        z = np.concatenate([self._dx0 if self._x_prev is None else x - self._x_prev, p])  # z_k (10)
         sol = self._qp.solve(z, self._u_prev, y_ref, rows.normals, rows.offsets, v)
         self._last_problem = QpProblem(z, self._u_prev.copy(), y_ref, rows.normals, rows.offsets, v)
         self._last_solution = sol
