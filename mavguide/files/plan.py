@@ -225,7 +225,7 @@ def plan_mission(
             )
             continue
         cmd = it.command
-        if cmd in (NAV_WAYPOINT, 0):
+        if cmd == NAV_WAYPOINT:
             p, why = _item_ned(it, origin, home, start, model)
             if p is None:
                 refuse(it, str(why))

@@ -6,6 +6,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from mavguide.config import GuidanceConfig
 from mavguide.files.geodesy import GeoPoint
@@ -167,3 +169,27 @@ def test_mission_box_includes_start_and_ground() -> None:
     np.testing.assert_allclose(hi, [6.0, 6.0, 5.0])
     with pytest.raises(ValueError):
         mission_box([[1.0, 1.0, -1.0]], -1.0)
+
+
+_cmds = st.sampled_from([16, 16, 16, 20, 21, 22, 93, 177, 178, 183, 82, 17, 115, 5001, 4242, 0])
+_frames = st.sampled_from([0, 1, 3, 3, 5, 6, 10, 4])
+_vals = st.floats(-1e4, 1e4, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(_cmds, _frames, _vals, _vals, st.floats(-1, 1), st.floats(-1, 1), _vals), max_size=8)
+)
+def test_fuzz_plan_never_raises_and_stays_finite(
+    rows: list[tuple[int, int, float, float, float, float, float]],
+) -> None:
+    lines = [
+        row(i + 1, c, frame=f, p1=p1, p2=p2, x=ORIGIN.lat_deg + dx, y=ORIGIN.lon_deg + dy, z=z)
+        for i, (c, f, p1, p2, dx, dy, z) in enumerate(rows)
+    ]
+    p = plan(*lines)
+    n = len(p.lines)
+    assert p.waypoints_ned.shape == (n, 3) and np.all(np.isfinite(p.waypoints_ned))
+    assert p.radius_m.shape == p.speed_mps.shape == p.hold_s.shape == (n,)
+    assert np.all(p.speed_mps > 0) and np.all(p.speed_mps <= p.radius_m / 0.1 + 1e-9)
+    assert all(isinstance(q.message, str) and q.message for q in (*p.problems, *p.warnings))
