@@ -98,6 +98,32 @@ def _level_at_yaw(q: FloatArray) -> FloatArray:
     return out
 
 
+class _ScalarConstants:
+    """Plain-float constants of a one-vehicle batch, for :meth:`QuadBatch._step_one`."""
+
+    def __init__(self, b: QuadBatch, p: VehicleParams, J: FloatArray) -> None:
+        gains = b.gains
+        self.rate_gain = 2.0 * gains.kp / gains.kd
+        self.rate_limit = gains.max_rate_radps
+        self.rate_limit2 = gains.max_rate_radps ** 2
+        self.kdJ = tuple((gains.kd * b._J_ctrl).ravel().tolist())
+        self.quarter_full = 0.25 * b._full_thrust_n
+        self.half_arm = 0.5 / b._arm_ctrl
+        self.yaw_quarter = 0.25 / b._yaw_m
+        self.omega_max = float(p.omega_max_radps)
+        self.alpha = float(b._alpha_motor[0])
+        self.kf = float(p.kf)
+        self.arm = float(p.arm_m)
+        self.yaw_per_n = float(p.kt / p.kf)
+        self.J = tuple(J.ravel().tolist())
+        self.J_inv = tuple(np.linalg.inv(J).ravel().tolist())
+        self.drag_h = float(p.drag_n_per_mps)
+        self.drag_v = float(p.drag_vertical_n_per_mps)
+        self.inv_mass = 1.0 / p.mass_kg
+        self.g = float(p.gravity_mps2)
+        self.weight = p.mass_kg * p.gravity_mps2
+
+
 class QuadBatch:
     """n quadrotors stepped together (see the module docstring for the model and the step).
 
@@ -113,12 +139,16 @@ class QuadBatch:
     State attributes (``p_ned``, ``v_ned``, ``q_frd2ned``, ``w_frd``, ``omega_radps``) are (n, k)
     views of component-first internal arrays (the step is faster that way): read them, copy them
     to keep them, and assign a whole new (n, k) array to change a state.
+
+    ``scalar_path``: a batch of ONE vehicle is stepped by a plain-float implementation of the same
+    step (about 4 x faster than numpy on one vehicle, for the real-time SITL); False forces numpy.
+    The two are tested against each other.
     """
 
     def __init__(self, params: Sequence[VehicleParams], gains: AttitudeGains = ARDUCOPTER_LIKE,
                  dt_s: float = DEFAULT_DT_S, p0_ned: npt.ArrayLike | None = None,
                  v0_ned: npt.ArrayLike | None = None, q0_frd2ned: npt.ArrayLike | None = None,
-                 throttle0: float | npt.ArrayLike = 0.0) -> None:
+                 throttle0: float | npt.ArrayLike = 0.0, scalar_path: bool = True) -> None:
         params = list(params)
         if not params:
             raise ValueError("QuadBatch needs at least one vehicle")
@@ -159,6 +189,9 @@ class QuadBatch:
         J = np.stack([p.J_kgm2 for p in params])
         self._J = np.ascontiguousarray(J.transpose(1, 2, 0))                 # (3, 3, n)
         self._J_inv = np.ascontiguousarray(np.linalg.inv(J).transpose(1, 2, 0))
+        self._scalar = bool(scalar_path) and n == 1
+        if self._scalar:
+            self._one = _ScalarConstants(self, params[0], J[0])
 
         self._p = _rows(p0_ned, n, 3, np.zeros(3), "p0_ned")
         self._v = _rows(v0_ned, n, 3, np.zeros(3), "v0_ned")
@@ -237,6 +270,9 @@ class QuadBatch:
         (wind, disturbance) in N, (n, 3) or (3,), or None.
         """
         qt, thr, f_ext = self._inputs(q_target_frd2ned, throttle, f_ext_ned)
+        if self._scalar:
+            self._step_one(qt, thr, f_ext)
+            return
         dt = self.dt_s
         q, w, v, p = self._q, self._w, self._v, self._p
         landed = self.landed
@@ -309,6 +345,116 @@ class QuadBatch:
         self.steps += 1
         self.t_s = self.steps * dt
 
+    def _step_one(self, qt_cf: FloatArray, thr_n: FloatArray, f_cf: FloatArray | None) -> None:
+        """The same step as :meth:`step` for n = 1, in plain floats (same order of operations)."""
+        c = self._one
+        dt = self.dt_s
+        qw, qx, qy, qz = self._q[:, 0].tolist()
+        wx, wy, wz = self._w[:, 0].tolist()
+        vx, vy, vz = self._v[:, 0].tolist()
+        px, py, pz = self._p[:, 0].tolist()
+        landed = bool(self.landed[0])
+        tw, tx, ty, tz = qt_cf[:, 0].tolist()
+        thr = float(thr_n[0])
+
+        # 1. autopilot. Attitude error conj(q) (x) q_target -> rate target -> torque demand.
+        if landed:
+            ux = uy = uz = 0.0
+        else:
+            ew = qw * tw + qx * tx + qy * ty + qz * tz
+            gain = math.copysign(c.rate_gain, ew)
+            rx = (qw * tx - qx * tw - (qy * tz - qz * ty)) * gain
+            ry = (qw * ty - qy * tw - (qz * tx - qx * tz)) * gain
+            rz = (qw * tz - qz * tw - (qx * ty - qy * tx)) * gain
+            n2 = rx * rx + ry * ry + rz * rz
+            if n2 > c.rate_limit2:
+                k = c.rate_limit / math.sqrt(n2)
+                rx, ry, rz = rx * k, ry * k, rz * k
+            dx, dy, dz = rx - wx, ry - wy, rz - wz
+            K = c.kdJ
+            ux = K[0] * dx + K[1] * dy + K[2] * dz
+            uy = K[3] * dx + K[4] * dy + K[5] * dz
+            uz = K[6] * dx + K[7] * dy + K[8] * dz
+        col = thr * c.quarter_full
+        hx, hy, yq = c.half_arm * ux, c.half_arm * uy, c.yaw_quarter * uz
+        f0, f1, f2, f3 = col + hy - yq, col - hx + yq, col - hy - yq, col + hx + yq
+        fmax = self._rotor_max_n
+        if min(f0, f1, f2, f3) < 0.0 or max(f0, f1, f2, f3) > fmax:
+            f0, f1, f2, f3 = mix_plus_cf(np.array([4.0 * col]), np.array([[ux], [uy], [uz]]),
+                                         self._arm_ctrl, self._yaw_m, fmax)[:, 0].tolist()
+        inv_kf = 1.0 / KF_NOMINAL
+        cmd = [math.sqrt(f0 * inv_kf), math.sqrt(f1 * inv_kf), math.sqrt(f2 * inv_kf), math.sqrt(f3 * inv_kf)]
+        if self._omega_clip:
+            cmd = [min(x, c.omega_max) for x in cmd]
+        # 2. motors
+        a = c.alpha
+        o0, o1, o2, o3 = (o + a * (m - o) for o, m in zip(self._omega[:, 0].tolist(), cmd, strict=True))
+        # 3. true forces and torques
+        kf = c.kf
+        s0, s1, s2, s3 = o0 * o0, o1 * o1, o2 * o2, o3 * o3
+        F0, F1, F2, F3 = kf * s0, kf * s1, kf * s2, kf * s3
+        tqx = c.arm * (F3 - F1)
+        tqy = c.arm * (F0 - F2)
+        tqz = c.yaw_per_n * (F1 + F3 - F0 - F2)
+        thrust = F0 + F1 + F2 + F3
+        # 4. rotation
+        J, Ji = c.J, c.J_inv
+        jx = J[0] * wx + J[1] * wy + J[2] * wz
+        jy = J[3] * wx + J[4] * wy + J[5] * wz
+        jz = J[6] * wx + J[7] * wy + J[8] * wz
+        gx, gy, gz = tqx - (wy * jz - wz * jy), tqy - (wz * jx - wx * jz), tqz - (wx * jy - wy * jx)
+        nwx = wx + dt * (Ji[0] * gx + Ji[1] * gy + Ji[2] * gz)
+        nwy = wy + dt * (Ji[3] * gx + Ji[4] * gy + Ji[5] * gz)
+        nwz = wz + dt * (Ji[6] * gx + Ji[7] * gy + Ji[8] * gz)
+        hx, hy, hz = nwx * (0.5 * dt), nwy * (0.5 * dt), nwz * (0.5 * dt)
+        nqw = qw - qx * hx - qy * hy - qz * hz
+        nqx = qx + qw * hx + (qy * hz - qz * hy)
+        nqy = qy + qw * hy + (qz * hx - qx * hz)
+        nqz = qz + qw * hz + (qx * hy - qy * hx)
+        k = 1.0 / math.sqrt(nqw * nqw + nqx * nqx + nqy * nqy + nqz * nqz)
+        nqw, nqx, nqy, nqz = nqw * k, nqx * k, nqy * k, nqz * k
+        # 5. translation (body z axis of the attitude at the start of the step)
+        bx = 2.0 * (qx * qz + qw * qy)
+        by = 2.0 * (qy * qz - qw * qx)
+        bz = qw * qw - qx * qx - qy * qy + qz * qz
+        fx, fy, fz = bx * -thrust - c.drag_h * vx, by * -thrust - c.drag_h * vy, bz * -thrust - c.drag_v * vz
+        if f_cf is not None:
+            ex, ey, ez = f_cf[:, 0].tolist()
+            fx, fy, fz = fx + ex, fy + ey, fz + ez
+        ax, ay, az = fx * c.inv_mass, fy * c.inv_mass, fz * c.inv_mass + c.g
+        nvx, nvy, nvz = vx + dt * ax, vy + dt * ay, vz + dt * az
+        npx, npy, npz = px + dt * nvx, py + dt * nvy, pz + dt * nvz
+        # 6. ground contact
+        if landed or npz >= 0.0:
+            down = fz + c.weight
+            if landed:
+                if down >= 0.0:  # stays
+                    npx, npy, npz = px, py, pz
+                    nvx = nvy = nvz = nwx = nwy = nwz = ax = ay = az = 0.0
+                    nqw, nqx, nqy, nqz = qw, qx, qy, qz
+                else:
+                    landed = False
+            else:  # touches
+                npz = 0.0
+                nvz = min(nvz, 0.0)
+                if down >= 0.0:
+                    landed = True
+                    nvx = nvy = nvz = nwx = nwy = nwz = ax = ay = az = 0.0
+                    half_yaw = 0.5 * math.atan2(2.0 * (nqw * nqz + nqx * nqy),
+                                                1.0 - 2.0 * (nqy * nqy + nqz * nqz))
+                    nqw, nqx, nqy, nqz = math.cos(half_yaw), 0.0, 0.0, math.sin(half_yaw)
+            self.landed = np.array([landed])
+
+        self._p = np.array([[npx], [npy], [npz]])
+        self._v = np.array([[nvx], [nvy], [nvz]])
+        self._q = np.array([[nqw], [nqx], [nqy], [nqz]])
+        self._w = np.array([[nwx], [nwy], [nwz]])
+        self._omega = np.array([[o0], [o1], [o2], [o3]])
+        self._accel = np.array([[ax], [ay], [az]])
+        self._wrench = np.array([[tqx], [tqy], [tqz], [thrust]])
+        self.steps += 1
+        self.t_s = self.steps * dt
+
     def run(self, duration_s: float, q_target_frd2ned: npt.ArrayLike, throttle: npt.ArrayLike,
             f_ext_ned: npt.ArrayLike | None = None) -> None:
         """round(duration_s / dt_s) steps with the same inputs."""
@@ -345,9 +491,9 @@ class Quad:
     def __init__(self, params: VehicleParams | None = None, gains: AttitudeGains = ARDUCOPTER_LIKE,
                  dt_s: float = DEFAULT_DT_S, p0_ned: npt.ArrayLike | None = None,
                  v0_ned: npt.ArrayLike | None = None, q0_frd2ned: npt.ArrayLike | None = None,
-                 throttle0: float = 0.0) -> None:
+                 throttle0: float = 0.0, scalar_path: bool = True) -> None:
         self.batch = QuadBatch([params if params is not None else nominal_params()], gains, dt_s,
-                               p0_ned, v0_ned, q0_frd2ned, throttle0)
+                               p0_ned, v0_ned, q0_frd2ned, throttle0, scalar_path)
         self.params = self.batch.params[0]
         self.dt_s = self.batch.dt_s
 

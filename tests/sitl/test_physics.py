@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
+from collections.abc import Callable
 
 import numpy as np
 import pytest
@@ -14,9 +16,16 @@ from sitl.physics import Quad, QuadBatch
 from sitl.world import Disturbance
 
 G = 9.81
+QuadFactory = Callable[..., Quad]
 LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 NOMINAL_KF = 0.5 * (2.09e-5 + 4.17e-5)
 FULL_THRUST = 2.5 * 1.0 * G  # N, at throttle 1 with the nominal k_f
+
+
+@pytest.fixture(params=[True, False], ids=["scalar", "numpy"])
+def make_quad(request: pytest.FixtureRequest) -> QuadFactory:
+    """Every single-vehicle test runs on both step implementations (plain floats and numpy)."""
+    return functools.partial(Quad, scalar_path=request.param)
 
 
 def q_axis(axis: int, angle_rad: float) -> np.ndarray:
@@ -33,8 +42,8 @@ def no_drag() -> VehicleParams:
 
 # -- hover and free fall -------------------------------------------------------------------------------
 
-def test_nominal_vehicle_hovers_at_throttle_0_4() -> None:
-    quad = Quad(p0_ned=[1.0, 2.0, -10.0], throttle0=0.4)
+def test_nominal_vehicle_hovers_at_throttle_0_4(make_quad: QuadFactory) -> None:
+    quad = make_quad(p0_ned=[1.0, 2.0, -10.0], throttle0=0.4)
     quad.run(5.0, LEVEL, 0.4)
     np.testing.assert_allclose(quad.p_ned, [1.0, 2.0, -10.0], atol=1e-9)
     np.testing.assert_allclose(quad.v_ned, 0.0, atol=1e-9)
@@ -42,21 +51,21 @@ def test_nominal_vehicle_hovers_at_throttle_0_4() -> None:
     assert not quad.landed
 
 
-def test_drawn_kf_hovers_at_the_throttle_derived_by_hand() -> None:
+def test_drawn_kf_hovers_at_the_throttle_derived_by_hand(make_quad: QuadFactory) -> None:
     kf = 2.5e-5
     hover = 0.4 * NOMINAL_KF / kf  # ESC assumes the nominal k_f: thrust = t * 2.5 m g * kf / kf_nom
     p = dataclasses.replace(nominal_params(), kf=kf)
-    quad = Quad(p, p0_ned=[0.0, 0.0, -10.0], throttle0=hover)
+    quad = make_quad(p, p0_ned=[0.0, 0.0, -10.0], throttle0=hover)
     quad.run(5.0, LEVEL, hover)
     np.testing.assert_allclose(quad.p_ned, [0.0, 0.0, -10.0], atol=1e-9)
     # At the nominal 0.4 the weaker vehicle sinks: a_D = g - 0.4 * 2.5 g * kf / kf_nom at first.
-    sinking = Quad(p, p0_ned=[0.0, 0.0, -10.0], throttle0=0.4)
+    sinking = make_quad(p, p0_ned=[0.0, 0.0, -10.0], throttle0=0.4)
     sinking.step(LEVEL, 0.4)
     assert sinking.accel_ned[2] == pytest.approx(G - 0.4 * FULL_THRUST * kf / NOMINAL_KF, rel=1e-9)
 
 
-def test_free_fall_at_zero_throttle_is_g() -> None:
-    quad = Quad(no_drag(), p0_ned=[0.0, 0.0, -100.0])
+def test_free_fall_at_zero_throttle_is_g(make_quad: QuadFactory) -> None:
+    quad = make_quad(no_drag(), p0_ned=[0.0, 0.0, -100.0])
     quad.step(LEVEL, 0.0)
     np.testing.assert_allclose(quad.accel_ned, [0.0, 0.0, G], atol=1e-12)
     np.testing.assert_allclose(quad.specific_force_frd, 0.0, atol=1e-12)  # an IMU reads 0 in free fall
@@ -65,9 +74,9 @@ def test_free_fall_at_zero_throttle_is_g() -> None:
     assert quad.p_ned[2] == pytest.approx(-100.0 + 0.5 * G, abs=0.02)  # 1/2 g t^2 (Euler: +g dt t / 2)
 
 
-def test_free_fall_with_drag_follows_the_closed_form() -> None:
+def test_free_fall_with_drag_follows_the_closed_form(make_quad: QuadFactory) -> None:
     c = nominal_params().drag_vertical_n_per_mps
-    quad = Quad(p0_ned=[0.0, 0.0, -100.0])
+    quad = make_quad(p0_ned=[0.0, 0.0, -100.0])
     quad.run(2.0, LEVEL, 0.0)
     expected = G / c * (1.0 - math.exp(-c * 2.0))  # m v' = m g - c v, m = 1
     assert quad.v_ned[2] == pytest.approx(expected, abs=0.01)
@@ -101,8 +110,10 @@ def test_speeding_up_one_rotor_gives_the_expected_torque() -> None:
     (1, 0, 2),  # pitch up: front up, back down
     (2, 1, 0),  # yaw right: the anticlockwise (right, left) rotors up, clockwise (front, back) down
 ])
-def test_attitude_target_drives_the_right_rotors(axis: int, faster: int, slower: int) -> None:
-    quad = Quad(p0_ned=[0.0, 0.0, -10.0], throttle0=0.4)
+def test_attitude_target_drives_the_right_rotors(
+    axis: int, faster: int, slower: int, make_quad: QuadFactory
+) -> None:
+    quad = make_quad(p0_ned=[0.0, 0.0, -10.0], throttle0=0.4)
     quad.step(q_axis(axis, math.radians(10)), 0.4)
     w_h = math.sqrt(G / 4 / NOMINAL_KF)
     assert quad.omega_radps[faster] > w_h + 1.0
@@ -160,12 +171,12 @@ def test_mixer_on_random_demands_stays_in_range_and_keeps_directions() -> None:
     np.testing.assert_allclose(f[fits], plain[fits], atol=1e-12)
 
 
-def test_rotor_speed_never_exceeds_omega_max() -> None:
+def test_rotor_speed_never_exceeds_omega_max(make_quad: QuadFactory) -> None:
     p = dataclasses.replace(nominal_params(), omega_max_radps=300.0)  # below full-throttle 442.6 rad/s
-    quad = Quad(p)
+    quad = make_quad(p)
     quad.run(1.0, LEVEL, 1.0)
     assert quad.omega_radps.max() == pytest.approx(300.0)
-    full = Quad()
+    full = make_quad()
     full.run(1.0, LEVEL, 1.0)
     np.testing.assert_allclose(full.omega_radps, math.sqrt(FULL_THRUST / 4 / NOMINAL_KF), rtol=1e-9)
     assert full.omega_radps.max() < 10000 * 2 * math.pi / 60
@@ -173,9 +184,11 @@ def test_rotor_speed_never_exceeds_omega_max() -> None:
 
 # -- attitude loop --------------------------------------------------------------------------------
 
-def test_default_attitude_step_response_is_critically_damped_and_settles_in_0_7_s() -> None:
+def test_default_attitude_step_response_is_critically_damped_and_settles_in_0_7_s(
+    make_quad: QuadFactory,
+) -> None:
     step = math.radians(20)
-    quad = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    quad = make_quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
     roll = []
     for _ in range(600):  # 1.2 s
         quad.step(q_axis(0, step), 0.4)
@@ -190,9 +203,9 @@ def test_default_attitude_step_response_is_critically_damped_and_settles_in_0_7_
     assert max(roll) < 1.01 * step
 
 
-def test_paper_gains_step_response_is_slower_and_settles_in_1_4_s() -> None:
+def test_paper_gains_step_response_is_slower_and_settles_in_1_4_s(make_quad: QuadFactory) -> None:
     step = math.radians(20)
-    quad = Quad(gains=PAPER, p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    quad = make_quad(gains=PAPER, p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
     pitch = []
     for _ in range(1000):  # 2 s
         quad.step(q_axis(1, step), 0.4)
@@ -206,8 +219,8 @@ def test_paper_gains_step_response_is_slower_and_settles_in_1_4_s() -> None:
     assert abs(p[np.searchsorted(t, 0.7)] - step) > 0.05 * step  # still far off where the default is done
 
 
-def test_yaw_step_settles_despite_the_weak_yaw_authority() -> None:
-    quad = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+def test_yaw_step_settles_despite_the_weak_yaw_authority(make_quad: QuadFactory) -> None:
+    quad = make_quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
     target = math.radians(45)
     quad.run(3.0, q_axis(2, target), 0.4)
     assert rpy_from_quat(quad.q_frd2ned)[2] == pytest.approx(target, abs=math.radians(0.5))
@@ -229,22 +242,22 @@ def test_drawn_vehicles_still_settle_with_the_nominal_tuning() -> None:
     np.testing.assert_allclose(batch.w_frd, 0.0, atol=0.02)
 
 
-def test_attitude_error_takes_the_short_way_round() -> None:
-    quad = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+def test_attitude_error_takes_the_short_way_round(make_quad: QuadFactory) -> None:
+    quad = make_quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
     quad.run(0.1, q_axis(2, math.radians(200)), 0.4)  # 200 deg right = 160 deg left: turn left
     assert quad.w_frd[2] < -0.1
     # the same rotation with the quaternion's sign flipped (q and -q are one attitude)
-    other = Quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
+    other = make_quad(p0_ned=[0.0, 0.0, -50.0], throttle0=0.4)
     other.run(0.1, -q_axis(2, math.radians(200)), 0.4)
     np.testing.assert_allclose(other.w_frd, quad.w_frd, atol=1e-12)
 
 
-def test_euler_equation_conserves_momentum_and_energy_of_a_tumbling_body() -> None:
+def test_euler_equation_conserves_momentum_and_energy_of_a_tumbling_body(make_quad: QuadFactory) -> None:
     # Rotors stopped and frozen (tau -> huge): a torque-free rigid body with a full J. Its angular
     # momentum in NED, R J w, and its energy w.J w / 2 are constant while w itself changes.
     J = np.array([[0.02, 0.004, -0.003], [0.004, 0.017, 0.002], [-0.003, 0.002, 0.031]])
     p = dataclasses.replace(nominal_params(), J_kgm2=J, motor_tau_s=1e9)
-    quad = Quad(p, dt_s=5e-4, p0_ned=[0.0, 0.0, -1000.0])
+    quad = make_quad(p, dt_s=5e-4, p0_ned=[0.0, 0.0, -1000.0])
     w0 = np.array([3.0, -1.0, 2.0])
     quad.batch.w_frd = w0[None, :]
 
@@ -262,11 +275,11 @@ def test_euler_equation_conserves_momentum_and_energy_of_a_tumbling_body() -> No
     assert np.linalg.norm(quad.q_frd2ned) == pytest.approx(1.0, abs=1e-12)
 
 
-def test_500_hz_agrees_with_a_four_times_finer_step() -> None:
+def test_500_hz_agrees_with_a_four_times_finer_step(make_quad: QuadFactory) -> None:
     # The fixed 500 Hz step is accurate, not just stable: the same manoeuvre at 2 kHz lands within
     # a centimetre and a tenth of a degree after 2 s.
     def fly(dt: float) -> Quad:
-        quad = Quad(params_for_seed(9), dt_s=dt, p0_ned=[0.0, 0.0, -10.0], throttle0=0.45)
+        quad = make_quad(params_for_seed(9), dt_s=dt, p0_ned=[0.0, 0.0, -10.0], throttle0=0.45)
         quad.run(1.0, q_axis(0, math.radians(20)), 0.5)
         quad.run(1.0, q_axis(1, math.radians(-10)), 0.45)
         return quad
@@ -279,9 +292,9 @@ def test_500_hz_agrees_with_a_four_times_finer_step() -> None:
 
 # -- drag -----------------------------------------------------------------------------------------
 
-def test_climb_at_0_7_throttle_matches_the_closed_form_and_ardupilot_sitl() -> None:
+def test_climb_at_0_7_throttle_matches_the_closed_form_and_ardupilot_sitl(make_quad: QuadFactory) -> None:
     c = nominal_params().drag_vertical_n_per_mps
-    quad = Quad(throttle0=0.7)
+    quad = make_quad(throttle0=0.7)
     quad.run(3.0, LEVEL, 0.7)
     excess = 0.7 * FULL_THRUST - G  # N, m = 1 kg
     expected = excess / c * (1 - math.exp(-c * 3.0))
@@ -289,32 +302,34 @@ def test_climb_at_0_7_throttle_matches_the_closed_form_and_ardupilot_sitl() -> N
     assert 7.5 < -quad.v_ned[2] < 8.5  # ArduCopter SITL: 0.7 throttle climbs to about 8 m/s in 3 s
 
 
-def test_full_throttle_reaches_a_terminal_climb_rate() -> None:
+def test_full_throttle_reaches_a_terminal_climb_rate(make_quad: QuadFactory) -> None:
     c = nominal_params().drag_vertical_n_per_mps
-    quad = Quad(throttle0=1.0)
+    quad = make_quad(throttle0=1.0)
     quad.run(12.0, LEVEL, 1.0)
     a = quad.accel_ned[2]
     assert -quad.v_ned[2] == pytest.approx((FULL_THRUST - G) / c, rel=0.001)  # e^(-0.85*12) = 4e-5
     assert abs(a) < 0.01
 
 
-def test_horizontal_drag_decays_a_level_glide() -> None:
+def test_horizontal_drag_decays_a_level_glide(make_quad: QuadFactory) -> None:
     c_h = nominal_params().drag_n_per_mps
-    quad = Quad(p0_ned=[0.0, 0.0, -50.0], v0_ned=[5.0, 0.0, 0.0], throttle0=0.4)
+    quad = make_quad(p0_ned=[0.0, 0.0, -50.0], v0_ned=[5.0, 0.0, 0.0], throttle0=0.4)
     quad.run(1.0, LEVEL, 0.4)
     assert quad.v_ned[0] == pytest.approx(5.0 * math.exp(-c_h * 1.0), abs=1e-3)
     assert abs(quad.v_ned[2]) < 1e-9
 
 
 @pytest.mark.parametrize(("axis", "angle_deg", "moves"), [(1, -15.0, 0), (0, 15.0, 1)])
-def test_tilt_accelerates_the_way_ardupilot_does(axis: int, angle_deg: float, moves: int) -> None:
+def test_tilt_accelerates_the_way_ardupilot_does(
+    axis: int, angle_deg: float, moves: int, make_quad: QuadFactory
+) -> None:
     # ArduCopter SITL: pitch -15 deg (nose down) accelerates north, roll +15 deg accelerates east.
     # Held at the tilt with throttle 0.4 / cos(15 deg), the vertical thrust is exactly m g and the
     # horizontal force m g tan(15 deg): v(t) = (F / c_h)(1 - e^(-c_h t)) with the horizontal drag.
     c_h = nominal_params().drag_n_per_mps
     tilt = math.radians(angle_deg)
     thr = 0.4 / math.cos(tilt)
-    quad = Quad(p0_ned=[0.0, 0.0, -20.0], q0_frd2ned=q_axis(axis, tilt), throttle0=thr)
+    quad = make_quad(p0_ned=[0.0, 0.0, -20.0], q0_frd2ned=q_axis(axis, tilt), throttle0=thr)
     quad.run(2.0, q_axis(axis, tilt), thr)
     f = G * math.tan(abs(tilt))
     assert quad.v_ned[moves] == pytest.approx(f / c_h * (1 - math.exp(-2.0 * c_h)), rel=1e-3)
@@ -324,8 +339,8 @@ def test_tilt_accelerates_the_way_ardupilot_does(axis: int, angle_deg: float, mo
 
 # -- ground ---------------------------------------------------------------------------------------
 
-def test_on_the_ground_below_hover_throttle_stays_put_and_reads_minus_g() -> None:
-    quad = Quad()
+def test_on_the_ground_below_hover_throttle_stays_put_and_reads_minus_g(make_quad: QuadFactory) -> None:
+    quad = make_quad()
     assert quad.landed
     quad.run(2.0, q_axis(0, math.radians(15)), 0.3)  # thrust 7.4 N < weight; a tilt target is ignored
     assert quad.landed
@@ -335,8 +350,8 @@ def test_on_the_ground_below_hover_throttle_stays_put_and_reads_minus_g() -> Non
     np.testing.assert_allclose(quad.specific_force_frd, [0.0, 0.0, -G], atol=1e-12)
 
 
-def test_takes_off_when_thrust_exceeds_weight() -> None:
-    quad = Quad()
+def test_takes_off_when_thrust_exceeds_weight(make_quad: QuadFactory) -> None:
+    quad = make_quad()
     c = nominal_params().drag_vertical_n_per_mps
     quad.run(1.0, LEVEL, 0.5)  # thrust 12.26 N > 9.81 N
     assert not quad.landed
@@ -346,8 +361,8 @@ def test_takes_off_when_thrust_exceeds_weight() -> None:
     assert -quad.p_ned[2] == pytest.approx(f / c * (1.0 - (1.0 - math.exp(-c)) / c), rel=0.1)
 
 
-def test_lands_without_sinking_or_bouncing_and_sits_level() -> None:
-    quad = Quad(p0_ned=[3.0, 4.0, -2.0], throttle0=0.3)
+def test_lands_without_sinking_or_bouncing_and_sits_level(make_quad: QuadFactory) -> None:
+    quad = make_quad(p0_ned=[3.0, 4.0, -2.0], throttle0=0.3)
     max_d = -math.inf
     for _ in range(1500):  # 3 s: falls at ~2.4 m/s^2, lands within ~1.4 s, then sits
         quad.step(q_axis(0, math.radians(8)), 0.3)
@@ -397,9 +412,32 @@ def test_batch_equals_single_vehicles() -> None:
     assert batch.landed[2] and not batch.landed[0]
 
 
-def test_bad_inputs_are_refused_with_a_message() -> None:
+def test_scalar_and_numpy_paths_agree_through_saturation_landing_and_takeoff() -> None:
+    p = dataclasses.replace(params_for_seed(4), omega_max_radps=400.0)  # the clip is active too
+    fast, slow = (Quad(p, p0_ned=[0.0, 0.0, -3.0], throttle0=0.4, scalar_path=s) for s in (True, False))
+    script = [(q_axis(0, math.radians(60)), 1.0, 0.5),   # mixer saturated, omega clipped
+              (q_axis(2, math.radians(170)), 0.1, 2.0),   # yaw saturated, falling, lands
+              (q_axis(1, math.radians(-20)), 0.9, 1.0),   # takes off tilted
+              (LEVEL, 0.0, 4.0)]                          # falls and lands again
+    transitions = 0
+    for target, thr, duration in script:
+        for _ in range(round(duration / fast.dt_s)):
+            was = fast.landed
+            fast.step(target, thr, [0.05, -0.02, 0.01])
+            slow.step(target, thr, [0.05, -0.02, 0.01])
+            assert fast.landed == slow.landed
+            transitions += fast.landed != was
+        np.testing.assert_allclose(fast.p_ned, slow.p_ned, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.v_ned, slow.v_ned, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.q_frd2ned, slow.q_frd2ned, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.omega_radps, slow.omega_radps, rtol=1e-9, atol=1e-7)
+        np.testing.assert_allclose(fast.accel_ned, slow.accel_ned, rtol=1e-8, atol=1e-8)
+    assert fast.landed and transitions == 3  # landed, took off, landed
+
+
+def test_bad_inputs_are_refused_with_a_message(make_quad: QuadFactory) -> None:
     with pytest.raises(ValueError, match="dt_s"):
-        Quad(dt_s=0.01)  # 100 Hz is below the 500 Hz minimum
+        make_quad(dt_s=0.01)  # 100 Hz is below the 500 Hz minimum
     with pytest.raises(ValueError, match="at least one"):
         QuadBatch([])
     batch = QuadBatch([nominal_params()] * 2)
