@@ -307,6 +307,7 @@ def build_report(args: argparse.Namespace) -> Report:
         start_ned=start,
         config=config,
         max_speed_mps=args.max_speed,
+        model=args.geodesy,
     )
     margin = args.box_margin
     if not (math.isfinite(margin) and margin > 0):
@@ -317,7 +318,8 @@ def build_report(args: argparse.Namespace) -> Report:
     if args.fence:
         if origin is None:
             raise UsageError(f"{args.fence}: a fence needs the origin: give --origin lat,lon,alt")
-        fence = load_fence(args.fence, origin=origin, d_range=(float(lo[2]), float(hi[2])))
+        d_range = (float(lo[2]), float(hi[2]))
+        fence = load_fence(args.fence, origin=origin, d_range=d_range, model=args.geodesy)
         fence_obstacles = fence.obstacles
         findings_w += [Finding("fence", w) for w in fence.warnings]
         if fence.inclusion_box_ned is not None:
@@ -328,7 +330,7 @@ def build_report(args: argparse.Namespace) -> Report:
         box_source = "the configuration (r_min_ned, r_max_ned)"
     obstacles = list(fence_obstacles)
     if args.obstacles:
-        obstacles += load_obstacles(args.obstacles, origin=origin, box_top_d=float(lo[2]))
+        obstacles += load_obstacles(args.obstacles, origin=origin, box_top_d=float(lo[2]), model=args.geodesy)
     names = [o.name for o in obstacles]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
@@ -466,6 +468,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         metavar="M/S",
         help="cap every speed here (besides lambda / T)",
+    )
+    parser.add_argument(
+        "--geodesy",
+        choices=("wgs84", "ardupilot"),
+        default="wgs84",
+        help="lat/lon -> NED: exact WGS-84 tangent plane (default) or ArduPilot's flat-earth model",
     )
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object on stdout and nothing else"

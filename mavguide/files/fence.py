@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
-from mavguide.files.geodesy import GeoPoint, geodetic_to_ned
+from mavguide.files.geodesy import GeoModel, GeoPoint, geodetic_to_ned
 from mavguide.files.mission import (
     MissionError,
     MissionItem,
@@ -62,8 +62,8 @@ class FenceSet:
         return self.obstacles
 
 
-def _ne(lat: float, lon: float, origin: GeoPoint) -> FloatArray:
-    return geodetic_to_ned(lat, lon, origin.alt_m, origin)[:2]
+def _ne(lat: float, lon: float, origin: GeoPoint, model: GeoModel) -> FloatArray:
+    return geodetic_to_ned(lat, lon, origin.alt_m, origin, model=model)[:2]
 
 
 def _circumscribed(center_ne: FloatArray, radius_m: float) -> FloatArray:
@@ -82,16 +82,17 @@ def load_fence(
     origin: GeoPoint,
     d_range: tuple[float, float] | None = None,
     margin_m: float = 0.0,
+    model: GeoModel = "wgs84",
 ) -> FenceSet:
     """Load a fence file (see the module docstring); raise MissionError ("FILE:LINE: problem") if unusable.
 
     ``d_range`` = (d_top, d_bottom), NED, d_top < d_bottom: the vertical extent of the exclusion prisms
     and of the inclusion box; normally (top of the position box, 0.0); default
     ``DEFAULT_FENCE_D_RANGE`` = (-120, 0), up to 120 m above the origin. ``margin_m`` grows every
-    exclusion obstacle.
+    exclusion obstacle. ``model``: the geodesy model (:mod:`mavguide.files.geodesy`).
     """
     text = read_text_file(path, what="fence file")
-    return parse_fence(text, path, origin=origin, d_range=d_range, margin_m=margin_m)
+    return parse_fence(text, path, origin=origin, d_range=d_range, margin_m=margin_m, model=model)
 
 
 def parse_fence(
@@ -101,6 +102,7 @@ def parse_fence(
     origin: GeoPoint,
     d_range: tuple[float, float] | None = None,
     margin_m: float = 0.0,
+    model: GeoModel = "wgs84",
 ) -> FenceSet:
     """Parse the text of a fence file; see :func:`load_fence`."""
     path = str(path)
@@ -114,9 +116,9 @@ def parse_fence(
     if first is None:
         raise MissionError(path, [Problem(None, "empty file: no fence points")])
     if first.startswith("QGC WPL"):
-        excl, incl, warnings = _parse_wpl_fence(text, path, origin)
+        excl, incl, warnings = _parse_wpl_fence(text, path, origin, model)
     else:
-        excl, incl, warnings = _parse_legacy_fence(lines, path, origin)
+        excl, incl, warnings = _parse_legacy_fence(lines, path, origin, model)
     obstacles: list[NamedObstacle] = []
     problems: list[Problem] = []
     for name, line, poly in excl:
@@ -153,7 +155,9 @@ def _is_axis_rectangle(poly: FloatArray) -> bool:
 Area = tuple[str, int, FloatArray]  # name, first file line, polygon (N, E)
 
 
-def _parse_wpl_fence(text: str, path: str, origin: GeoPoint) -> tuple[list[Area], list[Area], list[Problem]]:
+def _parse_wpl_fence(
+    text: str, path: str, origin: GeoPoint, model: GeoModel
+) -> tuple[list[Area], list[Area], list[Problem]]:
     mission = parse_mission(text, path)
     warnings: list[Problem] = list(mission.warnings)
     problems: list[Problem] = []
@@ -194,7 +198,7 @@ def _parse_wpl_fence(text: str, path: str, origin: GeoPoint) -> tuple[list[Area]
                 if bad:
                     problems.extend(bad)
                     continue
-                poly = np.array([_ne(v.x, v.y, origin) for v in g])
+                poly = np.array([_ne(v.x, v.y, origin, model) for v in g])
                 name = f"{kind} polygon {n_poly} (lines {g[0].line}-{g[-1].line})"
                 (incl if kind == "inclusion" else excl).append((name, g[0].line, poly))
             i += len(run)
@@ -208,7 +212,7 @@ def _parse_wpl_fence(text: str, path: str, origin: GeoPoint) -> tuple[list[Area]
             elif bad:
                 problems.extend(bad)
             else:
-                c, r = _ne(it.x, it.y, origin), it.param1
+                c, r = _ne(it.x, it.y, origin, model), it.param1
                 if kind == "exclusion":  # covers the disc: conservative
                     poly = _circumscribed(c, r)
                 else:  # only its bounding box is used: exactly the disc's
@@ -238,7 +242,7 @@ def _check_latlon(items: list[MissionItem]) -> list[Problem]:
 
 
 def _parse_legacy_fence(
-    lines: list[str], path: str, origin: GeoPoint
+    lines: list[str], path: str, origin: GeoPoint, model: GeoModel
 ) -> tuple[list[Area], list[Area], list[Problem]]:
     pts: list[tuple[int, float, float]] = []
     problems: list[Problem] = []
@@ -265,7 +269,7 @@ def _parse_legacy_fence(
     verts = pts[1:]
     if len(verts) > 3 and verts[-1][1:] == verts[0][1:]:
         verts = verts[:-1]
-    poly = np.array([_ne(lat, lon, origin) for _, lat, lon in verts])
+    poly = np.array([_ne(lat, lon, origin, model) for _, lat, lon in verts])
     return [], [(f"inclusion polygon (lines {verts[0][0]}-{verts[-1][0]})", verts[0][0], poly)], []
 
 

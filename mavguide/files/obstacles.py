@@ -32,7 +32,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 
 from mavguide.config import ConfigError
-from mavguide.files.geodesy import GeoPoint, geodetic_to_ned
+from mavguide.files.geodesy import GeoModel, GeoPoint, geodetic_to_ned
 from mavguide.files.mission import MissionError, Problem, read_text_file
 from mavguide.guidance.polytope import Polytope, PolytopeError
 
@@ -161,6 +161,7 @@ def parse_obstacles(
     *,
     origin: GeoPoint | None = None,
     box_top_d: float | None = None,
+    model: GeoModel = "wgs84",
 ) -> list[NamedObstacle]:
     """Parse the YAML text of an obstacle file (see the module docstring); raise ConfigError if unusable."""
     path = str(path)
@@ -193,7 +194,7 @@ def parse_obstacles(
         seen[ob.name] = i
         margin = spec.margin_m if ob.margin_m is None else ob.margin_m
         try:
-            poly = _build(ob, origin, box_top_d)
+            poly = _build(ob, origin, box_top_d, model)
             if margin > 0:
                 poly = poly.expanded(margin)
         except (PolytopeError, ValueError) as e:
@@ -216,7 +217,7 @@ def _name_at(data: object, loc: tuple[Any, ...]) -> str:
     return ""
 
 
-def _build(ob: ObstacleSpec, origin: GeoPoint | None, box_top_d: float | None) -> Polytope:
+def _build(ob: ObstacleSpec, origin: GeoPoint | None, box_top_d: float | None, model: GeoModel) -> Polytope:
     if ob.box is not None:
         return Polytope.box(ob.box.min_ned, ob.box.max_ned, name=ob.name)
     if ob.halfspaces is not None:
@@ -232,7 +233,10 @@ def _build(ob: ObstacleSpec, origin: GeoPoint | None, box_top_d: float | None) -
         for lat, lon in pr.polygon_latlon:
             if not (-90 <= lat <= 90 and -180 <= lon <= 180):
                 raise ValueError(f"vertex ({lat}, {lon}) is not a latitude/longitude in degrees")
-        poly = [list(geodetic_to_ned(lat, lon, origin.alt_m, origin)[:2]) for lat, lon in pr.polygon_latlon]
+        poly = [
+            list(geodetic_to_ned(lat, lon, origin.alt_m, origin, model=model)[:2])
+            for lat, lon in pr.polygon_latlon
+        ]
     if pr.down_range is not None:
         d_top, d_bottom = pr.down_range
     elif pr.alt_band is not None:
@@ -245,14 +249,18 @@ def _build(ob: ObstacleSpec, origin: GeoPoint | None, box_top_d: float | None) -
 
 
 def load_obstacles(
-    path: str | Path, *, origin: GeoPoint | None = None, box_top_d: float | None = None
+    path: str | Path,
+    *,
+    origin: GeoPoint | None = None,
+    box_top_d: float | None = None,
+    model: GeoModel = "wgs84",
 ) -> list[NamedObstacle]:
     """Load an obstacle YAML file (schema in the module docstring) into margin-expanded polytopes.
 
     Raises :class:`~mavguide.config.ConfigError` (a MissionError: ``FILE:LINE: obstacle 'name': problem``).
     """
     text = read_text_file(path, what="obstacle file")
-    return parse_obstacles(text, path, origin=origin, box_top_d=box_top_d)
+    return parse_obstacles(text, path, origin=origin, box_top_d=box_top_d, model=model)
 
 
 __all__ = ["ConfigError", "NamedObstacle", "load_obstacles", "parse_obstacles"]

@@ -287,3 +287,19 @@ def test_origin_needed_only_for_global_positions(tmp_path: Path, capsys: pytest.
     assert "give --origin" in capsys.readouterr().err
     rc, doc = check_json(capsys, "--mission", glob, "--origin", "-35.36,149.16,500")
     assert rc == 0 and doc["waypoints_ned"][0] == pytest.approx([0.0, 0.0, -5.0], abs=1e-6)
+
+
+def test_geodesy_option_ardupilot_model(capsys: pytest.CaptureFixture[str]) -> None:
+    import math
+
+    m = str(DATA / "FlightLabsUNSW_uas_lol_mission.waypoints")
+    rc, doc = check_json(capsys, "--mission", m, "--geodesy", "ardupilot")
+    assert rc == 0
+    # ArduPilot's Location::get_distance_NE: sphere of 6378100 m, cos of the mean latitude; flat altitude
+    lat0, lon0, lat1, lon1 = -35.363261, 149.165235, -35.362736, 149.164778
+    k = 6378100.0 * math.pi / 180
+    n = (lat1 - lat0) * k
+    e = (lon1 - lon0) * k * math.cos(math.radians((lat0 + lat1) / 2))
+    assert doc["waypoints_ned"][0] == pytest.approx([n, e, -100.0], abs=1e-6)
+    _, w = check_json(capsys, "--mission", m)
+    assert abs(w["waypoints_ned"][0][0] - n) == pytest.approx(0.0034 * abs(n), rel=0.2)  # ~0.3 % apart
