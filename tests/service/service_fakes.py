@@ -129,8 +129,8 @@ class FakeVehicle:
 
     def _run(self) -> None:
         dt = 0.01
-        last = {"hb": -1.0}
-        last_msg: dict[int, float] = {}
+        last = self._last = {"hb": -1.0}
+        last_msg = self._last_msg = {}
         while not self._stop.is_set():
             t_wall = time.monotonic()
             while True:
@@ -209,6 +209,12 @@ class FakeVehicle:
             self._send("command_ack_send", c, result)
 
     # -- faults the tests inject ------------------------------------------------------------
+    def reboot_clock(self) -> None:
+        """time_boot_ms starts again from 0 (the autopilot restarted; the state is kept)."""
+        self.t = 0.0
+        self._last["hb"] = -1.0
+        self._last_msg.clear()
+
     def pilot_mode(self, mode: int) -> None:
         self.mode = mode
 

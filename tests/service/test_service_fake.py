@@ -295,3 +295,20 @@ def test_waits_for_the_pilot_when_configured(tmp_path: Any, patched_plan: Any) -
 
         code = asyncio.run(run_with(svc, script))
     assert code == EXIT_OK
+
+
+def test_vehicle_restart_in_flight_commands_the_failsafe_mode(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            v.reboot_clock()
+            await until(lambda: LAND in v.modes_requested)
+            v.armed = False
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_REFUSED
+    assert any("vehicle restarted" in ln for ln in lines)

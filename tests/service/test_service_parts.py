@@ -7,6 +7,7 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -231,3 +232,51 @@ def test_unit_has_the_required_settings() -> None:
         assert key in text, key
 
 
+
+
+# -- link filtering and vehicle tracking ------------------------------------------------------
+def _decoded(msg: Any, src: int) -> Any:
+    """A message as it arrives on the wire from system ``src``."""
+    enc = mavutil.mavlink.MAVLink(None, srcSystem=src, srcComponent=1)
+    raw = msg.pack(enc)
+    return mavutil.mavlink.MAVLink(None).decode(bytearray(raw))
+
+
+def test_link_passes_only_the_configured_vehicle_and_drops_nan() -> None:
+    from mavguide.service.config import LinkConfig
+    from mavguide.service.link import Link
+
+    got: list[Any] = []
+    link = Link(LinkConfig(target_system=7), lambda m, t: got.append(m))
+    enc = mavutil.mavlink.MAVLink(None)
+    link._dispatch(_decoded(enc.local_position_ned_encode(1, 1.0, 2.0, -3.0, 0, 0, 0), src=7), 0.0)
+    link._dispatch(_decoded(enc.local_position_ned_encode(2, 9.0, 9.0, -9.0, 0, 0, 0), src=8), 0.0)
+    link._dispatch(_decoded(enc.local_position_ned_encode(3, float("nan"), 0, 0, 0, 0, 0), src=7), 0.0)
+    assert [m.time_boot_ms for m in got] == [1]
+    assert link.ignored == 1 and link.dropped == 1
+
+
+def test_tracker_counts_reboots_and_ignores_old_samples() -> None:
+    from mavguide.service.vehicle import VehicleTracker
+
+    enc = mavutil.mavlink.MAVLink(None)
+    tr = VehicleTracker()
+
+    def lpn(tb: int) -> bool:
+        return tr.update(_decoded(enc.local_position_ned_encode(tb, 1.0, 0, 0, 0, 0, 0), src=1), 0.0)
+
+    assert lpn(5000) and not lpn(5000)          # a duplicate is not a new sample
+    assert not lpn(4900)                        # reordered: older than the last one
+    assert lpn(5100) and tr.reboots == 0
+    assert lpn(200) and tr.reboots == 1         # time_boot_ms went back by more than 1 s: a new boot
+
+
+def test_tracker_reads_mode_and_armed_from_the_autopilot_heartbeat_only() -> None:
+    from mavguide.service.vehicle import VehicleTracker
+
+    enc = mavutil.mavlink.MAVLink(None)
+    tr = VehicleTracker()
+    tr.update(_decoded(enc.heartbeat_encode(2, 3, 128 | 1, 20, 4), src=1), 1.0)    # quad, armed, GUIDED_NOGPS
+    assert tr.state.armed and tr.state.custom_mode == 20 and tr.state.guided
+    tr.update(_decoded(enc.heartbeat_encode(6, 8, 0, 0, 4), src=1), 2.0)           # a GCS on the same system
+    assert tr.state.armed and tr.state.custom_mode == 20
