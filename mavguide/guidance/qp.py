@@ -319,12 +319,15 @@ class MpcQp:
 
     def _run(self, s: piqp.DenseSolver, c: FloatArray, Gm: FloatArray | None, h: FloatArray | None,
              xl: FloatArray, xu: FloatArray) -> FloatArray | None:
-        if Gm is None:
-            s.update(c=c, x_l=xl, x_u=xu)
-        else:
-            s.update(c=c, G=Gm, h_u=h, x_l=xl, x_u=xu)
-        status = s.solve()
-        x = np.asarray(s.result.x)
+        try:
+            if Gm is None:
+                s.update(c=c, x_l=xl, x_u=xu)
+            else:
+                s.update(c=c, G=Gm, h_u=h, x_l=xl, x_u=xu)
+            status = s.solve()
+            x = np.asarray(s.result.x)
+        except (ValueError, RuntimeError):          # a solver error is a failure, never a crash
+            return None
         if status != piqp.PIQP_SOLVED or not np.all(np.isfinite(x)):
             return None
         return x
@@ -533,8 +536,11 @@ def solve_naive(
     xu = np.full(nv, np.inf)
     s = piqp.DenseSolver()
     s.settings.max_iter = qp._max_iter
-    s.setup(np.asfortranarray(P), c, None, None, np.asfortranarray(Xi), None, xi, xl, xu)
-    status = s.solve()
+    try:
+        s.setup(np.asfortranarray(P), c, None, None, np.asfortranarray(Xi), None, xi, xl, xu)
+        status = s.solve()
+    except (ValueError, RuntimeError):
+        return qp._braking(v_ned, None, t0, 1, 0)
     x = np.asarray(s.result.x)
     iters = int(s.result.info.iter)
     if status != piqp.PIQP_SOLVED or not np.all(np.isfinite(x)):

@@ -141,3 +141,22 @@ def test_reference_modes_both_finish_the_mission() -> None:
                      [Polytope.box((10.0, 2.5, -3.0), (11.5, 4.0, 0.0))])
         cmds, _ = fly(g, np.array([1.0, 1.0, -1.0, 0, 0, 0]), 600)
         assert cmds[-1].finished, mode
+
+
+def test_random_and_extreme_samples_never_raise_and_respect_the_input_box() -> None:
+    rng = np.random.default_rng(11)
+    obstacles = [Polytope.box((10.0, 2.5, -3.0), (11.5, 4.0, 0.0)),
+                 Polytope.prism([(11.5, 10.0), (11.5, 11.5), (10.0, 11.5)], -3.0, 0.0)]
+    g = Guidance(CFG, PAPER_WPS, obstacles)
+    u_lo, u_hi = np.array([-1, -1, -10.19]), np.array([1, 1, 7.81])
+    for k in range(150):
+        scale = [1.0, 10.0, 1e3][k % 3]           # inside the box, far outside it, absurdly far
+        p = rng.normal(size=3) * scale + np.array([6.0, 6.0, -1.0])
+        if k % 7 == 0:
+            p = np.array([10.7, 3.2, -1.0]) + rng.normal(size=3) * 0.2    # inside an obstacle
+        v = rng.normal(size=3) * [1.0, 5.0, 50.0][k % 3]
+        cmd = g.step(p, v)
+        assert np.all(np.isfinite(cmd.accel_ned)) and np.all(np.isfinite(cmd.q_frd2ned))
+        assert np.isfinite(cmd.thrust) and np.isfinite(cmd.constraint_violation)
+        assert np.all(cmd.accel_ned >= u_lo - 1e-6) and np.all(cmd.accel_ned <= u_hi + 1e-6)
+        assert cmd.solver_status in set(SolverStatus)
