@@ -44,7 +44,7 @@ from mavguide.guidance.polytope import Polytope, PolytopeError
 FloatArray = npt.NDArray[np.float64]
 
 CIRCLE_SIDES = 16
-DEFAULT_FENCE_D_RANGE = (-120.0, 0.0)
+DEFAULT_FENCE_D_RANGE = (-120.0, 2.0)  # 120 m up to 2 m below the origin (a grounded vehicle is inside)
 POLY_INCL, POLY_EXCL, CIRCLE_INCL, CIRCLE_EXCL, RETURN_POINT, RALLY = 5001, 5002, 5003, 5004, 5000, 5100
 
 
@@ -88,7 +88,8 @@ def load_fence(
 
     ``d_range`` = (d_top, d_bottom), NED, d_top < d_bottom: the vertical extent of the exclusion prisms
     and of the inclusion box; normally (top of the position box, 0.0); default
-    ``DEFAULT_FENCE_D_RANGE`` = (-120, 0), up to 120 m above the origin. ``margin_m`` grows every
+    ``DEFAULT_FENCE_D_RANGE`` = (-120, 2): from 120 m above the origin to 2 m below it, so that a vehicle
+    standing on the ground is strictly inside the inclusion box. ``margin_m`` grows every
     exclusion obstacle. ``model``: the geodesy model (:mod:`mavguide.files.geodesy`).
     """
     text = read_text_file(path, what="fence file")

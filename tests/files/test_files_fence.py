@@ -148,3 +148,10 @@ def test_fuzz_only_config_errors(text: str) -> None:
         assert str(e).startswith("f")
         return
     assert all(o.polytope.A.shape[1] == 3 for o in fs.obstacles)
+
+
+def test_default_vertical_range_contains_a_grounded_vehicle() -> None:
+    fs = load_fence(DATA / "nxxvaa_fence_test_mission.waypoints", origin=ORIGIN)
+    lo, hi = fs.inclusion_box_ned  # type: ignore[misc]
+    assert lo[2] < -100.0 and hi[2] > 0.0  # the ground at the origin (D = 0) is strictly inside
+    assert fs.exclusions is fs.obstacles
