@@ -59,9 +59,11 @@ def q_pitch(deg: float) -> list[float]:
 
 
 def fly(c: Any, q: list[float], thrust: float, seconds_sim: float, speedup: float, mask: int = 7) -> Any:
-    """Send the target at ~20 Hz for ``seconds_sim`` simulated s; returns the last LOCAL_POSITION_NED."""
+    """Send the target at ~20 Hz (wall) for ``seconds_sim`` of SIMULATED time (read from time_boot_ms,
+    so a slow machine only makes it take longer); returns the last LOCAL_POSITION_NED."""
     last = None
-    deadline = time.monotonic() + seconds_sim / speedup
+    t_end_ms = None
+    deadline = time.monotonic() + 10.0 * seconds_sim / speedup + 10.0
     while time.monotonic() < deadline:
         attitude(c, q, thrust, mask)
         m = c.recv_match(type=["LOCAL_POSITION_NED", "STATUSTEXT"], blocking=True, timeout=0.05)
@@ -69,7 +71,18 @@ def fly(c: Any, q: list[float], thrust: float, seconds_sim: float, speedup: floa
             texts(c).append(m.text)
         elif m is not None:
             last = m
-    return last
+            if t_end_ms is None:
+                t_end_ms = m.time_boot_ms + seconds_sim * 1000.0
+            elif m.time_boot_ms >= t_end_ms:
+                return last
+    pytest.fail(f"simulated time did not advance by {seconds_sim} s")
+
+
+def sim_wait(c: Any, seconds_sim: float, kind: str = "ATTITUDE") -> Any:
+    """Wait until ``seconds_sim`` of simulated time has passed (by ``kind``'s time_boot_ms); returns
+    the first ``kind`` message after it."""
+    t_end = recv(c, kind).time_boot_ms + seconds_sim * 1000.0
+    return recv(c, kind, 10.0 * seconds_sim + 10.0, lambda m: m.time_boot_ms >= t_end)
 
 
 def texts(c: Any) -> list[str]:
@@ -231,19 +244,19 @@ def test_attitude_target_ignored_outside_guided(sitl_factory, mav_client):
 
 
 def test_guid_timeout_levels_and_holds_altitude(sitl_factory, mav_client):
-    # real time: GUID_TIMEOUT = 3 s of simulated time = 3 s of wall time at speedup 1
-    s = sitl_factory("--speedup", "1")
+    # speedup-aware: every time below is simulated time read from time_boot_ms
+    speedup = 3.0
+    s = sitl_factory("--speedup", str(speedup))
     c = mav_client(s.port)
-    takeoff_nogps(c, 1.0, 1.5)
-    fly(c, q_pitch(-8.0), 0.5, 1.0, 1.0)
-    t_last = time.monotonic()
-    # still tilted shortly after the last target (well before the timeout)
-    time.sleep(1.0)
-    assert latest(c, "ATTITUDE").pitch < math.radians(-6)
-    # levelled after the timeout (3 s + settling), altitude held, mode unchanged
-    time.sleep(max(0.0, 4.0 - (time.monotonic() - t_last)))
-    att = latest(c, "ATTITUDE")
-    assert abs(att.pitch) < math.radians(1.0) and abs(att.roll) < math.radians(1.0)
+    takeoff_nogps(c, speedup, 1.5)
+    fly(c, q_pitch(-8.0), 0.5, 1.5, speedup)
+    t_last = latest(c, "ATTITUDE").time_boot_ms  # at or just after the last target
+    # still tilted well before GUID_TIMEOUT (3 s)
+    a = recv(c, "ATTITUDE", 10, lambda m: m.time_boot_ms >= t_last + 2000)
+    assert a.pitch < math.radians(-6)
+    # levelled after the timeout (+ 0.8 s to settle), altitude held, mode unchanged
+    b = recv(c, "ATTITUDE", 10, lambda m: m.time_boot_ms >= t_last + 3800)
+    assert abs(b.pitch) < math.radians(1.0) and abs(b.roll) < math.radians(1.0)
     m = latest(c, "LOCAL_POSITION_NED")
     assert abs(m.vz) < 0.3
     heartbeat_with(c, lambda m: m.custom_mode == GUIDED_NOGPS)
@@ -298,26 +311,40 @@ def test_params_read_list_set(sitl_factory, mav_client):
     )
 
 
-def count_rate(c: Any, kind: str, wall_s: float) -> float:
-    """Messages of ``kind`` per wall second over ``wall_s``."""
-    while c.recv_match(blocking=False) is not None:
+def sim_rate(c: Any, kind: str, seconds_sim: float) -> float:
+    """Rate of ``kind`` in messages per SIMULATED second (from time_boot_ms) over ``seconds_sim``."""
+    first = recv(c, kind)
+    while (n := c.recv_match(type=kind, blocking=False)) is not None:
+        first = n  # skip what was queued before
+    t0, count = first.time_boot_ms, 0
+    while True:
+        m = recv(c, kind, 10.0 * seconds_sim + 5.0)
+        count += 1
+        if m.time_boot_ms - t0 >= seconds_sim * 1000.0:
+            return count / ((m.time_boot_ms - t0) / 1000.0)
+
+
+def none_for(c: Any, kind: str, seconds_sim: float) -> bool:
+    """True if no ``kind`` arrives during ``seconds_sim`` of simulated time (clocked by HEARTBEATs)."""
+    while c.recv_match(type=kind, blocking=False) is not None:
         pass
-    n = 0
-    deadline = time.monotonic() + wall_s
-    while time.monotonic() < deadline:
-        m = c.recv_match(type=kind, blocking=True, timeout=0.05)
-        n += m is not None
-    return n / wall_s
+    t_end = recv(c, "SYSTEM_TIME").time_boot_ms + seconds_sim * 1000.0
+    while True:
+        m = recv(c, [kind, "SYSTEM_TIME"], 10.0 * seconds_sim + 5.0)
+        if m.get_type() == kind:
+            return False
+        if m.time_boot_ms >= t_end:
+            return True
 
 
 def test_message_interval_and_request_data_stream(sitl_factory, mav_client):
-    s = sitl_factory("--speedup", "1")
+    s = sitl_factory("--speedup", "3")
     c = mav_client(s.port)
-    assert count_rate(c, "LOCAL_POSITION_NED", 1.5) == pytest.approx(10, abs=2.5)
+    assert sim_rate(c, "LOCAL_POSITION_NED", 2.0) == pytest.approx(10, abs=1)
     assert command(c, ML.MAV_CMD_SET_MESSAGE_INTERVAL, ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000) == 0
-    assert count_rate(c, "LOCAL_POSITION_NED", 1.5) == pytest.approx(50, abs=8)
+    assert sim_rate(c, "LOCAL_POSITION_NED", 2.0) == pytest.approx(50, abs=2)
     assert command(c, ML.MAV_CMD_SET_MESSAGE_INTERVAL, ML.MAVLINK_MSG_ID_ATTITUDE, -1) == 0
-    assert count_rate(c, "ATTITUDE", 1.0) == 0
+    assert none_for(c, "ATTITUDE", 2.0)
     c.mav.command_long_send(
         c.target_system,
         c.target_component,
@@ -334,7 +361,7 @@ def test_message_interval_and_request_data_stream(sitl_factory, mav_client):
     assert recv(c, "MESSAGE_INTERVAL").interval_us == 20000
     # REQUEST_DATA_STREAM POSITION at 2 Hz, as Mission Planner does
     c.mav.request_data_stream_send(c.target_system, c.target_component, ML.MAV_DATA_STREAM_POSITION, 2, 1)
-    assert count_rate(c, "GLOBAL_POSITION_INT", 2.0) == pytest.approx(2, abs=1)
+    assert sim_rate(c, "GLOBAL_POSITION_INT", 3.0) == pytest.approx(2, abs=0.5)
     # one-off messages
     assert command(c, ML.MAV_CMD_REQUEST_MESSAGE, ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION) == 0
     assert recv(c, "AUTOPILOT_VERSION").capabilities & ML.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
@@ -365,16 +392,20 @@ def test_two_clients_at_once_and_an_out_listener(sitl_factory, mav_client):
         # the --out station has never sent anything and still gets the default streams
         parser = ML.MAVLink(None)
         counts: dict[str, int] = {}
+        lpn_ms: list[int] = []
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 2.0:
+        while time.monotonic() - t0 < 2.5 and (len(lpn_ms) < 2 or lpn_ms[-1] - lpn_ms[0] < 2000):
             try:
                 data = listener.recv(65535)
             except TimeoutError:
                 continue
             for m in parser.parse_buffer(data) or []:
                 counts[m.get_type()] = counts.get(m.get_type(), 0) + 1
+                if m.get_type() == "LOCAL_POSITION_NED":
+                    lpn_ms.append(m.time_boot_ms)
         assert counts.get("HEARTBEAT", 0) >= 1
-        assert counts.get("LOCAL_POSITION_NED", 0) >= 18  # >= 10 Hz over 2 s, minus jitter
+        # >= 10 Hz of simulated time
+        assert (len(lpn_ms) - 1) / ((lpn_ms[-1] - lpn_ms[0]) / 1000.0) >= 9.5
         for kind in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYS_STATUS", "EXTENDED_SYS_STATE", "SYSTEM_TIME"):
             assert counts.get(kind, 0) >= 1, kind
         # commands arriving on the --out link are served too
@@ -413,8 +444,7 @@ def test_rtl_returns_home_and_lands_and_global_position_matches_local(sitl_facto
     takeoff_nogps(c, speedup, 2.0)
     fly(c, q_pitch(-10.0), 0.5, 2.5, speedup)
     fly(c, [1, 0, 0, 0], 0.5, 1.5, speedup)
-    lp = latest(c, "LOCAL_POSITION_NED")
-    gp = latest(c, "GLOBAL_POSITION_INT")
+    lp, gp = same_time(c, "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
     assert lp.x > 2.0
     # independent check of the geodesy: 1 deg of latitude is 110.947 km at -35.36 deg (WGS84 meridian radius)
     north_m = (gp.lat * 1e-7 - (-35.363261)) * 110_947.0
@@ -430,6 +460,20 @@ def test_rtl_returns_home_and_lands_and_global_position_matches_local(sitl_facto
     assert m.z > -0.05 and math.hypot(m.x, m.y) < 1.0
 
 
+def same_time(c: Any, kind_a: str, kind_b: str) -> tuple[Any, Any]:
+    """A message of each kind with the same time_boot_ms (sampled at the same simulated instant)."""
+    seen: dict[str, dict[int, Any]] = {kind_a: {}, kind_b: {}}
+    deadline = time.monotonic() + 10.0
+    while time.monotonic() < deadline:
+        m = recv(c, [kind_a, kind_b])
+        seen[m.get_type()][m.time_boot_ms] = m
+        common = seen[kind_a].keys() & seen[kind_b].keys()
+        if common:
+            t = max(common)
+            return seen[kind_a][t], seen[kind_b][t]
+    pytest.fail(f"no {kind_a} and {kind_b} with the same time_boot_ms")
+
+
 def test_brake_stops_and_holds(sitl_factory, mav_client):
     speedup = 5.0
     s = sitl_factory("--speedup", str(speedup))
@@ -438,11 +482,9 @@ def test_brake_stops_and_holds(sitl_factory, mav_client):
     fly(c, q_pitch(-15.0), 0.5, 2.0, speedup)
     assert latest(c, "LOCAL_POSITION_NED").vx > 3.0
     assert set_mode(c, BRAKE) == 0
-    time.sleep(4.0 / speedup)
-    a = latest(c, "LOCAL_POSITION_NED")
+    a = sim_wait(c, 4.0, "LOCAL_POSITION_NED")
     assert math.hypot(a.vx, a.vy) < 0.3 and abs(a.vz) < 0.3
-    time.sleep(2.0 / speedup)
-    b = latest(c, "LOCAL_POSITION_NED")
+    b = sim_wait(c, 2.0, "LOCAL_POSITION_NED")
     assert math.dist((a.x, a.y, a.z), (b.x, b.y, b.z)) < 0.3
 
 
@@ -454,8 +496,7 @@ def test_guided_takeoff_command_climbs_to_the_altitude(sitl_factory, mav_client)
     assert arm(c) == 0
     assert command(c, ML.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == 0
     recv(c, "LOCAL_POSITION_NED", 20, lambda m: m.z < -2.9)
-    time.sleep(3.0 / speedup)
-    m = latest(c, "LOCAL_POSITION_NED")
+    m = sim_wait(c, 3.0, "LOCAL_POSITION_NED")
     assert m.z == pytest.approx(-3.0, abs=0.2) and math.hypot(m.x, m.y) < 0.3
     # flying: a normal disarm is refused
     assert arm(c, 0.0) == ML.MAV_RESULT_FAILED
