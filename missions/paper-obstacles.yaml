@@ -28,8 +28,10 @@
 #    checks that obstacles beyond beta are ignored (14) and exercises the prism format.
 # Heights: from the ground (D = 0) to 3 m (D = -3), above the flight level of 1 m.
 # No safety margin, so that "inside" means inside the polytope itself (check --json's A p < b).
-# First measurement (mavguide-sitl montecarlo, 20 runs, seed 1, both attitude presets):
-# beta = 0: 20/20 runs enter an obstacle; beta = 1.5: 0/20, every run reaches w4.
+# Measured (mavguide-sitl montecarlo-paper, 100 runs per campaign, seed 0; see the README's Monte
+# Carlo section): ArduCopter-like loop: beta = 0: 100/100 runs enter an obstacle (up to 1.02 m);
+# beta = 1.5: 0/100, every run reaches w4, closest approach 0.68 m. The paper's Kp = 20, Kd = 8:
+# beta = 0: 100/100; beta = 1.5: 1/100 grazes corner_w3 by 1.3 cm (w3 overshoot up to 1.51 m).
 margin_m: 0.0
 obstacles:
   - name: wall_leg1

@@ -107,7 +107,7 @@ def fig3_trajectories_3d(c: Campaign, path: Path) -> Path:
     for o in c.obstacles():
         faces = [np.column_stack([f[:, 0], f[:, 1], -f[:, 2]]) for f in polytope_faces(o)]
         ax.add_collection3d(Poly3DCollection(faces, facecolor="tab:green", edgecolor="darkgreen",
-                                             alpha=0.35, linewidth=0.5))
+                                             alpha=0.22, linewidth=0.5))
     for p in c.p_ned:
         ax.plot(p[:, 0], p[:, 1], -p[:, 2], color=GREY, linewidth=0.5, alpha=0.6)
     mean = padded(c.p_ned).mean(axis=0)
@@ -121,7 +121,8 @@ def fig3_trajectories_3d(c: Campaign, path: Path) -> Path:
     ax.set_zlabel("up = Z_G (m)")
     ax.set_title(f"Fig. 3: {len(c.p_ned)} runs, β = {c.beta_m:g} m")
     ax.legend(loc="upper left", fontsize=8)
-    ax.view_init(elev=35, azim=-125)
+    ax.view_init(elev=30, azim=140)  # from beyond w4, where no obstacle hides the paths
+    ax.set_box_aspect((1.0, 1.0, 0.4))
     return _save(fig, path)
 
 

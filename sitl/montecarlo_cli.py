@@ -84,10 +84,12 @@ def _positive_float(text: str) -> float:
     return v
 
 
-def _add_common_flight_options(p: argparse.ArgumentParser) -> None:
+def _add_common_flight_options(p: argparse.ArgumentParser, *, gains: bool = True) -> None:
     g = p.add_argument_group("vehicle, wind and guidance")
-    g.add_argument("--gains", choices=("arducopter", "paper"), default="arducopter",
-                   help="attitude-loop preset of the SITL (default arducopter: Kp=100, Kd=20; paper: 20, 8)")
+    if gains:
+        g.add_argument("--gains", choices=("arducopter", "paper"), default="arducopter",
+                       help="attitude-loop preset of the SITL (default arducopter: Kp=100, Kd=20; "
+                            "paper: 20, 8)")
     g.add_argument("--wind", type=_vec3, default=(0.0, 0.0, 0.0), metavar="N,E,D",
                    help="constant wind force in N, local NED (default 0,0,0)")
     g.add_argument("--no-gusts", dest="gusts", action="store_false",
@@ -385,8 +387,8 @@ def add_arguments_paper(p: argparse.ArgumentParser) -> None:
                    help="also copy the README figures (Fig. 3 and Fig. 4 of the first preset) here")
     p.add_argument("--mission", metavar="FILE", help=argparse.SUPPRESS)
     p.add_argument("--obstacles", metavar="FILE", help=argparse.SUPPRESS)
-    _add_common_flight_options(p)
-    p.set_defaults(gains=None)
+    _add_common_flight_options(p, gains=False)
+    p.set_defaults(gains="arducopter")
 
 
 def main_paper(args: argparse.Namespace) -> int:
