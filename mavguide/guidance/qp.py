@@ -9,6 +9,8 @@ Formulation (the paper's problem, rewritten exactly; see the README section "Gui
 * The dynamics and the cost are the same on each axis, so the Hessian is block diagonal per axis. The
   position box (28)/(30) and every axis-aligned obstacle face (17)/(31) are bounds on one axis; when
   no other face row is needed the QP splits exactly into three N-variable problems, solved one by one.
+  A slanted face couples only the axes its normal involves (N and E for the side of a vertical
+  prism): those are solved together, the other axes alone.
 * Redundant rows are dropped exactly: with ``U`` inside its hard box, the reachable interval of every
   predicted position is known in closed form (W >= 0), and a row that no admissible ``U`` can violate
   changes nothing and is left out.
@@ -81,7 +83,7 @@ class QpSolution:
         or obstacle row by ``violation_m``) or BRAKING (solver failure: braking command).
     violation_m: largest violation of a position or obstacle row by the plan (0 when none).
     solver_calls: PIQP solves used; iterations: their total iterations; formulation: what was solved
-        ("unconstrained", "per-axis", "full", "naive", "braking").
+        ("unconstrained", "active-set", "per-axis", "coupled", "naive", "braking").
     """
 
     accel_ned: FloatArray
@@ -168,7 +170,7 @@ class MpcQp:
         self._two_rho = 2.0 * float(config.rho)
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
         self._P_axis = self._block_hessian(1, 2)
-        self._P_full = self._block_hessian(3, 7)
+        self._P_coupled: dict[int, FloatArray] = {}
         # the per-axis solvers flights use are set up now (~35 us each), not in flight; others lazily
         self._solver(n, 0, np.asfortranarray(self._H))
         for b in _BUCKETS[:6]:
@@ -279,11 +281,23 @@ class MpcQp:
             self._active = [None, None, None]
             return QpSolution(np.clip(Uu[0], umin, umax), Uu, Yu, SolverStatus.UNCONSTRAINED, 0.0, 0, 0,
                               "unconstrained", time.perf_counter() - t0)
+        coupled: list[int] = []
         if need_face.any():
-            need_lo, need_hi = self._needed(rows)
-            result = self._solve_full(rows, c, need_lo, need_hi, need_face)
-            formulation = "full"
-            self._active = [None, None, None]
+            # the axes some needed slanted face couples (N and E for a vertical prism); the others
+            # stay independent problems (normal components below _ALIGN_TOL count as zero)
+            used = need_face.any(axis=0)
+            coupled = np.flatnonzero((np.abs(rows.face_n[used]) > _ALIGN_TOL).any(axis=0)).tolist()
+            alone = ok_axis.copy()
+            alone[coupled] = True
+            result = self._solve_axes(rows, c, alone, Uu, r_u)
+            U1, calls1, iters1 = result
+            if U1 is not None and not (ok_axis[coupled].all() and faces_ok):
+                need_lo, need_hi = self._needed(rows)
+                Uc, calls2, iters2 = self._solve_coupled(rows, c, need_lo, need_hi, need_face, coupled)
+                if Uc is not None:
+                    U1[:, coupled] = Uc
+                result = (None if Uc is None else U1, calls1 + calls2, iters1 + iters2)
+            formulation = "coupled"
         else:
             result = self._solve_axes(rows, c, ok_axis, Uu, r_u)
             formulation = "per-axis" if result[1] else "active-set"
@@ -298,10 +312,9 @@ class MpcQp:
         if rows.face_t.size:
             viol = max(viol, float(np.max(rows.face_t[None, :] - Y @ rows.face_n.T)))
         status = SolverStatus.SOFTENED if viol > _SOFT_TOL else SolverStatus.SOLVED
-        if formulation != "full":        # remember the active sets for the next step's guess
-            act = r >= -_ACT_TOL
-            for a in range(3):
-                self._active[a] = None if (ok_axis[a] or viol > _SOFT_TOL) else act[:, a]
+        act = r >= -_ACT_TOL                # remember the active sets for the next step's guess
+        for a in range(3):
+            self._active[a] = None if (ok_axis[a] or viol > _SOFT_TOL or a in coupled) else act[:, a]
         return QpSolution(U[0].copy(), U, Y, status, viol, calls, iters, formulation,
                           time.perf_counter() - t0)
 
@@ -427,48 +440,53 @@ class MpcQp:
             return Uu - lam @ self._AHi.take(S, axis=0)
         return None
 
-    def _solve_full(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
-                    need_hi: npt.NDArray[np.bool_], need_face: npt.NDArray[np.bool_]
-                    ) -> tuple[FloatArray | None, int, int]:
-        """All axes together (a face row couples them); x = [U_n, U_e, U_d, s_lo(3), s_hi(3), s_f]."""
+    def _solve_coupled(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
+                       need_hi: npt.NDArray[np.bool_], need_face: npt.NDArray[np.bool_], axes: list[int]
+                       ) -> tuple[FloatArray | None, int, int]:
+        """The axes a slanted face couples, together: x = [U_a for a in axes, s_lo, s_hi, s_f]."""
         n = self.n
-        nv = 3 * n + 7
-        m = int(need_lo.sum() + need_hi.sum() + need_face.sum())
+        na = len(axes)
+        nv = na * n + 2 * na + 1
+        P = self._P_coupled.get(na)
+        if P is None:
+            P = self._P_coupled[na] = self._block_hessian(na, 2 * na + 1)
+        m = int(need_lo[:, axes].sum() + need_hi[:, axes].sum() + need_face.sum())
         mb = _key_bucket(m)
-        s = self._solver(nv, mb, self._P_full)
+        s = self._solver(nv, mb, P)
         Gm = np.zeros((mb, nv), order="F")
         h = np.full(mb, _PAD_H)
         r = 0
-        for a in range(3):
+        for q, a in enumerate(axes):
+            cols = slice(q * n, (q + 1) * n)
             ih = np.flatnonzero(need_hi[:, a])
             k = ih.size
-            Gm[r : r + k, a * n : (a + 1) * n] = self._W[ih]
-            Gm[r : r + k, 3 * n + 3 + a] = -1.0
+            Gm[r : r + k, cols] = self._W[ih]
+            Gm[r : r + k, na * n + na + q] = -1.0                      # s_hi of axis a
             h[r : r + k] = rows.hi[a] - rows.base[ih, a]
             r += k
             il = np.flatnonzero(need_lo[:, a])
             k = il.size
-            Gm[r : r + k, a * n : (a + 1) * n] = -self._W[il]
-            Gm[r : r + k, 3 * n + a] = -1.0
+            Gm[r : r + k, cols] = -self._W[il]
+            Gm[r : r + k, na * n + q] = -1.0                           # s_lo of axis a
             h[r : r + k] = rows.base[il, a] - rows.lo[a]
             r += k
         for f in range(rows.face_t.size):
             it = np.flatnonzero(need_face[:, f])
             k = it.size
             nf = rows.face_n[f]
-            for a in range(3):                      # -(n_f . W_i U) - s_f <= n_f . base_i - theta_f
-                Gm[r : r + k, a * n : (a + 1) * n] = -nf[a] * self._W[it]
+            for q, a in enumerate(axes):         # -(n_f . W_i U) - s_f <= n_f . base_i - theta_f
+                Gm[r : r + k, q * n : (q + 1) * n] = -nf[a] * self._W[it]
             Gm[r : r + k, nv - 1] = -1.0
-            h[r : r + k] = rows.base[it] @ nf - rows.face_t[f]
+            h[r : r + k] = rows.base[it][:, axes] @ nf[axes] - rows.face_t[f]
             r += k
-        cc = np.concatenate([c.T.reshape(-1), np.full(7, self.penalty)])
-        xl = np.concatenate([np.repeat(self.u_min, n), np.zeros(7)])
-        xu = np.concatenate([np.repeat(self.u_max, n), np.full(7, np.inf)])
+        cc = np.concatenate([c[:, axes].T.reshape(-1), np.full(2 * na + 1, self.penalty)])
+        xl = np.concatenate([np.repeat(self.u_min[axes], n), np.zeros(2 * na + 1)])
+        xu = np.concatenate([np.repeat(self.u_max[axes], n), np.full(2 * na + 1, np.inf)])
         x = self._run(s, cc, Gm, h, xl, xu)
         it_ = int(s.result.info.iter)
         if x is None:
             return None, 1, it_
-        return x[: 3 * n].reshape(3, n).T.copy(), 1, it_
+        return x[: na * n].reshape(na, n).T.copy(), 1, it_
 
 
 def solve_naive(

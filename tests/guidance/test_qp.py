@@ -75,6 +75,8 @@ CASES = [
     ((11.0, 1.2, -1.0), (2.0, 0.3, 0.0), (0.2, 0.1, 0.0), (12.5, 6.0, -1.0), [(0.0, -1.0, 0.0)], [-2.0]),
     ((11.0, 1.2, -1.0), (1.0, 0.3, 0.0), (-0.2, 0.1, 0.0), (11.5, 8.0, -1.0),
      [(-np.sqrt(0.5), -np.sqrt(0.5), 0.0)], [-10.5]),
+    ((11.0, 1.2, -1.0), (1.0, 0.3, -0.5), (-0.2, 0.1, 0.0), (11.5, 8.0, -3.0),    # 3-axis slanted face
+     [(-0.5, -0.5, np.sqrt(0.5))], [-9.3]),
     ((2.0, 2.0, -0.5), (-0.8, 0.5, 1.0), (0.0, 0.0, 0.5), (2.0, 6.0, -3.0),
      [(0.0, 0.0, -1.0), (1.0, 0.0, 0.0)], [0.2, 1.5]),
 ]
@@ -117,7 +119,7 @@ def test_slanted_face_is_respected_by_the_plan() -> None:
     qp = MpcQp(CFG)
     sol = qp.solve(consistent_z(p, v, up), up, straight_reference(p, np.array([14.0, 13.0, -1.0])),
                    nf[None, :], np.array([theta]), v)
-    assert sol.formulation == "full" and sol.status == SolverStatus.SOLVED
+    assert sol.formulation == "coupled" and sol.status == SolverStatus.SOLVED
     assert np.min(sol.Y_ned @ nf) >= theta - 1e-6
     assert np.max(sol.Y_ned[:, 0] + sol.Y_ned[:, 1]) == pytest.approx(21.8, abs=1e-4)  # it binds
 
