@@ -377,7 +377,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
         fj = np.array(forces[j]).reshape(-1, 3)
         results[j] = RunResult(
             index=task.run_indices[j],
-            t_s=np.arange(m) * (store_every * dt),
+            t_s=np.arange(m, dtype=np.float64) * (store_every * dt),
             p_ned=pj,
             v_ned=V[j, :m].copy(),
             u_ned=U[j, :m].copy(),
@@ -552,6 +552,7 @@ def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, work
     global _RUN_HOOK
     results: list[RunResult] = []
     queue = None
+    ex: Executor
     if executor is None:
         ex, queue = _process_pool(workers)
         if queue is not None:
@@ -578,6 +579,9 @@ def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, work
         except BaseException:
             for fut in futures:
                 fut.cancel()
+            if executor is None:  # our own pool: stop the chunks in flight too (Ctrl-C, a failed chunk)
+                for proc in list(getattr(ex, "_processes", {}).values()):
+                    proc.terminate()
             raise
     finally:
         _RUN_HOOK = None
@@ -592,8 +596,16 @@ def _process_pool(workers: int) -> tuple[ProcessPoolExecutor, Any]:
 
     if "fork" in mp.get_all_start_methods():
         ctx = mp.get_context("fork")
-        return ProcessPoolExecutor(max_workers=workers, mp_context=ctx), ctx.SimpleQueue()
-    return ProcessPoolExecutor(max_workers=workers), None  # pragma: no cover - not Linux
+        return (ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_worker_init),
+                ctx.SimpleQueue())
+    return ProcessPoolExecutor(max_workers=workers, initializer=_worker_init), None  # pragma: no cover
+
+
+def _worker_init() -> None:
+    """Workers ignore Ctrl-C: the parent handles it and stops them (no traceback per worker)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -708,7 +720,7 @@ def prepare_out_dir(out: str | Path) -> Path:
 
 
 def write_runs_npz(result: CampaignResult, out_dir: Path) -> Path:
-    arrays: dict[str, FloatArray] = {}
+    arrays: dict[str, Any] = {}
     for r in result.runs:
         arrays[f"run{r.index}_t"] = r.t_s
         arrays[f"run{r.index}_p_ned"] = r.p_ned

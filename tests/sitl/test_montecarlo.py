@@ -301,3 +301,25 @@ def test_cli_refuses_bad_input_without_traceback(tmp_path: Path) -> None:
     assert not (tmp_path / "o" / "summary.json").exists()
     r = _cli("montecarlo-report", str(tmp_path), str(tmp_path), cwd=tmp_path)
     assert r.returncode == 2 and "summary.json: not found" in r.stderr
+
+
+def test_ctrl_c_stops_the_workers_and_writes_nothing(tmp_path: Path) -> None:
+    import os
+    import signal
+
+    out = tmp_path / "o"
+    p = subprocess.Popen(
+        [sys.executable, "-m", "sitl.montecarlo_cli", "montecarlo", "--runs", "4", "--workers", "2",
+         "--out", str(out)], stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    try:
+        assert p.stderr is not None
+        first = p.stderr.readline()  # the first progress line: the campaign is flying
+        assert "0/4 runs" in first
+        os.killpg(p.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
+        err = p.communicate(timeout=60)[1]
+    finally:
+        if p.poll() is None:
+            p.kill()
+    assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    assert list(out.iterdir()) == []
