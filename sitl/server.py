@@ -45,6 +45,7 @@ FloatArray = npt.NDArray[np.float64]
 DEFAULT_HOME = GeoOrigin(-35.363261, 149.165230, 584.0)
 DEFAULT_UDP = ("127.0.0.1", 5760)
 AUTOPILOT_RATE_HZ = 100.0
+STATUS_PERIOD_S = 10.0  # wall time between progress lines
 GAINS = {"arducopter": ARDUCOPTER_LIKE, "paper": PAPER}
 
 
@@ -258,7 +259,14 @@ class Sitl:
         wall0 = time.monotonic()
         sim0 = self.t_s
         max_batch = max(1, int(0.05 / self.dt_s))  # at most 50 ms of simulated time per wake-up
+        next_status = time.monotonic() + STATUS_PERIOD_S
+        status_sim, status_wall = self.t_s, time.monotonic()
         while not self._stop:
+            if time.monotonic() >= next_status:
+                now = time.monotonic()
+                rate = (self.t_s - status_sim) / max(1e-9, now - status_wall)
+                self.say(self.status_line(rate))
+                status_sim, status_wall, next_status = self.t_s, now, now + STATUS_PERIOD_S
             if duration_s is not None and self.t_s - sim0 >= duration_s:
                 break
             target = sim0 + (time.monotonic() - wall0) * speedup
@@ -290,6 +298,15 @@ class Sitl:
                     ready = []
                 if ready:
                     self.link.poll(self.state())
+
+    def status_line(self, rate: float) -> str:
+        """The progress line printed every STATUS_PERIOD_S of wall time."""
+        p = self.quad.p_ned[0]
+        return (
+            f"status: {Mode(self.ap.mode).name}, {'armed' if self.ap.armed else 'disarmed'}, "
+            f"p_ned ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m, {rate:.1f} x real time, "
+            f"{self.link.rx_count} messages received"
+        )
 
     def close(self) -> None:
         """Close the sockets and finish the log (idempotent)."""

@@ -500,3 +500,65 @@ def test_guided_takeoff_command_climbs_to_the_altitude(sitl_factory, mav_client)
     assert m.z == pytest.approx(-3.0, abs=0.2) and math.hypot(m.x, m.y) < 0.3
     # flying: a normal disarm is refused
     assert arm(c, 0.0) == ML.MAV_RESULT_FAILED
+
+
+# --- the autopilot's rules without the network (pure, fast) --------------------------------------------
+def _state(t: float, landed: bool = False, d: float = -5.0):
+    import numpy as np
+
+    from sitl.autopilot import VehicleState
+
+    return VehicleState(
+        t, np.array([0.0, 0.0, d]), np.zeros(3), np.array([1.0, 0, 0, 0]), np.zeros(3), landed
+    )
+
+
+def test_climb_rate_reading_of_thrust_is_arducopters():
+    from sitl.autopilot import climb_rate_from_thrust
+
+    # ArduCopter: 0.5 = 0; 1 = +WPNAV_SPEED_UP; 0 = -WPNAV_SPEED_DN; linear in between; clipped to 0..1
+    up, dn = 2.5, 1.5
+    assert climb_rate_from_thrust(0.5, up, dn) == 0.0
+    assert climb_rate_from_thrust(1.0, up, dn) == pytest.approx(2.5)
+    assert climb_rate_from_thrust(0.75, up, dn) == pytest.approx(1.25)
+    assert climb_rate_from_thrust(0.0, up, dn) == pytest.approx(-1.5)
+    assert climb_rate_from_thrust(0.25, up, dn) == pytest.approx(-0.75)
+    assert climb_rate_from_thrust(7.0, up, dn) == pytest.approx(2.5)
+    assert climb_rate_from_thrust(-3.0, up, dn) == pytest.approx(-1.5)
+
+
+def test_angle_boost_divides_by_the_cosine_of_the_tilt():
+    from sitl.autopilot import angle_boost
+
+    assert angle_boost(0.4, 1.0) == pytest.approx(0.4)
+    assert angle_boost(0.4, math.cos(math.radians(60))) == pytest.approx(0.8)
+    assert angle_boost(0.4, 0.0) == 0.0  # inverted: no boost, no thrust
+
+
+def test_autopilot_rules_on_simulated_time():
+    from sitl.autopilot import Autopilot, Mode
+
+    ap = Autopilot(ekf_delay_s=2.0)
+    ap.update(_state(0.0, landed=True, d=0.0))
+    assert ap.arm(True) == ML.MAV_RESULT_FAILED and not ap.ekf_ready
+    ap.update(_state(2.0, landed=True, d=0.0))
+    assert ap.ekf_ready and ap.set_mode(Mode.GUIDED_NOGPS) == 0 and ap.arm(True) == 0
+    # outside GUIDED*: ignored
+    ap.set_mode(Mode.LOITER)
+    assert not ap.attitude_target(7, [1, 0, 0, 0], [0, 0, 0], 0.5)
+    ap.set_mode(Mode.GUIDED_NOGPS)
+    h = math.radians(10) / 2
+    q = [math.cos(h), 0.0, math.sin(h), 0.0]
+    assert ap.attitude_target(7, q, [0, 0, 0], 0.5)
+    assert ap.attitude_target(0, q, [0.1, 0.0, 0.0], 0.5)  # all rate bits clear: rates as feed-forward
+    assert ap.attitude_target(128, [0, 0, 0, 0], [0.1, 0.0, 0.0], 0.5)  # ATTITUDE_IGNORE: rates only
+    assert not ap.attitude_target(7 | 64, q, [0, 0, 0], 0.5)
+    assert not ap.attitude_target(7, [1.002, 0, 0, 0], [0, 0, 0], 0.5)
+    assert ap.attitude_target(7, [1.0009, 0, 0, 0], [0, 0, 0], 0.5)  # within +-1e-3
+    assert not ap.attitude_target(3, q, [0, 0, 0], 0.5)
+    # a valid target at t = 3 s is followed until GUID_TIMEOUT (3 s) has passed, then level
+    ap.update(_state(3.0))
+    assert ap.attitude_target(7, q, [0, 0, 0], 0.5)
+    assert ap.update(_state(5.9)).q_target_frd2ned == pytest.approx(q)
+    assert ap.update(_state(6.1)).q_target_frd2ned == pytest.approx([1, 0, 0, 0], abs=1e-9)
+    assert ap.mode == Mode.GUIDED_NOGPS
