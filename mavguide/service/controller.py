@@ -88,6 +88,7 @@ class Service:
         self.last_cmd: Command | None = None
         self.latencies_s: list[float] = []
         self.step_times_s: list[float] = []    # of which Guidance.step
+        self.to_send_call_s: list[float] = []   # receipt -> the send call (before packing and sendto)
         self.steps = 0
         self.exit_code: int | None = None
         self.failsafe_reason: str | None = None
@@ -370,10 +371,12 @@ class Service:
         cmd: Command = self.guidance.step(s.p_ned, s.v_ned)
         self.step_times_s.append(time.perf_counter() - t_step)
         ok = s.armed and s.in_mode(self.cfg.guided_mode)
+        t_call = time.perf_counter()
         sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
         latency = time.perf_counter() - t_recv
         if sent:
             self.latencies_s.append(latency)
+            self.to_send_call_s.append(t_call - t_recv)
         self.steps += 1
         self.last_cmd = cmd
         if self.flightlog is not None:

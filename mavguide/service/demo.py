@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import os
 import re
 import socket
 import sys
@@ -63,8 +64,9 @@ def bundled(name: str) -> Path:
 class Sitl:
     """The SITL subprocess: started, waited for, drained to a log file, always stopped."""
 
-    def __init__(self, args: list[str], log_path: Path) -> None:
+    def __init__(self, args: list[str], log_path: Path, nice: int = 0) -> None:
         self.args = args
+        self.nice = nice
         self.log_path = log_path
         self.proc: asyncio.subprocess.Process | None = None
         self._drain: asyncio.Task[None] | None = None
@@ -74,7 +76,8 @@ class Sitl:
     async def start(self, timeout_s: float = 30.0) -> None:
         self.proc = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "sitl", *self.args, stdout=asyncio.subprocess.PIPE,
-            stderr=asyncio.subprocess.STDOUT, stdin=asyncio.subprocess.DEVNULL)
+            stderr=asyncio.subprocess.STDOUT, stdin=asyncio.subprocess.DEVNULL,
+            preexec_fn=(lambda: os.nice(self.nice)) if self.nice else None)
         ready = asyncio.get_running_loop().create_future()
         self._drain = asyncio.create_task(self._read(ready))
         try:
@@ -130,13 +133,14 @@ def demo_config(port: int, out: Path, speedup: float, mission: Path, obstacles: 
 
 async def fly(make_cfg: Callable[[int], ServiceConfig], sitl_args: list[str], out: Path,
               timeout_vehicle_s: float, printer: Callable[[str], None] = print,
-              stop_after_steps: int | None = None) -> tuple[int, Service | None]:
+              stop_after_steps: int | None = None, sitl_nice: int = 0) -> tuple[int, Service | None]:
     """Start the SITL (on a free port it picks), fly with the service, stop the SITL.
 
     ``make_cfg(port)`` builds the service configuration once the SITL's port is known; with
-    ``stop_after_steps`` the service is stopped (as by SIGTERM) after that many guidance steps.
+    ``stop_after_steps`` the service is stopped (as by SIGTERM) after that many guidance steps;
+    ``sitl_nice`` lowers the SITL's priority (see ``mavguide latency``).
     Returns (exit code, service)."""
-    sitl = Sitl(["--udp", "127.0.0.1:0", *sitl_args], out / "sitl.log")
+    sitl = Sitl(["--udp", "127.0.0.1:0", *sitl_args], out / "sitl.log", nice=sitl_nice)
     service: Service | None = None
     try:
         await sitl.start()

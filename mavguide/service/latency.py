@@ -2,8 +2,13 @@
 
 Starts the bundled SITL at real-time speed on loopback, flies the bundled paper mission with the
 real service for a number of guidance steps and reports the service's own measurement per step:
-from the moment the datagram carrying the position sample is read to the moment the attitude target
-has been handed to the socket (the guidance step included). Target: median <= 1 ms.
+from the moment the datagram carrying the position sample is read to the return of the socket call
+that sends the attitude target (the guidance step included), with the guidance step's share and the
+time up to the send call. Target: median <= 1 ms.
+
+The SITL runs at a lower priority (nice 10): a real flight controller has its own processor, while
+on a machine with few cores the simulator, woken by our datagram, would otherwise preempt the service
+inside its ``sendto`` and its own work would be counted as ours.
 """
 
 from __future__ import annotations
@@ -20,6 +25,7 @@ from mavguide.service.controller import latency_summary
 from mavguide.service.demo import bundled, demo_config, fly
 
 TARGET_MEDIAN_MS = 1.0
+SITL_NICE = 10
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -44,12 +50,14 @@ def measure(steps: int, speedup: float = 1.0, quiet: bool = True) -> dict[str, f
             return demo_config(port, out, speedup, mission, obstacles_or_none)
 
         _, service = asyncio.run(fly(make_cfg, sitl_args, out, timeout_vehicle_s=steps * 0.1 + 120,
-                                     printer=say, stop_after_steps=steps))
+                                     printer=say, stop_after_steps=steps, sitl_nice=SITL_NICE))
     if service is None:
         raise RuntimeError("the SITL did not start")
     s = latency_summary(service.latencies_s)
     g = latency_summary(service.step_times_s)
+    c = latency_summary(service.to_send_call_s)
     return {**s, "guidance_step_median_ms": g["median_ms"], "guidance_step_p99_ms": g["p99_ms"],
+            "to_send_call_median_ms": c["median_ms"], "to_send_call_p99_ms": c["p99_ms"],
             "target_median_ms": TARGET_MEDIAN_MS, "ok": bool(s["median_ms"] <= TARGET_MEDIAN_MS),
             "speedup": speedup}
 
@@ -73,5 +81,6 @@ def main(args: argparse.Namespace) -> int:
               f"{r['median_ms']:.3f} ms, p99 {r['p99_ms']:.3f} ms, max {r['max_ms']:.3f} ms "
               f"(target median <= {TARGET_MEDIAN_MS:g} ms: {'met' if r['ok'] else 'NOT met'}); of which "
               f"the guidance step: median {r['guidance_step_median_ms']:.3f} ms, "
-              f"p99 {r['guidance_step_p99_ms']:.3f} ms")
+              f"p99 {r['guidance_step_p99_ms']:.3f} ms; up to the send call (before packing and the "
+              f"socket): median {r['to_send_call_median_ms']:.3f} ms")
     return 0

@@ -9,11 +9,16 @@ from __future__ import annotations
 
 import asyncio
 import math
+import os
 import time
 from collections.abc import Callable
 from typing import Any
 
-from pymavlink import mavutil
+# MAVLink 2 on the wire (signing needs it; ArduPilot speaks it): pymavlink picks the protocol from
+# this variable when a connection sets its dialect.
+os.environ.setdefault("MAVLINK20", "1")
+
+from pymavlink import mavutil  # noqa: E402
 
 from mavguide.service.config import LinkConfig
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import signal
+import socket
 import subprocess
 import sys
 from pathlib import Path
@@ -46,10 +47,20 @@ def test_paper_mission_demo_flies_to_the_end(tmp_path: Path) -> None:
     if not (mission.is_file() and obstacles.is_file()):
         pytest.skip("the bundled paper mission/obstacles are not in missions/ yet")
     out = tmp_path / "demo"
-    r = subprocess.run([sys.executable, "-m", "mavguide", "demo", "--out", str(out), "--speedup", "5"],
-                       capture_output=True, text=True, timeout=240)
+    gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)     # a ground station that asks for nothing
+    gcs.bind(("127.0.0.1", 0))
+    gcs.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+    gcs_port = gcs.getsockname()[1]
+    try:
+        r = subprocess.run([sys.executable, "-m", "mavguide", "demo", "--out", str(out), "--speedup", "5",
+                            "--gcs", f"udp:127.0.0.1:{gcs_port}"],
+                           capture_output=True, text=True, timeout=240)
+        seen = _mavlink_types(gcs)
+    finally:
+        gcs.close()
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "Traceback" not in r.stdout + r.stderr
+    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE"} <= seen     # telemetry reached the GCS
     from mavguide.files.geodesy import GeoPoint
     from mavguide.files.obstacles import load_obstacles
     from mavguide.service.flightlog import read_flight_csv
@@ -78,6 +89,23 @@ def test_paper_mission_demo_flies_to_the_end(tmp_path: Path) -> None:
     assert cmd[:, 4].max() <= 0.4 * 20.0 / 9.81 + 2e-3
     assert tilt_deg(cmd[:, :4]).max() <= math.degrees(math.atan(math.sqrt(2) / 2)) + 0.5
     assert (out / "flight.png").is_file()
+
+
+def _mavlink_types(sock: socket.socket) -> set[str]:
+    """The message types waiting in a UDP socket's buffer."""
+    from pymavlink.dialects.v20 import ardupilotmega as mav2
+
+    parser = mav2.MAVLink(None)
+    parser.robust_parsing = True
+    sock.setblocking(False)
+    seen: set[str] = set()
+    while True:
+        try:
+            data = sock.recv(65535)
+        except BlockingIOError:
+            return seen
+        for m in parser.parse_buffer(data) or []:
+            seen.add(m.get_type())
 
 
 class _csv_truth:

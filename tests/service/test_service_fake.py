@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+from pymavlink import mavutil
 from service_fakes import FakeVehicle, ToyGuidance
 
 import mavguide.service.controller as controller
@@ -108,7 +109,17 @@ def test_flies_to_the_last_waypoint_and_hovers(tmp_path: Any, patched_plan: Any)
     log = read_flight_csv(svc.folder / "flight.csv")                 # one row per step, positions logged
     assert len(log["p_n"]) == svc.steps > 10
     assert log["p_d"].min() < -1.5                                   # it took off (D up is negative)
-    assert (svc.folder / "flight.npz").is_file() and (svc.folder / "mavlink.tlog").stat().st_size > 0
+    assert (svc.folder / "flight.npz").is_file()
+    # the tlog holds both directions; ours are MAVLink 2 frames (magic 0xFD) from component 191
+    r = mavutil.mavlink_connection(str(svc.folder / "mavlink.tlog"))
+    ours = []
+    while (m := r.recv_match(blocking=False)) is not None:
+        if m.get_srcComponent() == 191:
+            ours.append(m)
+    r.close()
+    kinds = {m.get_type() for m in ours}
+    assert {"HEARTBEAT", "SET_ATTITUDE_TARGET", "COMMAND_LONG"} <= kinds
+    assert all(m.get_msgbuf()[0] == 0xFD for m in ours)
 
 
 def test_refuses_when_guid_options_bit_3_is_not_set(tmp_path: Any, patched_plan: Any) -> None:

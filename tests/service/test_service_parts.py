@@ -76,6 +76,12 @@ def test_example_config_validates() -> None:
     assert cfg.guided_mode == 20 and cfg.failsafe_mode == 9         # ArduCopter mode numbers
 
 
+def test_example_config_with_its_files_checks_ok() -> None:
+    r = run_cli("run", "--config", str(ROOT / "missions/example-config.yaml"), "--check-config")
+    assert r.returncode == 0, r.stderr
+    assert "configuration OK" in r.stdout
+
+
 def test_run_with_a_bad_config_exits_2_without_traceback(tmp_path: Path) -> None:
     f = tmp_path / "c.yaml"
     f.write_text("mission: {file: m.waypoints\n")   # broken YAML
