@@ -48,6 +48,18 @@ def bench_obstacles() -> list[Polytope]:
     ]
 
 
+def slanted_obstacles() -> list[Polytope]:
+    """Three vertical prisms with slanted sides beside the legs (the coupled N-E QP case)."""
+    return [
+        Polytope.prism([(6.0, 1.9), (7.0, 2.9), (6.0, 3.9), (5.0, 2.9)], -3.0, 0.0, name="diamond-leg1"),
+        Polytope.prism([(11.6, 6.0), (12.0, 7.0), (11.6, 8.0), (10.8, 7.0)], -3.0, 0.0, name="diamond-leg2"),
+        Polytope.prism([(11.8, 12.3), (12.3, 14.5), (14.0, 14.0), (13.8, 12.5)], -3.0, 0.0, name="quad-w3"),
+    ]
+
+
+OBSTACLE_SETS = {"corners": bench_obstacles, "slanted": slanted_obstacles}
+
+
 def _stats_us(seconds: list[float]) -> dict[str, float]:
     a = np.asarray(seconds) * 1e6
     return {"median": round(float(np.median(a)), 1), "p99": round(float(np.percentile(a, 99)), 1),
@@ -59,10 +71,11 @@ def _progress(k: int, total: int) -> None:
         print(f"\rbench: step {k}/{total}", end="" if k < total else "\n", file=sys.stderr, flush=True)
 
 
-def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) -> dict[str, Any]:
+def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
+        obstacle_set: str = "corners") -> dict[str, Any]:
     """Fly ``steps`` steps (laps of the paper mission) and return the figures as a JSON-able dict."""
     cfg = config or GuidanceConfig()
-    obstacles = bench_obstacles()
+    obstacles = OBSTACLE_SETS[obstacle_set]()
     A, B, _ = design_model(cfg.sample_time_s)
     x0 = np.concatenate([PAPER_WAYPOINTS_NED[0], np.zeros(3)])
     step_s: list[float] = []
@@ -133,6 +146,7 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True) ->
         "reached_last_waypoint": len(laps) > 0,
         "laps": laps,
         "reference_mode": cfg.reference_mode,
+        "obstacles": obstacle_set,
         "max_constraint_violation_m": round(max_violation, 4),
         "min_obstacle_distance_m": round(min_dist, 3),
         "python": platform.python_version(),
@@ -207,6 +221,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--reference-mode", choices=("paper", "hold_at_waypoint"), default="paper",
                    help="reference (20) taken literally or held at the waypoint")
     p.add_argument("--no-naive", action="store_true", help="skip the naive comparison")
+    p.add_argument("--obstacles", choices=sorted(OBSTACLE_SETS), default="corners",
+                   help="corners: boxes near the corners (default); slanted: prisms with slanted sides")
     p.add_argument("--compare-reference-modes", action="store_true",
                    help="instead of timing: fly a few scenarios with both reference modes, print a table")
 
@@ -240,13 +256,18 @@ def main(args: argparse.Namespace) -> int:
     if args.compare_reference_modes:
         table = compare_reference_modes()
         if args.json:
-            print(json.dumps(table, indent=2))
-        else:
-            keys = list(table[0])
-            print(" | ".join(keys))
-            for r in table:
-                print(" | ".join(str(r[k]) for k in keys))
-        return 0
-    res = run(args.steps, GuidanceConfig(reference_mode=args.reference_mode), naive=not args.no_naive)
-    print(json.dumps(res, indent=2) if args.json else _table(res))
+            return _emit(json.dumps(table, indent=2))
+        keys = list(table[0])
+        return _emit("\n".join([" | ".join(keys)] + [" | ".join(str(r[k]) for k in keys) for r in table]))
+    res = run(args.steps, GuidanceConfig(reference_mode=args.reference_mode), naive=not args.no_naive,
+              obstacle_set=args.obstacles)
+    return _emit(json.dumps(res, indent=2) if args.json else _table(res))
+
+
+def _emit(text: str) -> int:
+    """Print, tolerating a reader that closed the pipe (``mavguide bench | head``)."""
+    try:
+        print(text, flush=True)
+    except BrokenPipeError:
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no second error at exit
     return 0

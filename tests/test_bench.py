@@ -29,3 +29,11 @@ def test_bench_rejects_bad_steps_without_traceback() -> None:
     out = subprocess.run([sys.executable, "-m", "mavguide", "bench", "--steps", "0"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2 and "--steps" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_bench_slanted_prisms_use_the_coupled_qp_and_agree_with_the_naive_way() -> None:
+    out = subprocess.run([sys.executable, "-m", "mavguide", "bench", "--json", "--steps", "150",
+                          "--obstacles", "slanted"], capture_output=True, text=True, timeout=300, check=True)
+    res = json.loads(out.stdout)
+    assert res["obstacles"] == "slanted" and res["paths"].get("coupled", 0) > 0
+    assert res["naive"]["max_abs_accel_difference_mps2"] < 1e-4
