@@ -166,28 +166,33 @@ def _settings(args: argparse.Namespace, guidance: Any, runs: int, seed: int) -> 
 
 def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance: Any,
                   start_ned: Sequence[float] | None = None, origin: Any = None) -> Scenario:
-    """Mission + obstacles files -> Scenario, through the same loaders as ``mavguide check``.
+    """Mission + obstacles files -> Scenario, with the loaders and rules of ``mavguide check``.
 
-    The mission's home row is the origin of local NED (unless ``origin`` is given). ``obstacles_path``
-    "none" flies without obstacles. Default files: the bundled paper mission and obstacles.
+    As check does: the origin of local NED is ``origin`` or else the home row (its altitude if the
+    row is AMSL, else 0); the plan starts from (0, 0, 0); prisms without a height band reach the top
+    of the mission's box (bounding box + 5 m). So the obstacles are those of ``check --json``.
+    ``obstacles_path`` "none" flies without obstacles. Default files: the bundled paper ones.
+    A LAND or RTL at the end of the mission is not flown: a run ends at the last waypoint.
     """
     from mavguide.config import ConfigError
     from mavguide.files import bundled_path
     from mavguide.files.geodesy import GeoPoint
-    from mavguide.files.mission import load_mission
+    from mavguide.files.mission import GLOBAL_FRAMES, load_mission
     from mavguide.files.obstacles import load_obstacles
-    from mavguide.files.plan import plan_mission
+    from mavguide.files.plan import DEFAULT_BOX_MARGIN_M, mission_box, plan_mission
 
     mpath = str(bundled_path(PAPER_MISSION)) if mission_path is None else mission_path
     mission = load_mission(mpath)
-    home = None
-    if mission.home is not None:
-        home = GeoPoint(lat_deg=mission.home.x, lon_deg=mission.home.y, alt_m=mission.home.z)
-    if origin is None:
-        origin = home
-    if origin is None:
-        raise ConfigError(f"{mpath}: the mission has no home row; give --origin lat,lon,alt")
-    plan = plan_mission(mission, origin=origin, home=home or origin, start_ned=np.zeros(3), config=guidance)
+    h = mission.home
+    if origin is None and h is not None and h.frame in (0, 5, 3, 6):
+        origin = GeoPoint(h.x, h.y, h.z if h.frame in (0, 5) else 0.0)
+    needs_geo = any(it.command in (0, 16, 21) and it.frame in GLOBAL_FRAMES
+                    and not (it.x == 0.0 and it.y == 0.0) for it in mission.items)
+    if origin is None and needs_geo:
+        raise ConfigError(f"{mpath}: the mission has no home row to take the origin from")
+    origin_geo = origin if origin is not None else GeoPoint(0.0, 0.0, 0.0)
+    start0 = np.zeros(3)
+    plan = plan_mission(mission, origin=origin_geo, home=origin_geo, start_ned=start0, config=guidance)
     if plan.problems:
         lines = "; ".join(f"line {pr.line}: {pr.message}" if pr.line else pr.message for pr in plan.problems)
         raise ConfigError(f"{mpath}: the mission cannot be flown: {lines}")
@@ -195,7 +200,8 @@ def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance
     opath = ""
     if obstacles_path is None or obstacles_path.lower() != "none":
         opath = str(bundled_path(PAPER_OBSTACLES)) if obstacles_path is None else obstacles_path
-        obstacles = list(load_obstacles(opath, origin=origin, box_top_d=float(guidance.r_min_ned[2])))
+        lo, _ = mission_box(plan.waypoints_ned, DEFAULT_BOX_MARGIN_M, start_ned=start0)
+        obstacles = list(load_obstacles(opath, origin=origin, box_top_d=float(lo[2])))
     return Scenario(
         waypoints_ned=np.asarray(plan.waypoints_ned, dtype=float),
         obstacles=tuple(o.polytope for o in obstacles),
@@ -207,6 +213,28 @@ def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance
         mission_path=mpath,
         obstacles_path=opath,
     )
+
+
+def fit_box(scenario: Scenario, guidance: Any, margin_m: float | None) -> Any:
+    """The guidance config with its position box (3): the config's (the paper's by default), or with
+    ``margin_m`` the mission's bounding box + margin as ``mavguide check`` uses. ConfigError if the
+    start or a waypoint lies outside the box."""
+    from mavguide.config import ConfigError, GuidanceConfig
+    from mavguide.files.plan import mission_box
+
+    if margin_m is not None:
+        lo, hi = mission_box(scenario.waypoints_ned, margin_m, start_ned=scenario.start())
+        guidance = GuidanceConfig.model_validate(
+            {**guidance.model_dump(), "r_min_ned": tuple(lo.tolist()), "r_max_ned": tuple(hi.tolist())})
+    lo_, hi_ = np.asarray(guidance.r_min_ned), np.asarray(guidance.r_max_ned)
+    pts = np.vstack([scenario.start(), scenario.waypoints_ned])
+    out = np.flatnonzero(np.any((pts < lo_) | (pts > hi_), axis=1))
+    if out.size:
+        what = "the start point" if out[0] == 0 else f"waypoint {out[0]}"
+        raise ConfigError(
+            f"{what} {pts[out[0]].round(2).tolist()} is outside the position box {lo_.tolist()} .. "
+            f"{hi_.tolist()}: use --mission-box MARGIN or --set r_min_ned=[...] --set r_max_ned=[...]")
+    return guidance
 
 
 def _run_one(scenario: Scenario, settings: CampaignSettings, out: Path, args: argparse.Namespace,
@@ -256,6 +284,9 @@ def add_arguments_montecarlo(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
     p.add_argument("--start", type=_vec3, default=None, metavar="N,E,D",
                    help="start point, hovering (default: the first waypoint)")
+    p.add_argument("--mission-box", type=_positive_float, default=None, metavar="MARGIN",
+                   help="position box = the mission's bounding box + MARGIN m, as mavguide check "
+                        "(default: GuidanceConfig's r_min_ned/r_max_ned, the paper's box)")
     p.add_argument("--plots", action="store_true",
                    help="also write this campaign's figures (needs matplotlib, the `plot` extra)")
     _add_common_flight_options(p)
@@ -269,6 +300,7 @@ def main_montecarlo(args: argparse.Namespace) -> int:
         out = prepare_out_dir(args.out)
         guidance = _guidance_config(args, args.beta)
         scenario = load_scenario(args.mission, args.obstacles, guidance, start_ned=args.start)
+        guidance = fit_box(scenario, guidance, args.mission_box)
         settings = _settings(args, guidance, args.runs, args.seed)
         settings.validate()
         if args.plots:
@@ -411,6 +443,7 @@ def main_paper(args: argparse.Namespace) -> int:
                 args.gains = preset
                 guidance = _guidance_config(args, beta)
                 scenario = load_scenario(args.mission, args.obstacles, guidance)
+                guidance = fit_box(scenario, guidance, None)
                 settings = _settings(args, guidance, args.runs, args.seed)
                 settings.validate()
                 d = prepare_out_dir(out / preset / f"beta{beta:g}")

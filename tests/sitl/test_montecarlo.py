@@ -292,6 +292,37 @@ def test_cli_campaigns_and_report(tmp_path: Path) -> None:
         assert (tmp_path / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n", name
 
 
+def test_the_scenario_flies_what_mavguide_check_reports(tmp_path: Path) -> None:
+    from mavguide.files import bundled_path
+    from sitl.montecarlo_cli import load_scenario
+
+    mission, obstacles = str(bundled_path("paper.waypoints")), str(bundled_path("paper-obstacles.yaml"))
+    r = subprocess.run([sys.executable, "-m", "mavguide", "check", "--mission", mission,
+                        "--obstacles", obstacles, "--json"], capture_output=True, text=True, timeout=120)
+    report = json.loads(r.stdout)
+    sc = load_scenario(mission, obstacles, GuidanceConfig())
+    np.testing.assert_allclose(sc.waypoints_ned, report["waypoints_ned"], atol=1e-9)
+    assert list(sc.obstacle_names) == [o["name"] for o in report["obstacles"]]
+    for poly, o in zip(sc.obstacles, report["obstacles"], strict=True):
+        np.testing.assert_allclose(poly.A, o["A"], atol=1e-12)
+        np.testing.assert_allclose(poly.b, o["b"], atol=1e-9)
+    # the paper's waypoints (Section 4.2, Z-up (x, y, 1) m) in NED, within 1 cm
+    paper = np.array([[1, 1, -1], [12.5, 1, -1], [12.5, 13, -1], [1, 13, -1]], dtype=float)
+    np.testing.assert_allclose(sc.waypoints_ned, paper, atol=0.01)
+
+
+def test_a_mission_outside_the_position_box_is_refused(tmp_path: Path) -> None:
+    from mavguide.config import ConfigError
+    from sitl.montecarlo_cli import fit_box
+
+    far = Scenario(waypoints_ned=np.array([[0.0, 0.0, -2.0], [40.0, 0.0, -2.0]]))
+    with pytest.raises(ConfigError, match="waypoint 2 .* outside the position box"):
+        fit_box(far, GuidanceConfig(), None)
+    cfg = fit_box(far, GuidanceConfig(), 5.0)  # bounding box (0..40, 0, -2..0) grown by 5 m
+    assert cfg.r_min_ned == pytest.approx((-5.0, -5.0, -7.0))
+    assert cfg.r_max_ned == pytest.approx((45.0, 5.0, 5.0))
+
+
 def test_cli_refuses_bad_input_without_traceback(tmp_path: Path) -> None:
     (tmp_path / "file").write_text("x")
     r = _cli("montecarlo", "--out", str(tmp_path / "file"), "--runs", "1", cwd=tmp_path)
