@@ -10,6 +10,8 @@ link:
   component_id: 191       # MAV_COMP_ID_ONBOARD_COMPUTER
   target_system: 1        # the vehicle; messages from any other system are ignored
   heartbeat_timeout_s: 3.0
+  # allow_all_interfaces: false  # true: allow udpin:0.0.0.0:PORT (listening on every interface)
+  # time_scale: 1.0          # a SITL's speed-up (vehicle seconds per wall second)
 
 mission:
   file: paper.waypoints

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from mavguide.config import ConfigError, GuidanceConfig, load_model
 
@@ -44,15 +44,27 @@ class LinkConfig(_Section):
         1.0, gt=0.0, description="vehicle seconds per wall second (a SITL's speedup); scales wall timeouts"
     )
 
+    allow_all_interfaces: bool = Field(
+        False, description="allow listening on every interface (udpin:0.0.0.0:...); off: refused")
+
     @field_validator("connection")
     @classmethod
-    def _no_wildcard(cls, v: str) -> str:
+    def _not_empty(cls, v: str) -> str:
         v = v.strip()
         if not v:
             raise ValueError("must not be empty")
-        if v.startswith(("udpin:0.0.0.0", "udp:0.0.0.0", "tcpin:0.0.0.0")):
-            raise ValueError("listening on every interface (0.0.0.0) is refused; give a specific address")
         return v
+
+    @model_validator(mode="after")
+    def _no_wildcard(self) -> LinkConfig:
+        kind, _, rest = self.connection.partition(":")
+        if kind in ("udpin", "udp", "tcpin") and not self.allow_all_interfaces:
+            host = rest.rpartition(":")[0].strip("[]")
+            if host in ("", "0.0.0.0", "::"):
+                raise ValueError(
+                    f"connection {self.connection!r} listens on every interface; give an address such as "
+                    f"{kind}:127.0.0.1:PORT, or set link.allow_all_interfaces: true")
+        return self
 
 
 class MissionConfig(_Section):

@@ -62,11 +62,16 @@ def test_paths_are_relative_to_the_config_file(tmp_path: Path) -> None:
     assert cfg.path(cfg.mission.file) == tmp_path / "m.waypoints"
 
 
-def test_listening_on_every_interface_is_refused(tmp_path: Path) -> None:
+@pytest.mark.parametrize("conn", ["udpin:0.0.0.0:14550", "udpin::14550", "tcpin:0.0.0.0:5760"])
+def test_listening_on_every_interface_is_refused_unless_asked(conn: str) -> None:
     with pytest.raises(ConfigError) as e:
-        load_model("c.yaml", ServiceConfig, data={"mission": {"file": "m"},
-                                                  "link": {"connection": "udpin:0.0.0.0:14550"}})
-    assert "link.connection" in str(e.value) and "0.0.0.0" in str(e.value)
+        load_model("c.yaml", ServiceConfig, data={"mission": {"file": "m"}, "link": {"connection": conn}})
+    assert "c.yaml: link" in str(e.value) and "every interface" in str(e.value)
+    asked = {"connection": conn, "allow_all_interfaces": True}
+    ok = load_model("c.yaml", ServiceConfig, data={"mission": {"file": "m"}, "link": asked})
+    assert ok.link.connection == conn
+    assert load_model("c.yaml", ServiceConfig, data={"mission": {"file": "m"}, "link": {
+        "connection": "udpin:127.0.0.1:14550"}}).link.connection == "udpin:127.0.0.1:14550"
 
 
 def test_example_config_validates() -> None:
