@@ -226,8 +226,8 @@ class GroundTruthLog:
         }
         tmp = self.path.with_name(self.path.name + ".partial")
         try:
-            with open(tmp, "wb") as f:
-                np.savez_compressed(f, **arrays)
+            with open(tmp, "wb") as fh:
+                np.savez_compressed(fh, **arrays)
             os.replace(tmp, self.path)
         except OSError as e:
             tmp.unlink(missing_ok=True)

@@ -40,7 +40,6 @@ import math
 import socket
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -48,6 +47,7 @@ import numpy as np
 # MAVLink 2 for everything we send; the v20 parser also reads MAVLink 1 packets.
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from mavguide.files.geodesy import GeoPoint, ned_to_geodetic
 from sitl.autopilot import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
@@ -100,50 +100,16 @@ MAX_RATE_HZ = 400.0
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
 
 
-@dataclass(frozen=True, slots=True)
-class GeoOrigin:
-    """The EKF origin (= the boot position, the configured home): degrees and metres AMSL."""
-
-    lat_deg: float
-    lon_deg: float
-    alt_m: float
-
-
-_A_WGS84 = 6378137.0
-_E2_WGS84 = 6.69437999014e-3
+#: The EKF origin (= the boot position, the configured home): degrees and metres AMSL.
+GeoOrigin = GeoPoint
 
 
 def ned_to_lla(p_ned: np.ndarray, origin: GeoOrigin) -> tuple[float, float, float]:
-    """Local NED (m) -> (lat deg, lon deg, alt m AMSL) on the tangent plane at ``origin``.
-
-    Uses ``mavguide.files.geodesy.ned_to_geodetic`` when it is available, else WGS84 radii of
-    curvature at the origin (exact to millimetres over the few hundred metres of a SITL flight).
-    """
-    if _geodesy is not None:
-        g = _geodesy.ned_to_geodetic(
-            np.asarray(p_ned, dtype=float), _geodesy.GeoPoint(origin.lat_deg, origin.lon_deg, origin.alt_m)
-        )
-        return float(g.lat_deg), float(g.lon_deg), float(g.alt_m)
-    lat0 = math.radians(origin.lat_deg)
-    s2 = math.sin(lat0) ** 2
-    r_n = _A_WGS84 * (1 - _E2_WGS84) / (1 - _E2_WGS84 * s2) ** 1.5  # meridional
-    r_e = _A_WGS84 / math.sqrt(1 - _E2_WGS84 * s2)  # prime vertical
-    lat = origin.lat_deg + math.degrees(float(p_ned[0]) / r_n)
-    lon = origin.lon_deg + math.degrees(float(p_ned[1]) / (r_e * math.cos(lat0)))
-    return lat, lon, origin.alt_m - float(p_ned[2])
-
-
-def _load_geodesy() -> Any:
-    try:
-        from mavguide.files import geodesy  # type: ignore[attr-defined]
-    except ImportError:
-        return None
-    if not (hasattr(geodesy, "ned_to_geodetic") and hasattr(geodesy, "GeoPoint")):
-        return None
-    return geodesy
-
-
-_geodesy = _load_geodesy()
+    """Local NED (m) around ``origin`` -> (lat deg, lon deg, alt m AMSL), WGS84 (mavguide.files.geodesy)."""
+    g = ned_to_geodetic(
+        np.asarray(p_ned, dtype=float), GeoPoint(origin.lat_deg, origin.lon_deg, origin.alt_m)
+    )
+    return float(g.lat_deg), float(g.lon_deg), float(g.alt_m)
 
 
 class Channel:

@@ -125,6 +125,7 @@ class Sitl:
         self._q_t = self._act.q_target_frd2ned.reshape(1, 4)
         self._thr = np.zeros(1)
         self._step_i = 0
+        self._next_due = 0.0
         self._inside: dict[int, float] = {}
         self._last_mode = self.ap.mode
         self._last_armed = False
