@@ -562,3 +562,21 @@ def test_autopilot_rules_on_simulated_time():
     assert ap.update(_state(5.9)).q_target_frd2ned == pytest.approx(q)
     assert ap.update(_state(6.1)).q_target_frd2ned == pytest.approx([1, 0, 0, 0], abs=1e-9)
     assert ap.mode == Mode.GUIDED_NOGPS
+
+
+def test_garbage_and_foreign_targets_are_ignored_and_sysid_is_configurable(sitl_factory, mav_client):
+    import socket
+
+    s = sitl_factory("--speedup", "4", "--param", "SYSID_THISMAV=7")
+    c = mav_client(s.port)
+    assert c.target_system == 7
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        raw.sendto(b"\xfd\x09garbage that is not mavlink \x00\xff" * 3, ("127.0.0.1", s.port))
+        raw.sendto(b"", ("127.0.0.1", s.port))
+    # a mode change addressed to system 1 is not for us
+    c.mav.command_long_send(1, 1, ML.MAV_CMD_DO_SET_MODE, 0, 1, LOITER, 0, 0, 0, 0, 0)
+    assert c.recv_match(type="COMMAND_ACK", blocking=True, timeout=1.0) is None
+    # ours still works
+    assert set_mode(c, LOITER) == ML.MAV_RESULT_ACCEPTED
+    heartbeat_with(c, lambda m: m.custom_mode == LOITER)
+    assert s.proc.poll() is None
