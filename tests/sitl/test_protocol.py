@@ -580,3 +580,23 @@ def test_garbage_and_foreign_targets_are_ignored_and_sysid_is_configurable(sitl_
     assert set_mode(c, LOITER) == ML.MAV_RESULT_ACCEPTED
     heartbeat_with(c, lambda m: m.custom_mode == LOITER)
     assert s.proc.poll() is None
+
+
+def test_thrust_mode_timeout_falls_back_to_altitude_hold_and_idle_disarms():
+    from sitl.autopilot import Autopilot, Mode
+
+    ap = Autopilot(params={"GUID_OPTIONS": 8})
+    ap.update(_state(0.0))
+    assert ap.set_mode(Mode.GUIDED_NOGPS) == 0 and ap.arm(True) == 0
+    assert ap.attitude_target(7, [1, 0, 0, 0], [0, 0, 0], 0.9)
+    assert ap.update(_state(1.0)).throttle == pytest.approx(0.9)  # level: no boost
+    # after GUID_TIMEOUT the autopilot's own altitude loop: hover throttle (MOT_THST_HOVER 0.4) at rest
+    assert ap.update(_state(4.5)).throttle == pytest.approx(0.4, abs=0.02)
+    # idling on the ground: auto-disarm after DISARM_DELAY = 10 s
+    ground = Autopilot()
+    ground.update(_state(0.0, landed=True, d=0.0))
+    assert ground.set_mode(Mode.GUIDED_NOGPS) == 0 and ground.arm(True) == 0
+    ground.update(_state(0.01, landed=True, d=0.0))
+    assert ground.update(_state(9.9, landed=True, d=0.0)).throttle < 0.4 and ground.armed
+    ground.update(_state(10.1, landed=True, d=0.0))
+    assert not ground.armed
