@@ -297,7 +297,7 @@ def main_montecarlo(args: argparse.Namespace) -> int:
     from mavguide.config import ConfigError
 
     try:
-        out = prepare_out_dir(args.out)
+        _check_out(args.out)
         guidance = _guidance_config(args, args.beta)
         scenario = load_scenario(args.mission, args.obstacles, guidance, start_ned=args.start)
         guidance = fit_box(scenario, guidance, args.mission_box)
@@ -305,6 +305,7 @@ def main_montecarlo(args: argparse.Namespace) -> int:
         settings.validate()
         if args.plots:
             _require_matplotlib()
+        out = prepare_out_dir(args.out)  # only once everything else is known to be usable
         summary = _run_one(scenario, settings, out, args, t_start,
                            f"montecarlo beta={guidance.perception_m:g}")
     except (ConfigError, MonteCarloError) as e:
@@ -313,6 +314,12 @@ def main_montecarlo(args: argparse.Namespace) -> int:
     print(_one_line(summary))
     print(f"wrote {out / 'summary.json'} and {out / 'runs.npz'}")
     return 0
+
+
+def _check_out(path: str | Path) -> None:
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise MonteCarloError(f"{p}: exists and is not a directory")
 
 
 def _require_matplotlib() -> None:
@@ -432,9 +439,14 @@ def main_paper(args: argparse.Namespace) -> int:
         print(f"mavguide-sitl montecarlo-paper: unknown preset(s) {bad} (arducopter, paper)", file=sys.stderr)
         return 2
     try:
-        out = prepare_out_dir(args.out)
+        _check_out(args.out)
         if args.figures:
+            _check_out(args.figures)
             _require_matplotlib()
+        for beta in (0.0, 1.5):  # every input checked before anything is flown or written
+            fit_box(load_scenario(args.mission, args.obstacles, _guidance_config(args, beta)),
+                    _guidance_config(args, beta), None)
+        out = prepare_out_dir(args.out)
         sections = []
         for preset in presets:
             dirs = []

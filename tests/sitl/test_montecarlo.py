@@ -329,7 +329,7 @@ def test_cli_refuses_bad_input_without_traceback(tmp_path: Path) -> None:
     assert r.returncode == 2 and "not a directory" in r.stderr and "Traceback" not in r.stderr
     r = _cli("montecarlo", "--out", str(tmp_path / "o"), "--set", "rho=-1", cwd=tmp_path)
     assert r.returncode == 2 and "rho" in r.stderr and "Traceback" not in r.stderr
-    assert not (tmp_path / "o" / "summary.json").exists()
+    assert not (tmp_path / "o").exists()  # nothing created for a refused command
     r = _cli("montecarlo-report", str(tmp_path), str(tmp_path), cwd=tmp_path)
     assert r.returncode == 2 and "summary.json: not found" in r.stderr
 
