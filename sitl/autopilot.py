@@ -777,9 +777,10 @@ class Autopilot:
                 self._p_target[2] = s.p_ned[2]
                 return self._idle(yaw)
             return self._alt_hold(s, dt, q, 0.0)
-        if self._att_rates_only or np.any(self._att_rates != 0.0):
-            if self._att_rates_only:
-                self._att_q = _quat_integrate_body_rates(self._att_q, self._att_rates, dt)
+        # body rates: flown (integrated into the target) when the attitude is ignored; as a feed-forward
+        # next to a quaternion they are accepted but not used (the physics' loop takes an attitude only)
+        if self._att_rates_only:
+            self._att_q = _quat_integrate_body_rates(self._att_q, self._att_rates, dt)
         q = self._att_q
         if self._att_use_thrust:
             t = max(0.0, self._att_thrust)
