@@ -116,8 +116,8 @@ class Service:
             self._open_logs()
             self.link.open()
             self.notifier.ready("connecting to the vehicle")
-            background = [asyncio.create_task(self._heartbeat_task()),
-                          asyncio.create_task(self._monitor_task())]
+            background = [asyncio.create_task(self._guard(self._heartbeat_task())),
+                          asyncio.create_task(self._guard(self._monitor_task()))]
             startup = asyncio.create_task(self._startup())
             done_wait = asyncio.create_task(self._done.wait())
             await asyncio.wait({startup, done_wait}, return_when=asyncio.FIRST_COMPLETED)
@@ -156,6 +156,17 @@ class Service:
             self.notifier.stopping()
             self._close_logs()
             self.link.close()
+
+    async def _guard(self, coro: Any) -> None:
+        """A background task that dies takes the service down (failsafe, exit 3), never silently."""
+        try:
+            await coro
+        except asyncio.CancelledError:
+            raise
+        except Exception as e:
+            self._fatal = e
+            if self._done is not None:
+                self._done.set()
 
     # -- startup ------------------------------------------------------------------------------
     async def _startup(self) -> None:

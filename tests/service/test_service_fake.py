@@ -323,3 +323,24 @@ def test_vehicle_restart_in_flight_commands_the_failsafe_mode(tmp_path: Any, pat
         code = asyncio.run(run_with(svc, script))
     assert code == EXIT_REFUSED
     assert any("vehicle restarted" in ln for ln in lines)
+
+
+def test_a_crashing_monitor_task_is_not_silent(tmp_path: Any, patched_plan: Any,
+                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+
+            def broken(now: float) -> bool:
+                raise RuntimeError("monitor broke")
+
+            monkeypatch.setattr(svc.stale, "stale", broken)
+
+        code = asyncio.run(run_with(svc, script))
+        assert v.mode == LAND
+    assert code == EXIT_INTERNAL
+    assert any("RuntimeError: monitor broke" in ln for ln in lines)
