@@ -600,3 +600,18 @@ def test_thrust_mode_timeout_falls_back_to_altitude_hold_and_idle_disarms():
     assert ground.update(_state(9.9, landed=True, d=0.0)).throttle < 0.4 and ground.armed
     ground.update(_state(10.1, landed=True, d=0.0))
     assert not ground.armed
+
+
+def test_attitude_ignore_flies_the_body_rates():
+    from sitl.autopilot import Autopilot, Mode, euler_from_quat
+
+    ap = Autopilot()
+    ap.update(_state(0.0))
+    assert ap.set_mode(Mode.GUIDED_NOGPS) == 0 and ap.arm(True) == 0
+    for i in range(201):  # 2 s at 100 Hz, re-sent every step as a companion would
+        t = i * 0.01
+        ap.attitude_target(128, [0, 0, 0, 0], [0.0, 0.0, 0.5], 0.5)
+        act = ap.update(_state(t))
+    # yaw rate 0.5 rad/s for 2 s, level: the target has turned by 1 rad
+    roll, pitch, yaw = euler_from_quat(act.q_target_frd2ned)
+    assert yaw == pytest.approx(1.0, abs=0.02) and abs(roll) < 1e-9 and abs(pitch) < 1e-9
