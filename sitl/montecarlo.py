@@ -95,6 +95,8 @@ class CampaignSettings:
     hover_throttle: the hover throttle the guidance converts force to throttle with: ``"true"`` (each
     drawn vehicle's own, as ArduCopter's learned MOT_THST_HOVER gives it) or ``"nominal"``
     (``guidance.hover_throttle`` for every vehicle, i.e. an unlearned parameter).
+    guard_m: the guidance avoids the obstacles grown by this much (every face moved out); collisions
+    are still counted against the scenario's obstacles themselves.
     """
 
     runs: int = 100
@@ -109,6 +111,7 @@ class CampaignSettings:
     store_hz: float = 50.0
     max_time_s: float = 60.0
     settle_s: float = 4.0
+    guard_m: float = 0.0
 
     def validate(self) -> None:
         if self.runs < 1:
@@ -127,6 +130,8 @@ class CampaignSettings:
                 f"{1.0 / self.physics_dt_s:g} Hz")
         if not self.max_time_s > 0:
             raise MonteCarloError(f"max time must be positive, got {self.max_time_s}")
+        if not (self.guard_m >= 0 and math.isfinite(self.guard_m)):
+            raise MonteCarloError(f"guard must be >= 0, got {self.guard_m}")
         if self.settle_s < 0:
             raise MonteCarloError(f"settle time must be >= 0, got {self.settle_s}")
         if self.gains not in ("arducopter", "paper"):
@@ -146,6 +151,7 @@ class CampaignSettings:
             "store_hz": self.store_hz,
             "max_time_s": self.max_time_s,
             "settle_s": self.settle_s,
+            "guard_m": self.guard_m,
         }
 
 
@@ -322,6 +328,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
     cfg0 = st.guidance
     n = len(task.run_indices)
     obstacles = [Polytope(A, b, name=name) for A, b, name in task.obstacles_ab]
+    avoided = [o.expanded(st.guard_m) for o in obstacles] if st.guard_m > 0 else obstacles
     dt = st.physics_dt_s
     steps_per_control = int(round(cfg0.sample_time_s / dt))
     store_every = int(round(1.0 / (st.store_hz * dt)))
@@ -345,7 +352,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
         ht = min(max(ht, 1e-3), 0.999)
         commanded_hover.append(ht)
         cfg = cfg0 if ht == cfg0.hover_throttle else cfg0.model_copy(update={"hover_throttle": ht})
-        guidances.append(Guidance(cfg, task.waypoints_ned, obstacles, radius_m=task.radius_m,
+        guidances.append(Guidance(cfg, task.waypoints_ned, avoided, radius_m=task.radius_m,
                                   speed_mps=task.speed_mps, hold_s=task.hold_s))
 
     p0 = np.repeat(task.start_ned.reshape(1, 3), n, axis=0)

@@ -99,6 +99,9 @@ def _add_common_flight_options(p: argparse.ArgumentParser, *, gains: bool = True
     g.add_argument("--hover-throttle", choices=("true", "nominal"), default="true",
                    help="throttle scaling of the guidance: each vehicle's true hover throttle (as "
                         "ArduCopter's learned MOT_THST_HOVER) or the configured nominal one (default true)")
+    g.add_argument("--guard", type=_nonneg_float, default=0.0, metavar="M",
+                   help="the guidance avoids the obstacles grown by M metres; collisions are still "
+                        "counted against the obstacles themselves (default 0)")
     g.add_argument("--config", metavar="FILE",
                    help="GuidanceConfig YAML (its `guidance:` mapping if the file has one)")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
@@ -161,7 +164,7 @@ def _settings(args: argparse.Namespace, guidance: Any, runs: int, seed: int) -> 
         runs=runs, seed=seed, guidance=guidance, gains=args.gains, uncertainty=args.uncertainty,
         gusts=args.gusts, wind_ned=tuple(args.wind), hover_throttle=args.hover_throttle,
         physics_dt_s=1.0 / args.physics_hz, store_hz=args.store_hz, max_time_s=args.max_time,
-        settle_s=args.settle)
+        settle_s=args.settle, guard_m=args.guard)
 
 
 def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance: Any,

@@ -200,6 +200,21 @@ def test_obstacle_across_the_leg_is_entered_without_avoidance() -> None:
     assert s["min_clearance_m"] < 0
 
 
+def test_guard_makes_the_guidance_perceive_grown_obstacles() -> None:
+    # a box 2.5 m beside a 4 m leg: beyond beta = 1.5 m, so never perceived; grown by a 1.5 m guard it
+    # is 1 m from the leg, so the decelerated reference (20)-(21) brakes into the waypoint: the
+    # mission takes longer. Collisions and clearance still refer to the box itself (2.5 m away).
+    leg = np.array([[0.0, 0.0, -2.0], [4.0, 0.0, -2.0]])
+    box = Polytope.box([0.0, 2.5, -4.0], [4.0, 3.5, 0.0], name="beside")
+    sc = Scenario(waypoints_ned=leg, obstacles=(box,), obstacle_names=("beside",))
+    plain = run_campaign(sc, _settings(runs=1, max_time_s=8.0), workers=1).summary()
+    guarded = run_campaign(sc, _settings(runs=1, max_time_s=8.0, guard_m=1.5), workers=1).summary()
+    assert plain["completed"] == guarded["completed"] == 1
+    assert guarded["mission_time_s"]["max"] > plain["mission_time_s"]["max"] + 0.3
+    assert guarded["collided_runs"] == 0 and 2.0 < guarded["min_clearance_m"] <= 2.5
+    assert guarded["config"]["guard_m"] == 1.5
+
+
 # ---------------------------------------------------------------------------------------------- files
 def test_outputs_are_written_and_read_back(small: Any, tmp_path: Path) -> None:
     out = prepare_out_dir(tmp_path / "mc" / "beta1.5")
