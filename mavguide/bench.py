@@ -49,11 +49,12 @@ def bench_obstacles() -> list[Polytope]:
 
 
 def slanted_obstacles() -> list[Polytope]:
-    """Three vertical prisms with slanted sides beside the legs (the coupled N-E QP case)."""
+    """Three vertical prisms with slanted sides beside the legs and beyond w3, clear of the legs and
+    waypoints (the coupled N-E QP case)."""
     return [
         Polytope.prism([(6.0, 1.9), (7.0, 2.9), (6.0, 3.9), (5.0, 2.9)], -3.0, 0.0, name="diamond-leg1"),
-        Polytope.prism([(11.6, 6.0), (12.0, 7.0), (11.6, 8.0), (10.8, 7.0)], -3.0, 0.0, name="diamond-leg2"),
-        Polytope.prism([(11.8, 12.3), (12.3, 14.5), (14.0, 14.0), (13.8, 12.5)], -3.0, 0.0, name="quad-w3"),
+        Polytope.prism([(11.2, 6.0), (11.6, 7.0), (11.2, 8.0), (10.4, 7.0)], -3.0, 0.0, name="diamond-leg2"),
+        Polytope.prism([(13.5, 13.5), (14.2, 15.5), (15.5, 15.0), (15.0, 13.3)], -3.0, 0.0, name="quad-w3"),
     ]
 
 
@@ -175,15 +176,17 @@ def _mode_scenarios() -> list[tuple[str, npt.NDArray[np.float64], list[Polytope]
         ("wall beside the last 4 m, v=1", leg, wall, {"speed_mps": 1.0}),
         ("same, 3 m/s^2 lateral, v=3", leg, wall, {"f_min_ned": (-3.0, -3.0, -20.0),
                                                    "f_max_ned": (3.0, 3.0, -2.0)}),
+        ("at rest 1.5 m before the waypoint, wall", np.array([(8.5, 0.0, -1.0), (10.0, 0.0, -1.0)]),
+         wall, {}),
     ]
 
 
 def compare_reference_modes() -> list[dict[str, Any]]:
     """Fly each scenario with reference_mode 'paper' and 'hold_at_waypoint' on the design model.
 
-    Per flight: time until the last waypoint's ball is reached, how far the vehicle then goes past
-    the last waypoint along the last leg, the distance to it 5 s later, the closest approach to an
-    obstacle and the number of softened steps.
+    Per flight: time until the last waypoint's ball is reached (None: not within 60 s), how far the
+    vehicle then goes past the last waypoint along the last leg (negative: short of it), the distance
+    to it 5 s later (or at the end), the closest approach to an obstacle, the softened steps.
     """
     out: list[dict[str, Any]] = []
     for name, wps, obstacles, overrides in _mode_scenarios():
@@ -193,7 +196,7 @@ def compare_reference_modes() -> list[dict[str, Any]]:
             g = Guidance(cfg, wps, obstacles)
             x = np.concatenate([wps[0], np.zeros(3)])
             xs, soft, k_fin = [x], 0, -1
-            for k in range(1200):
+            for k in range(600):
                 cmd = g.step(x[:3], x[3:])
                 soft += cmd.solver_status == SolverStatus.SOFTENED
                 x = A @ x + B @ cmd.accel_ned
