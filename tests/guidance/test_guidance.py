@@ -160,3 +160,18 @@ def test_random_and_extreme_samples_never_raise_and_respect_the_input_box() -> N
         assert np.isfinite(cmd.thrust) and np.isfinite(cmd.constraint_violation)
         assert np.all(cmd.accel_ned >= u_lo - 1e-6) and np.all(cmd.accel_ned <= u_hi + 1e-6)
         assert cmd.solver_status in set(SolverStatus)
+
+
+def test_literal_reference_stalls_short_of_the_waypoint_hold_mode_does_not() -> None:
+    """(20) runs back after t = 2d/v; for a slow vehicle the reference's mean displacement over the
+    horizon, v N T / 2 - v^2 (N T)^2 / (12 d), vanishes at d = v N T / 6 = 1 m (by hand), outside
+    lambda = 0.5 m: with an obstacle perceived the literal form parks there, the held one does not."""
+    wall = [Polytope.box((6.0, 1.0, -3.0), (11.0, 2.0, 0.0))]
+    ends = {}
+    for mode in ("paper", "hold_at_waypoint"):
+        g = Guidance(CFG.model_copy(update={"reference_mode": mode}), [(10.0, 0.0, -1.0)], wall)
+        cmds, xs = fly(g, np.array([8.5, 0.0, -1.0, 0, 0, 0]), 300)
+        assert all(c.avoiding for c in cmds)
+        ends[mode] = (cmds[-1].finished, float(np.linalg.norm(xs[-1, :3] - [10.0, 0.0, -1.0])))
+    assert not ends["paper"][0] and 0.7 < ends["paper"][1] < 1.3
+    assert ends["hold_at_waypoint"][0]
