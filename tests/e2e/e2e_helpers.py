@@ -1,4 +1,5 @@
-"""Helpers of the end-to-end tests: the real SITL and the real service as subprocesses, UDP on 127.0.0.1.
+"""Helpers of the end-to-end tests: the real service as a subprocess (the real SITL comes from the
+``sitl_factory`` fixture of tests/conftest.py), MAVLink over UDP on 127.0.0.1.
 
 A test talks to the SITL itself as a second ground station (``Gcs``) to play the pilot or to cut
 the position stream; the SITL's stream rates are shared by the peers of its UDP endpoint, as on one
@@ -9,7 +10,6 @@ from __future__ import annotations
 
 import os
 import re
-import signal
 import subprocess
 import sys
 import time
@@ -63,7 +63,6 @@ class Proc:
 
     def stop(self) -> None:
         if self.p.poll() is None:
-            self.p.send_signal(signal.SIGCONT)
             self.p.terminate()
             try:
                 self.p.wait(10)
@@ -73,12 +72,15 @@ class Proc:
         self._f.close()
 
 
-def start_sitl(tmp: Path, speedup: float, *extra: str) -> tuple[Proc, int]:
-    """``python -m sitl`` on a free loopback port (it picks it: --udp 127.0.0.1:0)."""
-    proc = Proc([sys.executable, "-m", "sitl", "--udp", "127.0.0.1:0", "--speedup", f"{speedup:g}",
-                 "--log", str(tmp / "truth.npz"), *extra], tmp / "sitl.out")
-    m = proc.wait_for(r"SITL ready: udp 127\.0\.0\.1:(\d+)", 30)
-    return proc, int(m.group(1))
+def wait_output(sitl: Any, pattern: str, timeout_s: float) -> re.Match[str]:
+    """Wait for ``pattern`` in the output of a SITL started by the ``sitl_factory`` fixture."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout_s:
+        m = re.search(pattern, sitl.output())
+        if m:
+            return m
+        time.sleep(0.05)
+    raise AssertionError(f"SITL: no {pattern!r} within {timeout_s} s:\n{sitl.output()[-3000:]}")
 
 
 def write_config(tmp: Path, port: int, mission: Path, *, time_scale: float = 1.0,
@@ -98,13 +100,10 @@ def start_service(tmp: Path, cfg: Path) -> Proc:
     return Proc([sys.executable, "-m", "mavguide", "run", "--config", str(cfg)], tmp / "service.out")
 
 
-def read_truth(tmp: Path) -> dict[str, Any]:
-    """The SITL's ground truth (written when the SITL exits)."""
-    path = tmp / "truth.npz"
-    t0 = time.monotonic()
-    while not path.exists() and time.monotonic() - t0 < 10:
-        time.sleep(0.1)
-    with np.load(path, allow_pickle=False) as z:
+def read_truth(sitl: Any) -> dict[str, Any]:
+    """The SITL's ground truth (``log="truth.npz"``), complete once the SITL has stopped."""
+    sitl.stop()
+    with np.load(sitl.log_path, allow_pickle=False) as z:
         return {k: z[k] for k in z.files}
 
 

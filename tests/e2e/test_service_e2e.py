@@ -13,6 +13,7 @@ import socket
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -20,11 +21,12 @@ from e2e_helpers import (
     DATA,
     MODES,
     Gcs,
+    Proc,
     commands_outside_guided,
     read_truth,
     start_service,
-    start_sitl,
     tilt_deg,
+    wait_output,
     write_config,
 )
 
@@ -122,24 +124,23 @@ class _csv_truth:
         pass
 
 
-def test_real_mission_planner_file_global_frame_with_land_at_the_end(tmp_path: Path) -> None:
+def test_real_mission_file_global_frame_land_at_the_end(tmp_path: Path, sitl_factory: Any) -> None:
     """4belito's file (Zurich, frame 3): TAKEOFF to 10 m, one waypoint 5 m north, LAND."""
     mission = DATA / "4belito_uav-cyber-sim_mission.waypoints"
-    sitl, port = start_sitl(tmp_path, 5.0, "--home", "47.397742,8.545594,488")
+    sitl = sitl_factory("--speedup", "5", "--home", "47.397742,8.545594,488", log="truth.npz")
     svc = None
     try:
-        cfg = write_config(tmp_path, port, mission, time_scale=5.0,
+        cfg = write_config(tmp_path, sitl.port, mission, time_scale=5.0,
                            extra="behaviour: {set_guid_options: true}")
         svc = start_service(tmp_path, cfg)
         code = svc.wait(90)
         assert code == 0, svc.text()[-3000:]
         assert "handed over: vehicle in LAND" in svc.text()
-        sitl.wait_for("Land complete", 60)          # the autopilot lands it and disarms
+        wait_output(sitl, "Land complete", 60)       # the autopilot lands it and disarms
     finally:
         if svc is not None:
             svc.stop()
-        sitl.stop()
-    z = read_truth(tmp_path)
+    z = read_truth(sitl)
     p, mode = z["p_ned"], z["mode"]
     assert -p[:, 2].max() == pytest.approx(0.0, abs=0.1)          # started on the ground
     # the takeoff point, 10 m above home, is reached within its radius (0.5 m), before any northing
@@ -155,17 +156,17 @@ def test_real_mission_planner_file_global_frame_with_land_at_the_end(tmp_path: P
     assert len(commands_outside_guided(z)) == 0
 
 
-def _fly_square(tmp_path: Path, speedup: float, extra: str = "") -> tuple[object, int, object, Gcs]:
-    sitl, port = start_sitl(tmp_path, speedup)
-    cfg = write_config(tmp_path, port, SQUARE, time_scale=speedup,
-                       extra="behaviour: {set_guid_options: true}\n" + extra)
+def _fly_square(tmp_path: Path, sitl_factory: Any, speedup: float) -> tuple[Any, Proc, Gcs]:
+    sitl = sitl_factory("--speedup", f"{speedup:g}", log="truth.npz")
+    cfg = write_config(tmp_path, sitl.port, SQUARE, time_scale=speedup,
+                       extra="behaviour: {set_guid_options: true}")
     svc = start_service(tmp_path, cfg)
-    gcs = Gcs(port)
-    return sitl, port, svc, gcs
+    gcs = Gcs(sitl.port)
+    return sitl, svc, gcs
 
 
-def test_pilot_takeover_hands_off_at_once(tmp_path: Path) -> None:
-    sitl, _, svc, gcs = _fly_square(tmp_path, 2.0)
+def test_pilot_takeover_hands_off_at_once(tmp_path: Path, sitl_factory: Any) -> None:
+    sitl, svc, gcs = _fly_square(tmp_path, sitl_factory, 2.0)
     try:
         svc.wait_for("waypoint 1/4 reached", 60)
         gcs.set_mode(MODES["LOITER"])
@@ -178,27 +179,27 @@ def test_pilot_takeover_hands_off_at_once(tmp_path: Path) -> None:
     finally:
         gcs.close()
         svc.stop()
-        sitl.stop()
-    z = read_truth(tmp_path)
+        sitl.proc.send_signal(signal.SIGCONT)
+    z = read_truth(sitl)
     assert len(commands_outside_guided(z, grace_s=1.3)) == 0
     i_loiter = int(np.argmax(z["mode"] == MODES["LOITER"]))
     assert z["cmd_t_s"].max() < z["t_s"][i_loiter] + 1.3        # nothing after the next heartbeat
 
 
-def test_stale_position_commands_land_within_half_a_second_of_the_bound(tmp_path: Path) -> None:
-    sitl, _, svc, gcs = _fly_square(tmp_path, 1.0)
+def test_stale_position_lands_within_half_a_second_of_the_bound(tmp_path: Path, sitl_factory: Any) -> None:
+    sitl, svc, gcs = _fly_square(tmp_path, sitl_factory, 1.0)
     try:
         svc.wait_for("waypoint 1/4 reached", 60)
         gcs.message_interval(32, -1)                  # LOCAL_POSITION_NED off on the shared endpoint
         svc.wait_for("FAILSAFE: position stale", 5)
         assert gcs.wait_mode(MODES["LAND"], 5)
-        sitl.wait_for("Land complete", 60)
+        wait_output(sitl, "Land complete", 60)
         assert svc.wait(20) == 1                      # the mission failed
     finally:
         gcs.close()
         svc.stop()
-        sitl.stop()
-    z = read_truth(tmp_path)
+        sitl.proc.send_signal(signal.SIGCONT)
+    z = read_truth(sitl)
     i_land = int(np.argmax(z["mode"] == MODES["LAND"]))
     t_land = z["t_s"][i_land]
     t_last_cmd = z["cmd_t_s"].max()
@@ -209,23 +210,23 @@ def test_stale_position_commands_land_within_half_a_second_of_the_bound(tmp_path
     assert len(commands_outside_guided(z)) == 0
 
 
-def test_link_loss_failsafe_and_no_resume(tmp_path: Path) -> None:
-    sitl, _, svc, gcs = _fly_square(tmp_path, 1.0)
+def test_link_loss_failsafe_and_no_resume(tmp_path: Path, sitl_factory: Any) -> None:
+    sitl, svc, gcs = _fly_square(tmp_path, sitl_factory, 1.0)
     try:
         svc.wait_for("waypoint 1/4 reached", 60)
-        sitl.signal(signal.SIGSTOP)                   # the vehicle goes silent both ways
+        sitl.proc.send_signal(signal.SIGSTOP)                   # the vehicle goes silent both ways
         svc.wait_for("FAILSAFE: position stale", 5)
         svc.wait_for("link lost", 8)
-        sitl.signal(signal.SIGCONT)
+        sitl.proc.send_signal(signal.SIGCONT)
         svc.wait_for("link back", 10)
         assert gcs.wait_mode(MODES["LAND"], 5)        # the failsafe mode reached the vehicle
-        sitl.wait_for("Land complete", 60)
+        wait_output(sitl, "Land complete", 60)
         assert svc.wait(20) == 1
     finally:
         gcs.close()
         svc.stop()
-        sitl.stop()
-    z = read_truth(tmp_path)
+        sitl.proc.send_signal(signal.SIGCONT)
+    z = read_truth(sitl)
     assert len(commands_outside_guided(z)) == 0
     i_land = int(np.argmax(z["mode"] == MODES["LAND"]))
     # the SITL's clock stood still while stopped: whatever the service sent before it went silent
@@ -234,8 +235,8 @@ def test_link_loss_failsafe_and_no_resume(tmp_path: Path) -> None:
     assert "resuming" not in svc.text()
 
 
-def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path) -> None:
-    sitl, _, svc, gcs = _fly_square(tmp_path, 2.0)
+def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path, sitl_factory: Any) -> None:
+    sitl, svc, gcs = _fly_square(tmp_path, sitl_factory, 2.0)
     try:
         svc.wait_for("waypoint 1/4 reached", 60)
         svc.signal(signal.SIGTERM)
@@ -245,4 +246,3 @@ def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path) -> None:
     finally:
         gcs.close()
         svc.stop()
-        sitl.stop()
