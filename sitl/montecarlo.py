@@ -419,7 +419,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
                 key = getattr(cmd.solver_status, "value", str(cmd.solver_status))
                 status[j][key] = status[j].get(key, 0) + 1
                 if cmd.finished and math.isnan(finish_t[j]):
-                    finish_t[j] = t
+                    finish_t[j] = round(t, 9)
                     end_step[j] = min(max_steps, k + int(round(st.settle_s / dt)))
         if k % store_every == 0:
             idx = np.flatnonzero(active)
