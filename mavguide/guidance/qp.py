@@ -43,6 +43,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -62,6 +63,8 @@ _PAD_H = 1.0            # padding row 0 x <= 1: finite bound that cannot bind
 _BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
 _ACT_TOL = 1e-7         # a bound or row within this of binding belongs to the recorded active set
 _KKT_TOL = 1e-8         # primal and dual tolerance of the warm active-set certificate
+_DUAL_CACHE = 256       # inverses of (A H^-1 A')_SS kept, keyed by the active set S
+_MISSING: Any = object()
 
 
 
@@ -161,6 +164,7 @@ class MpcQp:
         self._AHi = np.ascontiguousarray(Aall @ self._Hinv)  # A H^-1 (rows taken per guess)
         self._Mall = np.ascontiguousarray(self._AHi @ Aall.T)  # A H^-1 A' (dual Hessian), symmetric
         self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
+        self._dual_inv: dict[bytes, FloatArray | None] = {}
         self._umax_t = np.tile(self.u_max, (n, 1))
         self._mumin_t = np.tile(-self.u_min, (n, 1))
         self._r_min = tuple(float(v) for v in config.r_min_ned)
@@ -425,10 +429,19 @@ class MpcQp:
             if S.size == 0 or S.size > n:
                 continue
             M_S = self._Mall.take(S, axis=0)
-            try:
-                lam = np.linalg.solve(M_S.take(S, axis=1), r_u.take(S))
-            except np.linalg.LinAlgError:
+            key = g.tobytes()
+            inv = self._dual_inv.get(key, _MISSING)
+            if inv is _MISSING:                             # active sets recur: invert once per set
+                try:
+                    inv = np.linalg.inv(M_S.take(S, axis=1))
+                except np.linalg.LinAlgError:
+                    inv = None
+                if len(self._dual_inv) >= _DUAL_CACHE:
+                    self._dual_inv.clear()
+                self._dual_inv[key] = inv
+            if inv is None:
                 continue
+            lam = inv @ r_u.take(S)
             if not lam.min() >= -tol:                       # also rejects NaN
                 continue
             # A U - b = (A U_u - b) - A H^-1 A_S' lam  (M symmetric)
