@@ -189,15 +189,11 @@ class Service:
         if guid is None:
             raise Refused("cannot read GUID_OPTIONS from the vehicle (no PARAM_VALUE answer)")
         gi = int(guid)
-        if not gi & GUID_OPTIONS_THRUST_AS_THRUST:
-            if not c.behaviour.set_guid_options:
-                raise Refused(
-                    f"GUID_OPTIONS is {gi}: bit 3 (value 8, thrust as thrust) is not set, so the vehicle "
-                    f"would read our thrust as a climb rate. Set GUID_OPTIONS={gi | 8} on the vehicle, or "
-                    f"put 'behaviour: {{set_guid_options: true}}' in the config")
-            if not await self.link.set_param("GUID_OPTIONS", float(gi | 8)):
-                raise Refused(f"could not set GUID_OPTIONS to {gi | 8} (no confirmation from the vehicle)")
-            self.out(f"GUID_OPTIONS set to {gi | 8} (thrust as thrust)")
+        if not gi & GUID_OPTIONS_THRUST_AS_THRUST and not c.behaviour.set_guid_options:
+            raise Refused(
+                f"GUID_OPTIONS is {gi}: bit 3 (value 8, thrust as thrust) is not set, so the vehicle "
+                f"would read our thrust as a climb rate. Set GUID_OPTIONS={gi | 8} on the vehicle, or "
+                f"put 'behaviour: {{set_guid_options: true}}' in the config")
         if c.vehicle.hover_throttle is not None:
             hover = c.vehicle.hover_throttle
         elif hover_param is not None and 0.05 < hover_param < 0.95:
@@ -214,6 +210,11 @@ class Service:
             self.out(f"WARNING: {w}")
         self._describe_plan(self.setup)
         self.guidance = self.guidance_factory(self.setup)
+        # the vehicle is changed only now that everything has been checked
+        if not gi & GUID_OPTIONS_THRUST_AS_THRUST:
+            if not await self.link.set_param("GUID_OPTIONS", float(gi | 8)):
+                raise Refused(f"could not set GUID_OPTIONS to {gi | 8} (no confirmation from the vehicle)")
+            self.out(f"GUID_OPTIONS set to {gi | 8} (thrust as thrust)")
         await self._take_control()
 
     def _describe_plan(self, setup: FlightSetup) -> None:

@@ -246,3 +246,30 @@ def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path, sitl_fac
     finally:
         gcs.close()
         svc.stop()
+
+
+def test_latency_command_prints_one_json_object() -> None:
+    r = subprocess.run([sys.executable, "-m", "mavguide", "latency", "--json", "--steps", "30"],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr[-3000:]
+    import json
+
+    d = json.loads(r.stdout)                              # stdout is the JSON object and nothing else
+    assert d["samples"] >= 20 and d["target_median_ms"] == 1.0
+    assert 0 < d["guidance_step_median_ms"] <= d["to_send_call_median_ms"] <= d["median_ms"] <= d["p99_ms"]
+
+
+def test_demo_with_an_unflyable_mission_fails_cleanly_and_stops_the_sitl(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.waypoints"                       # DO_JUMP cannot be flown faithfully
+    bad.write_text("QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\t-35.363261\t149.165230\t584\t1\n"
+                   "1\t0\t3\t16\t0\t0\t0\t0\t-35.363200\t149.165230\t5\t1\n"
+                   "2\t0\t0\t177\t1\t3\t0\t0\t0\t0\t0\t1\n")
+    out = tmp_path / "out"
+    r = subprocess.run([sys.executable, "-m", "mavguide", "demo", "--mission", str(bad), "--out", str(out)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 1
+    assert "Traceback" not in r.stdout + r.stderr
+    assert f"{bad}:4: DO_JUMP" in r.stdout                 # file, line and command of the problem
+    assert "GUID_OPTIONS set" not in r.stdout              # the vehicle was not touched
+    ps = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
+    assert str(out / "sitl-truth.csv") not in ps           # the SITL is gone
