@@ -7,6 +7,7 @@ its time as an 8-byte big-endian count of microseconds since the Unix epoch.
 from __future__ import annotations
 
 import csv
+import os
 import struct
 import time
 from pathlib import Path
@@ -79,7 +80,11 @@ class FlightLog:
                    if c not in ("phase", "solver_status")}
         text = {c: np.array([str(r[i]) for r in self.rows]) for i, c in enumerate(COLUMNS)
                 if c in ("phase", "solver_status")}
-        np.savez(self.npz_path, **numeric, **text)
+        arrays: dict[str, Any] = {**numeric, **text}
+        tmp = self.npz_path.with_suffix(".npz.tmp")
+        with open(tmp, "wb") as f:               # complete or absent: written aside, renamed into place
+            np.savez(f, **arrays)
+        os.replace(tmp, self.npz_path)
 
 
 class Tlog:

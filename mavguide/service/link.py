@@ -233,6 +233,7 @@ def _param_id(m: Any) -> str:
 def _finite(msg: Any) -> bool:
     """Drop messages with NaN/inf in the fields the service uses."""
     mtype = msg.get_type()
+    vals: tuple[float, ...]
     if mtype == "LOCAL_POSITION_NED":
         vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
     elif mtype == "ATTITUDE":
