@@ -96,8 +96,8 @@ def write_config(tmp: Path, port: int, mission: Path, *, time_scale: float = 1.0
     return cfg
 
 
-def start_service(tmp: Path, cfg: Path) -> Proc:
-    return Proc([sys.executable, "-m", "mavguide", "run", "--config", str(cfg)], tmp / "service.out")
+def start_service(tmp: Path, cfg: Path, env: dict[str, str] | None = None) -> Proc:
+    return Proc([sys.executable, "-m", "mavguide", "run", "--config", str(cfg)], tmp / "service.out", env)
 
 
 def read_truth(sitl: Any) -> dict[str, Any]:

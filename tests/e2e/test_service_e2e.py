@@ -7,6 +7,7 @@ Timing-sensitive tests (stale position, link loss) run at real time; the others 
 
 from __future__ import annotations
 
+import contextlib
 import math
 import signal
 import socket
@@ -156,11 +157,12 @@ def test_real_mission_file_global_frame_land_at_the_end(tmp_path: Path, sitl_fac
     assert len(commands_outside_guided(z)) == 0
 
 
-def _fly_square(tmp_path: Path, sitl_factory: Any, speedup: float) -> tuple[Any, Proc, Gcs]:
+def _fly_square(tmp_path: Path, sitl_factory: Any, speedup: float,
+                env: dict[str, str] | None = None) -> tuple[Any, Proc, Gcs]:
     sitl = sitl_factory("--speedup", f"{speedup:g}", log="truth.npz")
     cfg = write_config(tmp_path, sitl.port, SQUARE, time_scale=speedup,
                        extra="behaviour: {set_guid_options: true}")
-    svc = start_service(tmp_path, cfg)
+    svc = start_service(tmp_path, cfg, env)
     gcs = Gcs(sitl.port)
     return sitl, svc, gcs
 
@@ -236,16 +238,30 @@ def test_link_loss_failsafe_and_no_resume(tmp_path: Path, sitl_factory: Any) -> 
 
 
 def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path, sitl_factory: Any) -> None:
-    sitl, svc, gcs = _fly_square(tmp_path, sitl_factory, 2.0)
+    """Also the systemd side: READY, WATCHDOG and STOPPING arrive on $NOTIFY_SOCKET."""
+    notify_path = tmp_path / "notify.sock"
+    notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    notify.bind(str(notify_path))
+    env = {"NOTIFY_SOCKET": str(notify_path), "WATCHDOG_USEC": "1000000"}
+    sitl, svc, gcs = _fly_square(tmp_path, sitl_factory, 2.0, env)
     try:
         svc.wait_for("waypoint 1/4 reached", 60)
         svc.signal(signal.SIGTERM)
         assert svc.wait(10) == 0
         assert gcs.wait_mode(MODES["LAND"], 5)
         assert "SIGTERM" in svc.text()
+        notify.setblocking(False)
+        states: list[bytes] = []
+        with contextlib.suppress(BlockingIOError):
+            while True:
+                states.append(notify.recv(4096))
     finally:
+        notify.close()
         gcs.close()
         svc.stop()
+    assert states[0].startswith(b"READY=1")
+    assert states.count(b"WATCHDOG=1") >= 2                # every 0.5 s with WatchdogSec=1
+    assert states[-1] == b"STOPPING=1"
 
 
 def test_latency_command_prints_one_json_object() -> None:

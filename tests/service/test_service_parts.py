@@ -291,3 +291,26 @@ def test_tracker_reads_mode_and_armed_from_the_autopilot_heartbeat_only() -> Non
     assert tr.state.armed and tr.state.custom_mode == 20 and tr.state.guided
     tr.update(_decoded(enc.heartbeat_encode(6, 8, 0, 0, 4), src=1), 2.0)           # a GCS on the same system
     assert tr.state.armed and tr.state.custom_mode == 20
+
+
+def test_mavguide_never_imports_the_sitl() -> None:
+    code = ("import sys, mavguide.cli, mavguide.service.run, mavguide.service.demo, "
+            "mavguide.service.latency, mavguide.service.controller\n"
+            "bad = [m for m in sys.modules if m == 'sitl' or m.startswith('sitl.')]\n"
+            "print(bad); sys.exit(1 if bad else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_journal_prefixes_only_under_journald(monkeypatch: pytest.MonkeyPatch, capsys: Any) -> None:
+    from mavguide.service.controller import journal_printer
+
+    monkeypatch.delenv("JOURNAL_STREAM", raising=False)
+    journal_printer()("flying")
+    monkeypatch.setenv("JOURNAL_STREAM", "8:1234")
+    out = journal_printer()
+    out("waypoint 1/4 reached")
+    out("FAILSAFE: position stale")
+    out("WARNING: link lost")
+    assert capsys.readouterr().out.splitlines() == [
+        "flying", "<6>waypoint 1/4 reached", "<3>FAILSAFE: position stale", "<4>WARNING: link lost"]
