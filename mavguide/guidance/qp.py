@@ -100,15 +100,19 @@ class QpSolution:
     solve_time_s: float
 
 
-@dataclass(frozen=True)
 class _Rows:
-    """The per-step row data shared by both formulations (all arrays (N, 3) unless noted)."""
+    """The per-step row data shared by both formulations (a plain slotted class: built every step).
 
-    base: FloatArray      # F z - W 1 u_{k-1}: predicted positions for U = 0
-    lo: FloatArray        # (3,) position lower bounds: r_min and axis-aligned faces (+e_a: y_a >= theta)
-    hi: FloatArray        # (3,) position upper bounds: r_max and axis-aligned faces (-e_a: y_a <= -theta)
-    face_n: FloatArray    # (k, 3) the other face normals: face_n y >= face_t
-    face_t: FloatArray    # (k,)
+    base (N, 3): F z - W 1 u_{k-1}, the predicted positions for U = 0; lo, hi (3,): position bounds,
+    r_min / r_max tightened by the axis-aligned faces (+e_a: y_a >= theta, -e_a: y_a <= -theta);
+    face_n (k, 3), face_t (k,): the other faces, face_n y >= face_t.
+    """
+
+    __slots__ = ("base", "lo", "hi", "face_n", "face_t")
+
+    def __init__(self, base: FloatArray, lo: FloatArray, hi: FloatArray, face_n: FloatArray,
+                 face_t: FloatArray) -> None:
+        self.base, self.lo, self.hi, self.face_n, self.face_t = base, lo, hi, face_n, face_t
 
 
 def _aligned_axis(nf: list[float]) -> int:
@@ -165,8 +169,9 @@ class MpcQp:
         self._Mall = np.ascontiguousarray(self._AHi @ Aall.T)  # A H^-1 A' (dual Hessian), symmetric
         self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
         self._dual_inv: dict[bytes, FloatArray | None] = {}
-        self._umax_t = np.tile(self.u_max, (n, 1))
-        self._mumin_t = np.tile(-self.u_min, (n, 1))
+        self._b_template = np.vstack([np.tile(self.u_max, (n, 1)), np.tile(-self.u_min, (n, 1)),
+                                      np.zeros((2 * n, 3))])
+        self._W2T = np.ascontiguousarray(2.0 * W.T)
         self._r_min = tuple(float(v) for v in config.r_min_ned)
         self._r_max = tuple(float(v) for v in config.r_max_ned)
         self._F1 = pr.F1
@@ -228,7 +233,7 @@ class MpcQp:
 
     def gradient(self, rows: _Rows, u_prev: FloatArray, y_ref: FloatArray) -> FloatArray:
         """Linear term of (35) per axis, (N, 3): 2 W'(base - Y_ref) - 2 rho D' e_0 u_{k-1}."""
-        c = 2.0 * self._W.T @ (rows.base - y_ref)
+        c = self._W2T @ (rows.base - y_ref)
         c[0] -= self._two_rho * u_prev                                  # D' e_0 = e_0
         return c
 
@@ -405,7 +410,11 @@ class MpcQp:
 
     def _ball(self, rows: _Rows) -> FloatArray:
         """(4N, 3) right-hand sides b of the per-axis constraints a_i' U <= b_i (see ``_Aall``)."""
-        return np.vstack([self._umax_t, self._mumin_t, rows.hi - rows.base, rows.base - rows.lo])
+        n = self.n
+        b = self._b_template.copy()                     # rows 0..2N: the input box, constant
+        np.subtract(rows.hi, rows.base, out=b[2 * n : 3 * n])
+        np.subtract(rows.base, rows.lo, out=b[3 * n :])
+        return b
 
     def _warm(self, a: int, c: FloatArray, Uu: FloatArray, r_u: FloatArray) -> FloatArray | None:
         """Axis a by a KKT-certified guess of its active set, or None (then PIQP solves it).
