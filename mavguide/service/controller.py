@@ -351,12 +351,18 @@ class Service:
                 self.out(f"pilot took over (mode {mode_name(s.custom_mode)}): stopped commanding")
                 self.link.statustext(f"mavguide: hands off ({mode_name(s.custom_mode)})")
             self.phase = Phase.PILOT
-        elif self.phase == Phase.FAILSAFE and not self._failsafe_confirmed and s.in_mode(fm):
+        elif self.phase == Phase.FAILSAFE and not self._failsafe_confirmed and not s.in_mode(gm):
             self._failsafe_confirmed = True
-            self.out(f"FAILSAFE: vehicle in {mode_name(s.custom_mode)}")
-        elif self.phase == Phase.HANDED_OVER and self._handover_mode is not None and \
-                s.in_mode(self._handover_mode):
-            self.out(f"handed over: vehicle in {mode_name(s.custom_mode)}")
+            if s.in_mode(fm):
+                self.out(f"FAILSAFE: vehicle in {mode_name(s.custom_mode)}")
+            else:
+                self.out(f"FAILSAFE: the pilot chose {mode_name(s.custom_mode)}: hands off")
+                self._left_failsafe = True
+        elif self.phase == Phase.HANDED_OVER and self._handover_mode is not None and not s.in_mode(gm):
+            if s.in_mode(self._handover_mode):
+                self.out(f"handed over: vehicle in {mode_name(s.custom_mode)}")
+            else:
+                self.out(f"handed over to the pilot: vehicle in {mode_name(s.custom_mode)}")
             self._finish(EXIT_OK)
             return
         if self.phase == Phase.FAILSAFE and self._failsafe_confirmed and not s.in_mode(fm):
@@ -483,8 +489,11 @@ class Service:
                         self.link.reopen()
                     except LinkError as e:
                         self.out(f"WARNING: {e}")
+            # re-send only while the vehicle still reports the guided mode: once it shows another
+            # mode, ours was applied or the pilot chose one, and the service never fights the pilot
             resend = (self.phase == Phase.FAILSAFE and not self._failsafe_confirmed) or (
                 self.phase == Phase.HANDED_OVER)
+            resend = resend and s.in_mode(self.cfg.guided_mode)
             if resend and now - self._last_failsafe_send > 0.5:
                 mode = self.cfg.failsafe_mode if self.phase == Phase.FAILSAFE else self._handover_mode
                 assert mode is not None

@@ -87,6 +87,7 @@ class FakeVehicle:
     mode: int = 0
     armed: bool = False
     freeze_position: bool = False
+    ignore_mode_commands: bool = False
     blackout: bool = False
     targets: list[Sent] = field(default_factory=list)
     modes_requested: list[int] = field(default_factory=list)
@@ -196,8 +197,11 @@ class FakeVehicle:
             if c == ml.MAV_CMD_SET_MESSAGE_INTERVAL:
                 self.intervals[int(p[0])] = p[1] / 1e6
             elif c == ml.MAV_CMD_DO_SET_MODE:
-                self.mode = int(p[1])
-                self.modes_requested.append(self.mode)
+                self.modes_requested.append(int(p[1]))
+                if self.ignore_mode_commands:
+                    result = ml.MAV_RESULT_TEMPORARILY_REJECTED
+                else:
+                    self.mode = int(p[1])
             elif c == ml.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.armed = p[0] == 1.0
             elif c == ml.MAV_CMD_REQUEST_MESSAGE:

@@ -344,3 +344,26 @@ def test_a_crashing_monitor_task_is_not_silent(tmp_path: Any, patched_plan: Any,
         assert v.mode == LAND
     assert code == EXIT_INTERNAL
     assert any("RuntimeError: monitor broke" in ln for ln in lines)
+
+
+def test_failsafe_mode_is_resent_until_applied_but_never_against_the_pilot(tmp_path: Any,
+                                                                          patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            v.ignore_mode_commands = True                 # the vehicle does not take LAND at first
+            v.freeze_position = True
+            await until(lambda: v.modes_requested.count(LAND) >= 3)   # re-sent while still guided
+            v.pilot_mode(LOITER)                          # the pilot decides
+            await until(lambda: any("the pilot chose LOITER" in ln for ln in lines))
+            n = v.modes_requested.count(LAND)
+            await asyncio.sleep(1.0)
+            assert v.modes_requested.count(LAND) == n     # no more LAND against the pilot's choice
+            v.armed = False
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_REFUSED
