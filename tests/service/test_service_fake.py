@@ -28,6 +28,8 @@ from mavguide.service.controller import EXIT_INTERNAL, EXIT_OK, EXIT_REFUSED, Se
 from mavguide.service.flightlog import read_flight_csv
 from mavguide.service.plan import FlightSetup
 
+pytestmark = pytest.mark.slow
+
 SPEEDUP = 3.0
 WAYPOINTS = np.array([[0.0, 0.0, -2.0], [3.0, 0.0, -2.0]])
 LAND, LOITER, GUIDED_NOGPS = 9, 5, 20
