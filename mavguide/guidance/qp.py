@@ -179,7 +179,7 @@ class MpcQp:
         self._two_rho = 2.0 * float(config.rho)
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
         self._P_axis = self._block_hessian(1, 2)
-        self._P_coupled: dict[int, FloatArray] = {}
+        self._P_coupled: dict[tuple[int, int], FloatArray] = {}
         # the per-axis solvers flights use are set up now (~35 us each), not in flight; others lazily
         self._solver(n, 0, np.asfortranarray(self._H))
         for b in _BUCKETS[:6]:
@@ -465,45 +465,49 @@ class MpcQp:
     def _solve_coupled(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
                        need_hi: npt.NDArray[np.bool_], need_face: npt.NDArray[np.bool_], axes: list[int]
                        ) -> tuple[FloatArray | None, int, int]:
-        """The axes a slanted face couples, together: x = [U_a for a in axes, s_lo, s_hi, s_f]."""
+        """The axes a slanted face couples, together: x = [U_a for a in axes, slacks].
+
+        Only the slacks that carry a row are variables (a slack without rows would be 0): usually
+        just the face slack, the position box being far away."""
         n = self.n
         na = len(axes)
-        nv = na * n + 2 * na + 1
-        P = self._P_coupled.get(na)
+        blocks: list[tuple[FloatArray, FloatArray, int]] = []   # (row matrix, rhs, slack id)
+        for q, a in enumerate(axes):
+            cols = slice(q * n, (q + 1) * n)
+            for need, sign, sid in ((need_hi[:, a], 1.0, 2 * q + 1), (need_lo[:, a], -1.0, 2 * q)):
+                idx = np.flatnonzero(need)
+                if idx.size:
+                    R = np.zeros((idx.size, na * n))
+                    R[:, cols] = sign * self._W[idx]
+                    rhs = (rows.hi[a] - rows.base[idx, a]) if sign > 0 else (rows.base[idx, a] - rows.lo[a])
+                    blocks.append((R, rhs, sid))
+        for f in range(rows.face_t.size):
+            it = np.flatnonzero(need_face[:, f])
+            if it.size:                          # -(n_f . W_i U) - s_f <= n_f . base_i - theta_f
+                nf = rows.face_n[f]
+                R = np.hstack([-nf[a] * self._W[it] for a in axes])
+                blocks.append((R, rows.base[it][:, axes] @ nf[axes] - rows.face_t[f], 2 * na))
+        sids = sorted({b[2] for b in blocks})
+        ns = len(sids)
+        nv = na * n + ns
+        P = self._P_coupled.get((na, ns))
         if P is None:
-            P = self._P_coupled[na] = self._block_hessian(na, 2 * na + 1)
-        m = int(need_lo[:, axes].sum() + need_hi[:, axes].sum() + need_face.sum())
+            P = self._P_coupled[(na, ns)] = self._block_hessian(na, ns)
+        m = sum(b[0].shape[0] for b in blocks)
         mb = _key_bucket(m)
         s = self._solver(nv, mb, P)
         Gm = np.zeros((mb, nv), order="F")
         h = np.full(mb, _PAD_H)
         r = 0
-        for q, a in enumerate(axes):
-            cols = slice(q * n, (q + 1) * n)
-            ih = np.flatnonzero(need_hi[:, a])
-            k = ih.size
-            Gm[r : r + k, cols] = self._W[ih]
-            Gm[r : r + k, na * n + na + q] = -1.0                      # s_hi of axis a
-            h[r : r + k] = rows.hi[a] - rows.base[ih, a]
+        for R, rhs, sid in blocks:
+            k = R.shape[0]
+            Gm[r : r + k, : na * n] = R
+            Gm[r : r + k, na * n + sids.index(sid)] = -1.0
+            h[r : r + k] = rhs
             r += k
-            il = np.flatnonzero(need_lo[:, a])
-            k = il.size
-            Gm[r : r + k, cols] = -self._W[il]
-            Gm[r : r + k, na * n + q] = -1.0                           # s_lo of axis a
-            h[r : r + k] = rows.base[il, a] - rows.lo[a]
-            r += k
-        for f in range(rows.face_t.size):
-            it = np.flatnonzero(need_face[:, f])
-            k = it.size
-            nf = rows.face_n[f]
-            for q, a in enumerate(axes):         # -(n_f . W_i U) - s_f <= n_f . base_i - theta_f
-                Gm[r : r + k, q * n : (q + 1) * n] = -nf[a] * self._W[it]
-            Gm[r : r + k, nv - 1] = -1.0
-            h[r : r + k] = rows.base[it][:, axes] @ nf[axes] - rows.face_t[f]
-            r += k
-        cc = np.concatenate([c[:, axes].T.reshape(-1), np.full(2 * na + 1, self.penalty)])
-        xl = np.concatenate([np.repeat(self.u_min[axes], n), np.zeros(2 * na + 1)])
-        xu = np.concatenate([np.repeat(self.u_max[axes], n), np.full(2 * na + 1, np.inf)])
+        cc = np.concatenate([c[:, axes].T.reshape(-1), np.full(ns, self.penalty)])
+        xl = np.concatenate([np.repeat(self.u_min[axes], n), np.zeros(ns)])
+        xu = np.concatenate([np.repeat(self.u_max[axes], n), np.full(ns, np.inf)])
         x = self._run(s, cc, Gm, h, xl, xu)
         it_ = int(s.result.info.iter)
         if x is None:
