@@ -114,10 +114,12 @@ class Service:
         background: list[asyncio.Task[None]] = []
         try:
             self._open_logs()
-            self.link.open()
             self.notifier.ready("connecting to the vehicle")
             background = [asyncio.create_task(self._guard(self._heartbeat_task())),
                           asyncio.create_task(self._guard(self._monitor_task()))]
+            await self._open_link()
+            if self._stop_requested:
+                return EXIT_OK
             startup = asyncio.create_task(self._startup())
             done_wait = asyncio.create_task(self._done.wait())
             await asyncio.wait({startup, done_wait}, return_when=asyncio.FIRST_COMPLETED)
@@ -156,6 +158,27 @@ class Service:
             self.notifier.stopping()
             self._close_logs()
             self.link.close()
+
+    async def _open_link(self) -> None:
+        """Open the link, retrying every 2 s (a serial device may not be there yet at boot)."""
+        t0 = time.monotonic()
+        attempt = 0
+        while True:
+            try:
+                self.link.open()
+                return
+            except LinkError as e:
+                waited = time.monotonic() - t0
+                if self.startup_timeout_s is not None and waited > self.startup_timeout_s:
+                    raise
+                if attempt % 5 == 0:
+                    self.out(f"WARNING: {e}; retrying every 2 s")
+                attempt += 1
+                self.notifier.status(f"cannot open the link: {e}")
+                for _ in range(40):
+                    if self._stop_requested:
+                        return
+                    await asyncio.sleep(0.05)
 
     async def _guard(self, coro: Any) -> None:
         """A background task that dies takes the service down (failsafe, exit 3), never silently."""

@@ -100,10 +100,20 @@ class Link:
             try:
                 msg = self.conn.recv_msg()
             except (OSError, ValueError):
-                return
+                break
             if msg is None:
-                return
+                break
             self._dispatch(msg, t)
+        if self.conn is not None and self.conn.fd != self._fd and self._loop is not None:
+            # pymavlink reconnected a TCP/serial link on its own: follow the new descriptor
+            if self._fd is not None:
+                try:
+                    self._loop.remove_reader(self._fd)
+                except (ValueError, OSError):
+                    pass
+            self._fd = self.conn.fd
+            if self._fd is not None:
+                self._loop.add_reader(self._fd, self._readable)
 
     def _dispatch(self, msg: Any, t: float) -> None:
         mtype = msg.get_type()

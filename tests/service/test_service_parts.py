@@ -314,3 +314,18 @@ def test_journal_prefixes_only_under_journald(monkeypatch: pytest.MonkeyPatch, c
     out("WARNING: link lost")
     assert capsys.readouterr().out.splitlines() == [
         "flying", "<6>waypoint 1/4 reached", "<3>FAILSAFE: position stale", "<4>WARNING: link lost"]
+
+
+def test_a_link_that_cannot_be_opened_is_retried_then_reported(tmp_path: Path) -> None:
+    import asyncio
+
+    from mavguide.service.controller import EXIT_REFUSED, Service
+
+    cfg = load_model("c.yaml", ServiceConfig, data={
+        "mission": {"file": "m"}, "link": {"connection": str(tmp_path / "no-such-tty")},
+        "log": {"directory": None}})
+    lines: list[str] = []
+    code = asyncio.run(Service(cfg, out=lines.append, startup_timeout_s=2.5).run())
+    assert code == EXIT_REFUSED
+    text = "\n".join(lines)
+    assert text.count("retrying every 2 s") == 1 and "no-such-tty" in text
