@@ -17,7 +17,8 @@ Formulation (the paper's problem, rewritten exactly; see the README section "Gui
 * Unconstrained fast path: the unconstrained optimum ``-H^{-1} c`` (H factored once) is checked
   against every row and the box first; on an axis where it is feasible it is the solution.
 * Warm active set (per axis): the active set of the previous step's answer, shifted by one step (the
-  receding horizon), and the clipped unconstrained optimum are tried as guesses. A guess is accepted
+  receding horizon), and the constraints the unconstrained optimum violates are tried as guesses (the
+  inverse of the dual system's block is cached per guessed set: sets recur). A guess is accepted
   only with a KKT certificate for the hard QP: the equality-constrained solution on the guessed set is
   primal feasible, every multiplier has the right sign, and the multipliers of each slack's rows sum
   to less than the penalty (so it is the softened QP's optimum too). Otherwise PIQP solves the axis.
