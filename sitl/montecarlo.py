@@ -92,9 +92,10 @@ class Scenario:
 class CampaignSettings:
     """How the runs are drawn and flown (everything except the scenario).
 
-    hover_throttle: the hover throttle the guidance converts force to throttle with: ``"true"`` (each
-    drawn vehicle's own, as ArduCopter's learned MOT_THST_HOVER gives it) or ``"nominal"``
-    (``guidance.hover_throttle`` for every vehicle, i.e. an unlearned parameter).
+    hover_throttle: the hover throttle the guidance converts force to throttle with: ``"nominal"``
+    (default: ``guidance.hover_throttle`` for every vehicle, as the service reads MOT_THST_HOVER from
+    the SITL, and as the paper's controller, which does not know the drawn k_f) or ``"true"`` (each
+    drawn vehicle's own, as a well-learned MOT_THST_HOVER would give it).
     guard_m: the guidance avoids the obstacles grown by this much (every face moved out); collisions
     are still counted against the scenario's obstacles themselves.
     """
@@ -106,7 +107,7 @@ class CampaignSettings:
     uncertainty: bool = True
     gusts: bool = True
     wind_ned: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    hover_throttle: HoverThrottleSource = "true"
+    hover_throttle: HoverThrottleSource = "nominal"
     physics_dt_s: float = 0.002
     store_hz: float = 50.0
     max_time_s: float = 60.0

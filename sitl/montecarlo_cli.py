@@ -96,9 +96,9 @@ def _add_common_flight_options(p: argparse.ArgumentParser, *, gains: bool = True
                    help="without the paper's Gaussian disturbance force N(0, diag(0.1², 0.1², 0.07²)) N")
     g.add_argument("--nominal", dest="uncertainty", action="store_false",
                    help="every run flies the nominal vehicle (no Table 1 uncertainty)")
-    g.add_argument("--hover-throttle", choices=("true", "nominal"), default="true",
-                   help="throttle scaling of the guidance: each vehicle's true hover throttle (as "
-                        "ArduCopter's learned MOT_THST_HOVER) or the configured nominal one (default true)")
+    g.add_argument("--hover-throttle", choices=("nominal", "true"), default="nominal",
+                   help="throttle scaling of the guidance: the configured nominal hover throttle, as over "
+                        "MAVLink (default), or each drawn vehicle's true one (a well-learned MOT_THST_HOVER)")
     g.add_argument("--guard", type=_nonneg_float, default=0.0, metavar="M",
                    help="the guidance avoids the obstacles grown by M metres; collisions are still "
                         "counted against the obstacles themselves (default 0)")
