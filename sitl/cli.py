@@ -115,6 +115,34 @@ def _seed(text: str) -> int:
     return int(_number(text, True, lambda v: v >= 0, "the seed must be >= 0"))
 
 
+def _pct(text: str) -> float:
+    return _number(text, False, lambda v: 0.0 <= v <= 100.0, "a percentage must be within 0..100")
+
+
+def _ms(text: str) -> float:
+    return _number(text, False, lambda v: 0.0 <= v <= 60000.0, "milliseconds must be within 0..60000")
+
+
+def _window(text: str) -> Any:
+    from sitl.faults import Window
+
+    start, duration = _floats(text, 2, "START,DURATION in simulated seconds")
+    try:
+        return Window(start, duration)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"'{text}': {e}") from None
+
+
+def _jump(text: str) -> Any:
+    from sitl.faults import PositionJump
+
+    t, dn, de, dd = _floats(text, 4, "T,dN,dE,dD: simulated seconds, then metres NED")
+    try:
+        return PositionJump(t, (dn, de, dd))
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"'{text}': {e}") from None
+
+
 def _param(text: str) -> tuple[str, float]:
     from sitl.autopilot import default_param_specs
 
@@ -243,7 +271,110 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="stop after S simulated seconds (default: run until stopped)",
     )
+    f = p.add_argument_group(
+        "fault injection",
+        "Schedules are in simulated seconds since start (so --speedup keeps them), latency and "
+        "jitter in wall-clock ms (a property of the link). 'up' is to the vehicle, 'down' from it; "
+        "the per-direction options override the two-way ones. Random draws use --fault-seed.",
+    )
+    for name, kind, conv, what in (
+        ("loss", "PCT", _pct, "drop each datagram with this probability in %%"),
+        ("latency", "MS", _ms, "delay each datagram by this many ms"),
+        ("jitter", "MS", _ms, "add a delay drawn uniformly from -MS..+MS (clipped at 0; order is kept)"),
+    ):
+        f.add_argument(f"--{name}", type=conv, default=None, metavar=kind, help=f"{what}, both ways (0)")
+        f.add_argument(f"--{name}-up", type=conv, default=None, metavar=kind, help="the same, to the vehicle")
+        f.add_argument(f"--{name}-down", type=conv, default=None, metavar=kind, help="the same, from it")
+    f.add_argument(
+        "--duplicate",
+        type=_pct,
+        default=0.0,
+        metavar="PCT",
+        help="deliver this %% of datagrams twice, both ways (0)",
+    )
+    f.add_argument(
+        "--reorder",
+        type=_pct,
+        default=0.0,
+        metavar="PCT",
+        help="hold this %% of datagrams back until after the next one of their peer, both ways (0)",
+    )
+    f.add_argument(
+        "--blackout",
+        type=_window,
+        action="append",
+        default=[],
+        metavar="START,DURATION",
+        help="drop every datagram both ways from START for DURATION simulated s (repeatable)",
+    )
+    f.add_argument(
+        "--freeze-position",
+        type=_window,
+        action="append",
+        default=[],
+        metavar="START,DURATION",
+        help="send no LOCAL_POSITION_NED from START for DURATION simulated s; the rest flows (repeatable)",
+    )
+    f.add_argument(
+        "--position-jump",
+        type=_jump,
+        action="append",
+        default=[],
+        metavar="T,dN,dE,dD",
+        help="from T on, the reported position is offset by dN,dE,dD m while the true vehicle does "
+        "not move (an EKF reset after a GPS glitch); it persists, jumps add up (repeatable)",
+    )
+    f.add_argument(
+        "--restart-at",
+        type=_nonneg,
+        action="append",
+        default=[],
+        metavar="T",
+        help="reboot the autopilot at simulated T: time_boot_ms from 0, STABILIZE, disarmed (a vehicle "
+        "in the air falls), parameters kept; the physics runs on (repeatable)",
+    )
+    f.add_argument("--fault-seed", type=_seed, default=0, metavar="N", help="seed of the fault draws (0)")
+    p.add_argument(
+        "--signing-key",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="MAVLink 2 signing: FILE holds 32 raw bytes or 64 hex digits and must be private "
+        "(chmod 600); every message sent is signed, and only correctly signed messages are obeyed "
+        "(telemetry still goes to unsigned peers)",
+    )
     p.set_defaults(uncertainty=False, gusts=False)
+
+
+def fault_config(args: argparse.Namespace) -> Any:
+    """The :class:`sitl.faults.FaultConfig` of the parsed fault options."""
+    from sitl.faults import DirectionFaults, FaultConfig
+
+    def one(name: str, direction: str) -> float:
+        v = getattr(args, f"{name}_{direction}")
+        if v is None:
+            v = getattr(args, name)
+        return 0.0 if v is None else float(v)
+
+    dirs = {
+        d: DirectionFaults(
+            loss_pct=one("loss", d),
+            latency_ms=one("latency", d),
+            jitter_ms=one("jitter", d),
+            duplicate_pct=args.duplicate,
+            reorder_pct=args.reorder,
+        )
+        for d in ("up", "down")
+    }
+    return FaultConfig(
+        up=dirs["up"],
+        down=dirs["down"],
+        blackouts=tuple(args.blackout),
+        freeze_position=tuple(args.freeze_position),
+        position_jumps=tuple(args.position_jump),
+        restarts_s=tuple(args.restart_at),
+        seed=args.fault_seed,
+    )
 
 
 def _load_obstacles(path: Path, home: Any) -> list[Any]:
@@ -265,9 +396,18 @@ def _load_obstacles(path: Path, home: Any) -> list[Any]:
 def run_sitl(args: argparse.Namespace) -> int:
     """The real-time SITL (the default command)."""
     from sitl.groundtruth import LogError
+    from sitl.link import SigningKeyError, load_signing_key
     from sitl.server import DEFAULT_HOME, Sitl, SitlConfig, fmt_info
 
     home = args.home or DEFAULT_HOME
+    key = None
+    if args.signing_key is not None:
+        try:
+            key = load_signing_key(args.signing_key)
+        except SigningKeyError as e:
+            print(f"mavguide-sitl: error: {e}", file=sys.stderr)
+            return 2
+    faults = fault_config(args)
     try:
         obstacles = _load_obstacles(args.obstacles, home) if args.obstacles is not None else []
     except ConfigError as e:
@@ -287,6 +427,8 @@ def run_sitl(args: argparse.Namespace) -> int:
         gains=args.attitude_gains,
         ekf_delay_s=args.ekf_delay,
         params=dict(args.param),
+        faults=faults,
+        signing_key=key,
     )
     try:
         sitl = Sitl(cfg)
@@ -304,6 +446,8 @@ def run_sitl(args: argparse.Namespace) -> int:
     code = 0
     try:
         print(fmt_info(cfg, sitl.vehicle), flush=True)
+        if faults.active:
+            print(faults.describe(), flush=True)
         if obstacles:
             print(f"SITL obstacles: {len(obstacles)} from {args.obstacles}", flush=True)
         if args.log is not None:

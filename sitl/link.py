@@ -31,13 +31,28 @@ MAV_CMD_SET_MESSAGE_INTERVAL (511: interval us, -1 off, 0 default), MAV_CMD_GET_
 change a channel's rates. STATUSTEXT, PARAM_VALUE after PARAM_SET, HOME_POSITION and
 GPS_GLOBAL_ORIGIN on change go to every channel; other replies go to the channel asked on.
 Messages addressed to another system id are ignored (0 = broadcast is accepted).
+
+Faults (``sitl.faults``). With datagram faults configured, every datagram sent or received goes
+through one :class:`sitl.faults.DatagramFilter` (a flow per channel and peer); what it releases is
+sent or handled by :meth:`Link.flush`, which every public entry point calls and the server loop
+calls when :meth:`Link.next_release_s` is due. A peer becomes known when its first datagram is
+DELIVERED (a lost datagram never reached the vehicle).
+
+Signing (``signing_key``). Every message sent is MAVLink 2 signed (link id = channel index,
+timestamp from the wall clock in 10 us units since 2015-01-01, as pymavlink does). Received
+messages that are unsigned or badly signed (wrong key, replayed or too old timestamp) are dropped
+and counted, except RADIO_STATUS and RADIO, as ArduPilot's GCS_Signing does: commands, mode and
+attitude targets, parameter reads and writes, stream requests all need a valid signature. Peers are
+still registered from the socket, so telemetry flows to unsigned peers, as on ArduPilot.
 """
 
 from __future__ import annotations
 
 import contextlib
 import math
+import os
 import socket
+import stat
 import time
 from collections.abc import Callable
 from typing import Any
@@ -59,6 +74,7 @@ from sitl.autopilot import (
     VehicleState,
     euler_from_quat,
 )
+from sitl.faults import DOWN, UP, DatagramFilter, FaultConfig
 
 ML = mavlink
 
@@ -96,6 +112,10 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 _ON_REQUEST = (ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
 
 MAX_PEERS = 16
+#: accepted without a valid signature when signing is on (ArduPilot GCS_Signing accept_unsigned_callback)
+UNSIGNED_ACCEPTED = frozenset({ML.MAVLINK_MSG_ID_RADIO_STATUS, ML.MAVLINK_MSG_ID_RADIO})
+SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, MAVLink 2 signing timestamps count from here
+REFUSED_REPORT_PERIOD_S = 5.0  # wall time between two stdout lines about refused unsigned messages
 MAX_RATE_HZ = 400.0
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
 
@@ -116,9 +136,16 @@ class Channel:
     """One MAVLink channel: socket, encoder (sequence numbers), stream rates and destinations."""
 
     def __init__(
-        self, name: str, sock: socket.socket, fixed_dest: tuple[str, int] | None, sysid: int
+        self,
+        name: str,
+        sock: socket.socket,
+        fixed_dest: tuple[str, int] | None,
+        sysid: int,
+        emit: Callable[[Channel, bytes, tuple[str, int]], None] | None = None,
     ) -> None:
         self.name = name
+        #: where the encoder's datagrams go: None = straight to the socket, else e.g. a fault filter
+        self.emit = emit
         self.sock = sock
         self.fixed_dest = fixed_dest
         self.peers: dict[tuple[str, int], float] = {}
@@ -133,12 +160,18 @@ class Channel:
     def write(self, buf: bytes) -> None:
         dests = [self.fixed_dest] if self.fixed_dest is not None else list(self.peers)
         for d in dests:
-            try:
-                self.sock.sendto(buf, d)
-                self.sent += 1
-            except OSError:
-                # ICMP port unreachable from a peer that went away, or a full buffer: drop the packet
-                self.send_errors += 1
+            if self.emit is not None:
+                self.emit(self, bytes(buf), d)
+            else:
+                self.sendto(buf, d)
+
+    def sendto(self, buf: bytes, dest: tuple[str, int]) -> None:
+        try:
+            self.sock.sendto(buf, dest)
+            self.sent += 1
+        except OSError:
+            # ICMP port unreachable from a peer that went away, or a full buffer: drop the packet
+            self.send_errors += 1
 
     def send(self, msg: mavlink.MAVLink_message) -> None:
         self.mav.send(msg)
@@ -153,8 +186,16 @@ class Channel:
         if parser is None:
             parser = mavlink.MAVLink(None)
             parser.robust_parsing = True
+            if self.mav.signing.secret_key is not None:
+                # one signing state per channel (as pymavlink's mavfile has): timestamps are shared
+                parser.signing = self.mav.signing
             self.parsers[addr] = parser
         return parser
+
+    def reset_streams(self) -> None:
+        """Default stream rates, due at once (after a reboot)."""
+        self.intervals = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
+        self.next_due = {k: 0.0 for k in DEFAULT_RATES_HZ}
 
     def set_interval(self, msg_id: int, interval_s: float | None, now_s: float) -> None:
         self.intervals[msg_id] = interval_s
@@ -195,8 +236,25 @@ class Link:
         origin: GeoOrigin,
         on_attitude_target: Callable[..., None] | None = None,
         unix_time_at_boot_s: float | None = None,
+        faults: FaultConfig | None = None,
+        signing_key: bytes | None = None,
+        say: Callable[[str], None] | None = None,
     ) -> None:
+        if signing_key is not None and len(signing_key) != 32:
+            raise ValueError("a MAVLink 2 signing key has 32 bytes")
         self.ap = autopilot
+        self.signing_key = signing_key
+        self.say = say
+        #: datagram faults, or None (then datagrams go straight to and from the sockets)
+        self.filter: DatagramFilter[_Datagram] | None = (
+            DatagramFilter(faults) if faults is not None and faults.link_active else None
+        )
+        #: simulated time since the process started (fault schedules); set by the server
+        self.sim_t_s = 0.0
+        #: messages dropped because signing is on and they were not correctly signed
+        self.unsigned_refused = 0
+        self._refused_since_report = 0
+        self._refused_report_wall = -math.inf
         self.origin = origin
         self.sysid = autopilot.sysid
         self.on_attitude_target = on_attitude_target
@@ -209,7 +267,8 @@ class Link:
         except OSError as e:
             main.close()
             raise OSError(f"cannot listen on udp {udp[0]}:{udp[1]}: {e.strerror or e}") from None
-        self.channels.append(Channel(f"udp {udp[0]}:{udp[1]}", main, None, self.sysid))
+        emit = self._emit_down if self.filter is not None else None
+        self.channels.append(Channel(f"udp {udp[0]}:{udp[1]}", main, None, self.sysid, emit))
         for host, port in outs:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.setblocking(False)
@@ -219,12 +278,16 @@ class Link:
                 self.close()
                 s.close()
                 raise OSError(f"cannot open --out udp:{host}:{port}: {e.strerror or e}") from None
-            self.channels.append(Channel(f"out {host}:{port}", s, (host, port), self.sysid))
+            self.channels.append(Channel(f"out {host}:{port}", s, (host, port), self.sysid, emit))
         self._vs: VehicleState | None = None
         self._msg_cache: dict[int, mavlink.MAVLink_message | None] = {}
         self._cache_t = -1.0
         self._statustext_id = 0
         self.rx_count = 0
+        #: message ids not sent at the moment (a frozen LOCAL_POSITION_NED); set by the server
+        self.suppressed: frozenset[int] = frozenset()
+        for i, ch in enumerate(self.channels):
+            self._setup_signing(ch, i)
 
     @property
     def port(self) -> int:
@@ -238,11 +301,65 @@ class Link:
         for c in self.channels:
             c.close()
 
+    def _setup_signing(self, ch: Channel, link_id: int) -> None:
+        if self.signing_key is None:
+            return
+        sg = ch.mav.signing
+        sg.secret_key = self.signing_key
+        sg.sign_outgoing = True
+        sg.link_id = link_id & 0xFF
+        # unsigned messages are parsed, then refused (and counted) in _receive
+        sg.allow_unsigned_callback = _accept_for_counting
+        sg.timestamp = max(sg.timestamp, signing_timestamp(time.time()))
+
+    def reboot(self, autopilot: Autopilot) -> None:
+        """The autopilot rebooted: new sequence numbers, default stream rates, fresh signing state.
+
+        The sockets and the peers they know stay (the network did not change)."""
+        self.ap = autopilot
+        self.sysid = autopilot.sysid
+        for i, ch in enumerate(self.channels):
+            old_ts = ch.mav.signing.timestamp
+            ch.mav = mavlink.MAVLink(ch, srcSystem=self.sysid, srcComponent=COMPID)
+            ch.mav.signing.timestamp = old_ts  # signing timestamps never go back
+            ch.parsers.clear()
+            ch.reset_streams()
+            self._setup_signing(ch, i)
+        self._msg_cache.clear()
+        self._cache_t = -1.0
+
+    # --- the fault filter -------------------------------------------------------------------------
+    def _emit_down(self, ch: Channel, buf: bytes, dest: tuple[str, int]) -> None:
+        assert self.filter is not None
+        self.filter.submit(DOWN, (id(ch), dest), _Datagram(ch, dest, buf), time.monotonic(), self.sim_t_s)
+
+    def next_release_s(self) -> float:
+        """Monotonic wall time when the fault filter next has a datagram to deliver (inf: none)."""
+        return self.filter.next_release_s() if self.filter is not None else math.inf
+
+    def flush(self) -> int:
+        """Send and handle what the fault filter releases now; returns how many messages were handled."""
+        if self.filter is None:
+            return 0
+        n = 0
+        for _ in range(8):  # replies to released messages may be due at once too
+            released = self.filter.release(time.monotonic(), self.sim_t_s)
+            if not released:
+                break
+            for direction, dg in released:
+                if direction == DOWN:
+                    dg.ch.sendto(dg.data, dg.addr)
+                else:
+                    n += self._receive(dg.ch, dg.addr, dg.data)
+        self.rx_count += n
+        return n
+
     # --- receiving --------------------------------------------------------------------------------
     def poll(self, vs: VehicleState) -> int:
         """Read and handle every datagram waiting on every channel; returns how many messages."""
         self._vs = vs
         n = 0
+        filt = self.filter
         for ch in self.channels:
             for _ in range(256):
                 try:
@@ -251,18 +368,42 @@ class Link:
                     break
                 except OSError:
                     continue  # e.g. ECONNREFUSED reported for an earlier send: ignore
-                parser = ch.add_peer(addr)
-                try:
-                    msgs = parser.parse_buffer(data) or []
-                except Exception:  # a malformed datagram must never stop the vehicle
-                    continue
-                for m in msgs:
-                    if m.get_type() == "BAD_DATA":
-                        continue
-                    n += 1
-                    self._handle(ch, m)
+                if filt is not None:
+                    filt.submit(UP, (id(ch), addr), _Datagram(ch, addr, data), time.monotonic(), self.sim_t_s)
+                else:
+                    n += self._receive(ch, addr, data)
         self.rx_count += n
+        return n + self.flush()
+
+    def _receive(self, ch: Channel, addr: tuple[str, int], data: bytes) -> int:
+        """Parse and handle one datagram from ``addr``; returns how many messages were handled."""
+        parser = ch.add_peer(addr)
+        try:
+            msgs = parser.parse_buffer(data) or []
+        except Exception:  # a malformed datagram must never stop the vehicle
+            return 0
+        n = 0
+        for m in msgs:
+            if m.get_type() == "BAD_DATA":
+                continue
+            if self.signing_key is not None and not m.get_signed() and m.get_msgId() not in UNSIGNED_ACCEPTED:
+                self._refuse_unsigned(m, addr)
+                continue
+            n += 1
+            self._handle(ch, m)
         return n
+
+    def _refuse_unsigned(self, m: Any, addr: tuple[str, int]) -> None:
+        self.unsigned_refused += 1
+        self._refused_since_report += 1
+        now = time.monotonic()
+        if self.say is not None and now - self._refused_report_wall >= REFUSED_REPORT_PERIOD_S:
+            self.say(
+                f"signing: refused {self._refused_since_report} unsigned or badly signed message(s) "
+                f"(last: {m.get_type()} from {addr[0]}:{addr[1]}; {self.unsigned_refused} in all)"
+            )
+            self._refused_report_wall = now
+            self._refused_since_report = 0
 
     def _for_us(self, m: Any) -> bool:
         ts = getattr(m, "target_system", 0)
@@ -459,10 +600,12 @@ class Link:
                 if msg is not None:
                     for c in self.channels:
                         c.send(msg)
+        self.flush()
 
     def send_text(self, severity: int, text: str) -> None:
         """A STATUSTEXT from the world (e.g. an obstacle penetration) to every channel."""
         self._statustext(Event(severity, text[:50]))
+        self.flush()
 
     def next_due_s(self) -> float:
         """Simulated time of the next stream message on any channel."""
@@ -492,13 +635,14 @@ class Link:
                     msg = self._msg_cache[k] = self._build(k)
                 if msg is not None:
                     c.send(msg)
+        self.flush()
 
     def _build(self, msg_id: int) -> Any:
         """The message ``msg_id`` for the current state, or None when it does not exist yet."""
         vs = self._vs
         ap = self.ap
         mav = self.channels[0].mav
-        if vs is None:
+        if vs is None or msg_id in self.suppressed:
             return None
         tb = int(vs.t_s * 1000.0) & 0xFFFFFFFF
         if msg_id == ML.MAVLINK_MSG_ID_HEARTBEAT:
@@ -610,6 +754,69 @@ class Link:
                 int((self.unix_boot_s + vs.t_s) * 1e6),
             )
         return None
+
+
+class _Datagram:
+    """One datagram in the fault filter: the channel, the peer (source or destination), the bytes."""
+
+    __slots__ = ("ch", "addr", "data")
+
+    def __init__(self, ch: Channel, addr: tuple[str, int], data: bytes) -> None:
+        self.ch = ch
+        self.addr = addr
+        self.data = data
+
+
+def _accept_for_counting(mav: Any, msg_id: int) -> bool:
+    """pymavlink's allow_unsigned_callback: parse everything, :meth:`Link._receive` refuses."""
+    return True
+
+
+def signing_timestamp(unix_s: float) -> int:
+    """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 00:00 UTC."""
+    return int(max(0.0, unix_s - SIGNING_EPOCH_UNIX_S) * 100_000)
+
+
+class SigningKeyError(ValueError):
+    """A signing key file that cannot be used (the message names the file and the problem)."""
+
+
+def load_signing_key(path: str | os.PathLike[str]) -> bytes:
+    """The 32-byte MAVLink 2 signing key in ``path``.
+
+    The file holds either exactly 32 raw bytes, or 64 hexadecimal digits (surrounding whitespace
+    and a trailing newline allowed). Like ssh with a private key, a file that its group or others
+    may read or write (any of the mode bits 077) is refused: ``chmod 600 FILE``.
+    """
+    name = os.fspath(path)
+    try:
+        st = os.stat(name)
+    except OSError as e:
+        raise SigningKeyError(f"signing key {name}: cannot read it ({e.strerror or e})") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise SigningKeyError(f"signing key {name}: not a regular file")
+    if st.st_mode & 0o077:
+        raise SigningKeyError(
+            f"signing key {name}: permissions {stat.S_IMODE(st.st_mode):04o} are too open (group or "
+            f"others may access it); the key must be private: chmod 600 {name}"
+        )
+    try:
+        with open(name, "rb") as f:
+            raw = f.read(1024)
+    except OSError as e:
+        raise SigningKeyError(f"signing key {name}: cannot read it ({e.strerror or e})") from None
+    if len(raw) == 32:
+        return raw
+    text = raw.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    raise SigningKeyError(
+        f"signing key {name}: expected 32 raw bytes or 64 hexadecimal digits, found {len(raw)} bytes "
+        "that are neither"
+    )
 
 
 def _param_name(raw: Any) -> str:

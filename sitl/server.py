@@ -7,6 +7,18 @@ datagram arrives. The autopilot (modes, GUID_TIMEOUT, the position-estimate dela
 ``time_boot_ms`` all run on simulated time. If the machine cannot keep up, the simulation runs
 slower than asked (it never skips steps) and says so once on stdout.
 
+Faults (``sitl.faults``, ``SitlConfig.faults``). Schedules run on simulated time since the
+process started. Datagram faults live in the link. Here: LOCAL_POSITION_NED is not sent while the
+position is frozen; the REPORTED position (LOCAL_POSITION_NED, GLOBAL_POSITION_INT, VFR_HUD
+altitude) carries the sum of past position jumps while the autopilot keeps flying the true state
+(as ArduPilot shifts its targets on an EKF reset, so the vehicle does not move); and at each
+restart time the AUTOPILOT reboots while the physics continues: a fresh
+:class:`sitl.autopilot.Autopilot` (time_boot_ms from 0, STABILIZE, disarmed, motors stopped, the
+position estimate again after ``ekf_delay_s``, home re-set; parameters keep their current values,
+as if stored in EEPROM), and the link's sequence numbers and stream rates start afresh. A vehicle
+in the air therefore falls to the ground, as a real flight controller that reboots in flight would
+let it. The ground-truth log keeps the process's simulated time.
+
 Order within one autopilot tick (every 5th physics step): read the sockets and handle the
 messages, run the autopilot on the true state, send STATUSTEXTs; then the physics steps with the
 new attitude target and throttle held; stream messages are sent at the step when they are due.
@@ -34,13 +46,15 @@ from sitl.autopilot import (
     Mode,
     VehicleState,
 )
+from sitl.faults import FaultConfig
 from sitl.groundtruth import GroundTruthLog
-from sitl.link import GeoOrigin, Link
+from sitl.link import ML, GeoOrigin, Link
 from sitl.params import VehicleParams, nominal_params, params_for_seed
 from sitl.physics import DEFAULT_DT_S, QuadBatch
 from sitl.world import Disturbance
 
 FloatArray = npt.NDArray[np.float64]
+LOCAL_POSITION_NED_ID = ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 DEFAULT_HOME = GeoOrigin(-35.363261, 149.165230, 584.0)
 DEFAULT_UDP = ("127.0.0.1", 5760)
@@ -66,6 +80,9 @@ class SitlConfig:
     gains: str = "arducopter"
     ekf_delay_s: float = 0.0
     params: dict[str, float] = field(default_factory=dict)
+    faults: FaultConfig = field(default_factory=FaultConfig)
+    #: 32-byte MAVLink 2 signing key (``sitl.link.load_signing_key``), or None: no signing
+    signing_key: bytes | None = None
 
 
 def _disturbance(cfg: SitlConfig) -> Callable[[float], FloatArray | None]:
@@ -99,11 +116,11 @@ class Sitl:
         self.dt_s = DEFAULT_DT_S
         self.decim = max(1, round(1.0 / (AUTOPILOT_RATE_HZ * self.dt_s)))
         self.quad = QuadBatch([self.vehicle], GAINS[cfg.gains], self.dt_s)
-        self.ap = Autopilot(
-            hover_throttle_param=nominal_params().hover_throttle,
-            ekf_delay_s=cfg.ekf_delay_s,
-            params=cfg.params,
-        )
+        self.ap = self._new_autopilot(cfg.params)
+        #: simulated time of the autopilot's (last) boot: time_boot_ms counts from here
+        self.boot_t_s = 0.0
+        self._restarts = sorted(cfg.faults.restarts_s)
+        self.restart_count = 0
         self.force = _disturbance(cfg)
         self.log: GroundTruthLog | None = None
         if cfg.log_path is not None:
@@ -114,7 +131,10 @@ class Sitl:
                 cfg.udp,
                 cfg.outs,
                 cfg.home,
-                on_attitude_target=self.log.command if self.log is not None else None,
+                on_attitude_target=self._log_command if self.log is not None else None,
+                faults=cfg.faults,
+                signing_key=cfg.signing_key,
+                say=self.say,
             )
         except OSError:
             if self.log is not None:
@@ -131,6 +151,17 @@ class Sitl:
         self._last_armed = False
         self.lagging = False
         self.max_lag_s = 0.0
+
+    def _new_autopilot(self, params: dict[str, float]) -> Autopilot:
+        return Autopilot(
+            hover_throttle_param=nominal_params().hover_throttle,
+            ekf_delay_s=self.cfg.ekf_delay_s,
+            params=params,
+        )
+
+    def _log_command(self, t_boot_s: float, *args: Any) -> None:
+        if self.log is not None:
+            self.log.command(t_boot_s + self.boot_t_s, *args)
 
     def _meta(self) -> dict[str, Any]:
         v = self.vehicle
@@ -159,15 +190,39 @@ class Sitl:
         return float(self.quad.t_s)
 
     def state(self) -> VehicleState:
+        """The true state, at the autopilot's time since boot (what the autopilot sees)."""
         qb = self.quad
         return VehicleState(
-            float(qb.t_s),
+            float(qb.t_s) - self.boot_t_s,
             qb.p_ned[0].copy(),
             qb.v_ned[0].copy(),
             qb.q_frd2ned[0].copy(),
             qb.w_frd[0].copy(),
             bool(qb.landed[0]),
         )
+
+    def reported_state(self) -> VehicleState:
+        """What the link reports: :meth:`state` with the injected position jumps added."""
+        vs = self.state()
+        faults = self.cfg.faults
+        if not faults.position_jumps:
+            return vs
+        p = vs.p_ned + faults.position_offset_ned(self.t_s)
+        return VehicleState(vs.t_s, p, vs.v_ned, vs.q_frd2ned, vs.w_frd, vs.landed)
+
+    def restart_autopilot(self) -> None:
+        """Reboot the autopilot in place (see the module docstring); the physics continues."""
+        self.ap = self._new_autopilot(dict(self.ap.params))
+        self.boot_t_s = self.t_s
+        self.restart_count += 1
+        self.link.reboot(self.ap)
+        self._next_due = 0.0
+        self._act = Actuation(np.array([1.0, 0.0, 0.0, 0.0]), 0.0)
+        self._thr[0] = 0.0
+        text = "autopilot restart (fault injection): time_boot_ms from 0, STABILIZE, disarmed"
+        self.say(text)
+        if self.log is not None:
+            self.log.event(self.t_s, text)
 
     def stop(self) -> None:
         self._stop = True
@@ -177,8 +232,18 @@ class Sitl:
 
     # --- one autopilot tick and one physics step ------------------------------------------------------
     def _tick(self) -> None:
+        if self._restarts and self.t_s >= self._restarts[0]:
+            self._restarts.pop(0)
+            self.restart_autopilot()
+        faults = self.cfg.faults
+        if faults.freeze_position:
+            frozen = faults.position_frozen(self.t_s)
+            if frozen != bool(self.link.suppressed):
+                self.link.suppressed = frozenset({LOCAL_POSITION_NED_ID}) if frozen else frozenset()
+                self.say(f"LOCAL_POSITION_NED {'frozen' if frozen else 'flowing again'} (fault injection)")
         vs = self.state()
-        self.link.poll(vs)
+        self.link.sim_t_s = self.t_s
+        self.link.poll(self.reported_state() if faults.position_jumps else vs)
         act = self.ap.update(vs)
         self._act = act
         self._q_t = act.q_target_frd2ned.reshape(1, 4)
@@ -188,7 +253,7 @@ class Sitl:
             self.say(ev.text)
             if self.log is not None:
                 self.log.event(vs.t_s, ev.text)
-        self.link.send_events(vs, events)
+        self.link.send_events(self.reported_state() if faults.position_jumps else vs, events)
         if self.ap.mode != self._last_mode or self.ap.armed != self._last_armed:
             text = f"mode {Mode(self.ap.mode).name}, {'armed' if self.ap.armed else 'disarmed'}"
             self.say(text)
@@ -247,8 +312,10 @@ class Sitl:
                 self.ap.armed,
                 bool(qb.landed[0]),
             )
-        if qb.t_s >= self._next_due:
-            self.link.send_due(self.state())
+        t_boot = qb.t_s - self.boot_t_s
+        if t_boot >= self._next_due:
+            self.link.sim_t_s = float(qb.t_s)
+            self.link.send_due(self.reported_state())
             self._next_due = self.link.next_due_s()
 
     # --- the loop ------------------------------------------------------------------------------
@@ -290,7 +357,7 @@ class Sitl:
                 if self._stop:
                     break
             # sleep until the next step is due or a datagram arrives
-            next_wall = wall0 + (self.t_s + self.dt_s - sim0) / speedup
+            next_wall = min(wall0 + (self.t_s + self.dt_s - sim0) / speedup, self.link.next_release_s())
             wait = next_wall - time.monotonic()
             if wait > 0.0005:
                 try:
@@ -298,7 +365,9 @@ class Sitl:
                 except (InterruptedError, ValueError):
                     ready = []
                 if ready:
-                    self.link.poll(self.state())
+                    self.link.poll(self.reported_state())
+            if self.link.filter is not None:
+                self.link.flush()
 
     def status_line(self, rate: float) -> str:
         """The progress line printed every STATUS_PERIOD_S of wall time."""
@@ -323,5 +392,6 @@ def fmt_info(cfg: SitlConfig, vehicle: VehicleParams) -> str:
         f"true hover throttle {vehicle.hover_throttle:.3f}, gains {cfg.gains}, "
         f"wind {tuple(cfg.wind_ned)} N, gusts {'on' if cfg.gusts else 'off'}, speedup {cfg.speedup:g}, "
         f"home {cfg.home.lat_deg:.6f},{cfg.home.lon_deg:.6f},{cfg.home.alt_m:g}, "
-        f"position estimate after {cfg.ekf_delay_s:g} s"
+        f"position estimate after {cfg.ekf_delay_s:g} s, "
+        f"signing {'on (commands need a signature)' if cfg.signing_key is not None else 'off'}"
     )
