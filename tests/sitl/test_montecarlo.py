@@ -369,3 +369,19 @@ def test_ctrl_c_stops_the_workers_and_writes_nothing(tmp_path: Path) -> None:
             p.kill()
     assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err
     assert list(out.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_the_readme_command_runs_both_betas_and_copies_the_figures(tmp_path: Path) -> None:
+    pytest.importorskip("matplotlib")
+    r = _cli("montecarlo-paper", "--out", str(tmp_path / "mc"), "--figures", str(tmp_path / "figs"),
+             "--runs", "2", "--presets", "arducopter", "--max-time", "2", "--workers", "1", "--quiet",
+             cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    for beta in ("0", "1.5"):
+        s = json.loads((tmp_path / "mc" / "arducopter" / f"beta{beta}" / "summary.json").read_text())
+        assert s["config"]["guidance"]["perception_m"] == float(beta) and s["runs"] == 2
+    table = (tmp_path / "mc" / "report.md").read_text()
+    assert "arducopter, β = 0 m" in table and "arducopter, β = 1.5 m" in table
+    assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == ["fig3_trajectories_3d.png",
+                                                                    "fig4_top_views.png"]
