@@ -72,13 +72,14 @@ def convex_hull_2d(points: FloatArray) -> FloatArray:
     return np.array(lower[:-1] + upper[:-1])
 
 
-def padded(arrays: Sequence[FloatArray]) -> FloatArray:
-    """Stack runs of different lengths, each padded with its last sample (it hovers at the end)."""
+def padded(arrays: Sequence[FloatArray], fill: float | None = None) -> FloatArray:
+    """Stack runs of different lengths, each padded with its last sample (it hovers at the end), or
+    with ``fill`` (NaN: a run that has ended no longer counts in a nanmean)."""
     n = max(a.shape[0] for a in arrays)
     out = np.empty((len(arrays), n) + arrays[0].shape[1:])
     for i, a in enumerate(arrays):
         out[i, : a.shape[0]] = a
-        out[i, a.shape[0]:] = a[-1]
+        out[i, a.shape[0]:] = a[-1] if fill is None else fill
     return out
 
 
@@ -187,8 +188,9 @@ def fig8_speed(c: Campaign, path: Path) -> Path:
     for t, v in zip(c.t_s, c.v_ned, strict=True):
         ax.plot(t, np.linalg.norm(v, axis=1), color=GREY, linewidth=0.5, alpha=0.6)
     t = _time_base(c)
-    speed = np.linalg.norm(padded(c.v_ned), axis=2).mean(axis=0)
-    ax.plot(t[: speed.shape[0]], speed[: t.shape[0]], color="tab:blue", linewidth=1.6, label="mean")
+    speed = np.nanmean(np.linalg.norm(padded(c.v_ned, fill=np.nan), axis=2), axis=0)  # runs still flying
+    ax.plot(t[: speed.shape[0]], speed[: t.shape[0]], color="tab:blue", linewidth=1.6,
+            label="mean of the runs still flying")
     ax.axhline(c.config.speed_mps, color="r", linewidth=1.2, label="v̄")
     ax.set_xlabel("t (s)")
     ax.set_ylabel("speed (m/s)")
