@@ -385,3 +385,20 @@ def test_the_readme_command_runs_both_betas_and_copies_the_figures(tmp_path: Pat
     assert "arducopter, β = 0 m" in table and "arducopter, β = 1.5 m" in table
     assert sorted(p.name for p in (tmp_path / "figs").iterdir()) == ["fig3_trajectories_3d.png",
                                                                     "fig4_top_views.png"]
+
+
+def test_figure_geometry_helpers() -> None:
+    pytest.importorskip("matplotlib")
+    from sitl.figures import convex_hull_2d, padded, polytope_faces
+
+    faces = polytope_faces(Polytope.box([0, 0, 0], [1, 2, 3]))
+    assert len(faces) == 6 and all(f.shape == (4, 3) for f in faces)  # a box: six rectangles
+    # the vector area of a loop (1/2 sum p_i x p_i+1) is the full area only if the vertices go round in order
+    def area(f: np.ndarray) -> float:
+        return round(0.5 * float(np.linalg.norm(sum(np.cross(f[i], f[(i + 1) % 4]) for i in range(4)))), 9)
+
+    assert sorted(area(f) for f in faces) == [2.0, 2.0, 3.0, 3.0, 6.0, 6.0]  # 1x2, 1x3, 2x3, twice each
+    hull = convex_hull_2d(np.array([[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 0.5], [0.2, 0.8]], dtype=float))
+    assert sorted(map(tuple, hull.tolist())) == [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)]
+    stacked = padded([np.zeros((2, 3)), np.ones((3, 3))], fill=np.nan)
+    assert stacked.shape == (2, 3, 3) and np.isnan(stacked[0, 2]).all() and (stacked[1] == 1).all()
