@@ -65,6 +65,12 @@ class GuidanceConfig(_Strict):
         "paper",
         description="'paper': (20) literally, 'hold_at_waypoint': the decelerated reference stops at w_j",
     )
+    position_jump_m: float | None = Field(
+        0.5, gt=0.0,
+        description="a sample whose displacement misses T times its mean velocity by more than this (m) "
+        "is a position jump (EKF reset, GPS glitch): dx's position part is T times the mean velocity "
+        "for that step; None: off",
+    )
 
     @model_validator(mode="after")
     def _check_boxes(self) -> GuidanceConfig:
