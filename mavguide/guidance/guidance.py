@@ -6,13 +6,34 @@ Order of one step (k):
 2. perception (14)-(15) and face selection (16)-(18) for the leg w_{j-1} -> w_j;
 3. the reference (19)-(22): (22) once the last waypoint is reached or while holding at a waypoint,
    else decelerated (20)-(21) while some obstacle is perceived, else (19);
-4. z_k = [x_k - x_{k-1}; y_k] (dx = 0 on the first step) and the QP (28)-(35) with u_{k-1} the
-   previous step's u* (0 on the first step);
+4. z_k = [x_k - x_{k-1}; y_k] (dx = 0 on the first step, and on a position jump, below) and the
+   QP (28)-(35) with u_{k-1} the previous step's u* (0 on the first step);
 5. F = m (u* - g) (7) becomes the attitude quaternion and normalized thrust.
 
 The core has no clock that influences behaviour; ``solve_time_s`` is measured with
 ``time.perf_counter()`` around the QP for reporting only. A non-finite position or velocity never
 raises: it gives the braking command (status BRAKING) and the next step starts again with dx = 0.
+
+Position jumps. The incremental model (10) predicts with dx = x_k - x_{k-1}: an EKF reset or a GPS
+glitch that moves the estimate by metres between two samples would enter dx as a velocity of tens
+of m/s that the model predicts to continue, and the QP answers with a saturated thrust or tilt
+command against a motion that does not exist (measured on the design model: a 0.6 m vertical
+jump on the paper's first leg gives a 6.5 m/s^2 downward command). So when
+``GuidanceConfig.position_jump_m`` is set (default 0.5 m) and the displacement misses the one the
+velocities say, |(p_k - p_{k-1}) - T (v_k + v_{k-1})/2|, by more than that, the step is a position
+jump: the position part of dx is taken as T (v_k + v_{k-1})/2 for that step (the velocity part stays
+v_k - v_{k-1}; dx = 0, as after a non-finite sample, would tell the model the vehicle was at rest
+and make it accelerate), and the step is flown from the new estimate; the next step uses the raw dx
+again. The references (19)-(21) start at p_k, so on a leg the jump changes nothing else; at a
+waypoint hold (22) the vehicle flies back to the waypoint in the new estimate's frame, within the
+thrust box (5) as always. ``position_jumps`` counts the jumps and ``last_jump_m`` is the size of the
+last one, for the service to log.
+
+Why the default leaves the paper's behaviour alone in normal flight: the trapezoidal displacement
+differs from the true one by at most a_max T^2 / 2 = 0.1 m (a_max = 20 m/s^2 of the paper's thrust
+box, T = 0.1 s), well under 0.5 m. When samples are lost on the link a step spans g T and the raw
+dx is g times too long; beyond 0.5 m of miss (at 3 m/s: g >= 3) the velocity-integrated increment
+is the better one for the model (10), so a "false" detection there only helps.
 """
 
 from __future__ import annotations
@@ -110,6 +131,8 @@ class Guidance:
         self._yaw_rad = math.radians(config.yaw_deg)
         self._g = np.array([0.0, 0.0, config.gravity_mps2])
         self._x_prev: FloatArray | None = None
+        self.position_jumps = 0
+        self.last_jump_m = 0.0
         self._dx0 = np.zeros(6)
         self._u_prev = np.zeros(3)
         self._last_solution: QpSolution | None = None
@@ -184,7 +207,8 @@ class Guidance:
             mode=cfg.reference_mode,
         )                                                                   # (19)-(22)
         x = np.concatenate([p, v])
-        z = np.concatenate([self._dx0 if self._x_prev is None else x - self._x_prev, p])  # z_k (10)
+        dx = self._dx0 if self._x_prev is None else self._increment(x, self._x_prev)
+        z = np.concatenate([dx, p])                                         # z_k (10)
         sol = self._qp.solve(z, self._u_prev, y_ref, rows.normals, rows.offsets, v)
         self._last_problem = QpProblem(z, self._u_prev.copy(), y_ref, rows.normals, rows.offsets, v)
         self._last_solution = sol
@@ -193,6 +217,22 @@ class Guidance:
         if self._switcher.finished and status in (SolverStatus.SOLVED, SolverStatus.UNCONSTRAINED):
             status = SolverStatus.FINISHED
         return self._command(sol.accel_ned, status, sol.solve_time_s, sol.violation_m, avoiding=avoiding)
+
+    def _increment(self, x: FloatArray, x_prev: FloatArray) -> FloatArray:
+        """dx_k = x_k - x_{k-1} of (10); on a position jump (see the module) its position part is
+        T (v_k + v_{k-1}) / 2, the displacement the velocities say."""
+        dx = x - x_prev
+        bound = self._config.position_jump_m
+        if bound is None:
+            return dx
+        integrated = 0.5 * self._config.sample_time_s * (x[3:] + x_prev[3:])
+        miss = dx[:3] - integrated
+        size = float(np.sqrt(miss @ miss))
+        if size > bound:
+            self.position_jumps += 1
+            self.last_jump_m = size
+            dx[:3] = integrated
+        return dx
 
     def _command(self, u: FloatArray, status: SolverStatus, solve_time_s: float, violation: float, *,
                  avoiding: bool) -> Command:

@@ -175,3 +175,66 @@ def test_literal_reference_stalls_short_of_the_waypoint_hold_mode_does_not() -> 
         ends[mode] = (cmds[-1].finished, float(np.linalg.norm(xs[-1, :3] - [10.0, 0.0, -1.0])))
     assert not ends["paper"][0] and 0.7 < ends["paper"][1] < 1.3
     assert ends["hold_at_waypoint"][0]
+
+
+def _fly_with_offset(cfg: GuidanceConfig, offset_ned: tuple[float, float, float], at_step: int,
+                     steps: int) -> tuple[Guidance, list, np.ndarray]:
+    """The paper's first leg on the design model; from ``at_step`` on the REPORTED position carries
+    ``offset_ned`` (an EKF reset after a GPS glitch: the vehicle itself does not move)."""
+    A, B, _ = design_model(cfg.sample_time_s)
+    g = Guidance(cfg, PAPER_WPS, [])
+    x = np.array([1.0, 1.0, -1.0, 0.0, 0.0, 0.0])
+    cmds, xs = [], []
+    for k in range(steps):
+        off = np.asarray(offset_ned) if k >= at_step else np.zeros(3)
+        xs.append(x.copy())
+        cmds.append(g.step(x[:3] + off, x[3:]))
+        x = A @ x + B @ cmds[-1].accel_ned
+    return g, cmds, np.array(xs)
+
+
+def test_a_position_jump_is_not_taken_for_a_velocity() -> None:
+    """A 1.2 m upward jump of the estimate at 3 m/s on the first leg: (10) alone would read it as a
+    12 m/s climb and command the thrust box's hardest descent (u_z = g - 2 N / 1 kg = 7.81 m/s^2)."""
+    k_jump, off = 30, (0.0, 0.0, -1.2)
+    raw, raw_cmds, _ = _fly_with_offset(CFG.model_copy(update={"position_jump_m": None}), off, k_jump, 45)
+    assert raw.position_jumps == 0
+    assert max(c.accel_ned[2] for c in raw_cmds[k_jump:]) > 7.8          # the violent answer
+    g, cmds, xs = _fly_with_offset(CFG, off, k_jump, 45)
+    assert g.position_jumps == 1 and g.last_jump_m == pytest.approx(1.2, abs=0.1)
+    # after the jump the vertical command stays that of a gentle correction (< 1 m/s^2) ...
+    assert max(abs(c.accel_ned[2]) for c in cmds[k_jump:]) < 1.0
+    # ... and the tilt stays what the leg needed before the jump (the horizontal command is unchanged
+    # in size: the references (19) start at the new estimate)
+    before = max(np.linalg.norm(c.accel_ned[:2]) for c in cmds[k_jump - 10:k_jump])
+    assert max(np.linalg.norm(c.accel_ned[:2]) for c in cmds[k_jump:]) <= before + 1e-6
+
+
+def test_position_jump_step_uses_the_velocity_displacement_then_raw_dx_again() -> None:
+    g = Guidance(CFG, PAPER_WPS, [])
+    p0, v0 = np.array([2.0, 1.0, -1.0]), np.array([3.0, 0.0, 0.0])
+    g.step(p0, v0)
+    p1, v1 = np.array([2.3, 4.0, -1.0]), np.array([3.0, 0.2, 0.0])   # 3 m east in one sample at 3 m/s N
+    g.step(p1, v1)
+    assert g.position_jumps == 1
+    # T (v0 + v1) / 2 = 0.1 * (3, 0.1, 0) by hand; the velocity part stays v1 - v0
+    np.testing.assert_allclose(g.last_problem.z[:3], [0.3, 0.01, 0.0])
+    np.testing.assert_allclose(g.last_problem.z[3:6], [0.0, 0.2, 0.0])
+    np.testing.assert_allclose(g.last_problem.z[6:], p1)
+    p2, v2 = np.array([2.6, 4.02, -1.0]), np.array([3.0, 0.2, 0.0])
+    g.step(p2, v2)
+    assert g.position_jumps == 1
+    np.testing.assert_allclose(g.last_problem.z[:3], p2 - p1)
+
+
+def test_the_jump_bound_does_not_change_a_normal_flight() -> None:
+    """The paper mission with the corner obstacles: the default bound never fires, and the commands
+    are those of the detector switched off."""
+    obstacles = [Polytope.box((10.0, 2.5, -3.0), (11.5, 4.0, 0.0)),
+                 Polytope.prism([(11.5, 10.0), (11.5, 11.5), (10.0, 11.5)], -3.0, 0.0)]
+    on = Guidance(CFG, PAPER_WPS, obstacles)
+    off = Guidance(CFG.model_copy(update={"position_jump_m": None}), PAPER_WPS, obstacles)
+    c_on, _ = fly(on, np.array([1.0, 1.0, -1.0, 0, 0, 0]), 600)
+    c_off, _ = fly(off, np.array([1.0, 1.0, -1.0, 0, 0, 0]), 600)
+    assert on.position_jumps == 0 and len(c_on) == len(c_off)
+    np.testing.assert_allclose([c.accel_ned for c in c_on], [c.accel_ned for c in c_off], atol=1e-9)
