@@ -84,7 +84,8 @@ class Service:
         self.folder: Path | None = None
         self.flightlog: FlightLog | None = None
         self.tlog: Tlog | None = None
-        self.link = Link(cfg.link, self._on_message, self._on_raw)
+        self.link = Link(cfg.link, self._on_message, self._on_raw, out=self.out,
+                         angle_boost=cfg.vehicle.angle_boost)
         self.last_cmd: Command | None = None
         self.latencies_s: list[float] = []
         self.step_times_s: list[float] = []    # of which Guidance.step
@@ -101,6 +102,11 @@ class Service:
         self._done: asyncio.Event | None = None
         self._fatal: BaseException | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        self._fresh_start = asyncio.Event()
+        self._failsafe_pending = False     # failsafe mode to command once the new boot's heartbeat is in
+        self._reread: asyncio.Task[None] | None = None
+        self._last_jumps = 0
+        self.vehicle_restarts = 0
 
     # -- public -------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -120,16 +126,7 @@ class Service:
             await self._open_link()
             if self._stop_requested:
                 return EXIT_OK
-            startup = asyncio.create_task(self._startup())
-            done_wait = asyncio.create_task(self._done.wait())
-            await asyncio.wait({startup, done_wait}, return_when=asyncio.FIRST_COMPLETED)
-            if not startup.done():
-                startup.cancel()
-                await asyncio.gather(startup, return_exceptions=True)
-            else:
-                startup.result()  # raises Refused
-                await self._done.wait()
-            done_wait.cancel()
+            await self._fly()
             if self._fatal is not None:
                 raise self._fatal
             if self._stop_requested:
@@ -152,12 +149,52 @@ class Service:
             await self._emergency_failsafe()
             return EXIT_INTERNAL
         finally:
+            if self._reread is not None:
+                background.append(self._reread)
             for t in background:
                 t.cancel()
             await asyncio.gather(*background, return_exceptions=True)
             self.notifier.stopping()
             self._close_logs()
             self.link.close()
+
+    async def _fly(self) -> None:
+        """Startup then the flight, until done; a vehicle restart on the ground starts it afresh."""
+        assert self._done is not None
+        while True:
+            self._fresh_start.clear()
+            startup = asyncio.create_task(self._startup())
+            done_wait = asyncio.create_task(self._done.wait())
+            fresh_wait = asyncio.create_task(self._fresh_start.wait())
+            try:
+                await asyncio.wait({startup, done_wait, fresh_wait}, return_when=asyncio.FIRST_COMPLETED)
+                if startup.done() and not (self._done.is_set() or self._fresh_start.is_set()):
+                    startup.result()  # raises Refused
+                    await asyncio.wait({done_wait, fresh_wait}, return_when=asyncio.FIRST_COMPLETED)
+            finally:
+                for t in (startup, done_wait, fresh_wait):
+                    t.cancel()
+                await asyncio.gather(startup, done_wait, fresh_wait, return_exceptions=True)
+            if self._done.is_set() or not self._fresh_start.is_set():
+                if startup.done() and not startup.cancelled() and startup.exception() is not None \
+                        and not self._done.is_set():
+                    startup.result()
+                return
+            self._reset_for_fresh_start()
+
+    def _reset_for_fresh_start(self) -> None:
+        """Forget the old boot's flight: plan, guidance, watches (the tracker forgot the vehicle)."""
+        self.phase = Phase.CONNECTING
+        self.setup = None
+        self.guidance = None
+        self.last_cmd = None
+        self._last_step_ms = -1
+        self._hover_since_ms = None
+        self._handover_mode = None
+        self._last_jumps = 0
+        self.stale.reset()
+        self.solver = SolverWatch(self.cfg.failsafe.max_solver_failures)
+        self.out("starting afresh: reading the vehicle's state, parameters, origin and home again")
 
     async def _open_link(self) -> None:
         """Open the link, retrying every 2 s (a serial device may not be there yet at boot)."""
@@ -197,7 +234,7 @@ class Service:
         self.out(f"connecting: {c.link.connection} as system {c.link.system_id} component "
                  f"{c.link.component_id}, vehicle system {c.link.target_system}")
         t0 = time.monotonic()
-        while self.tracker.state.heartbeat_wall_s < 0:
+        while not self.tracker.has_heartbeat:
             await self._sleep_progress(t0, "waiting for the vehicle's heartbeat")
         self.link_up = True
         s = self.tracker.state
@@ -286,6 +323,11 @@ class Service:
             self.phase = Phase.WAITING
             self.out(f"waiting for the pilot: arm and select {c.behaviour.mode}")
             self.notifier.status("waiting for the pilot")
+            if self.vehicle_restarts and s.armed and s.in_mode(gm):
+                self.out(f"the vehicle came back from a restart armed in {c.behaviour.mode}: not taking "
+                         f"it; select another mode and then {c.behaviour.mode} again to hand it over")
+                while self.tracker.state.armed and self.tracker.state.in_mode(gm):
+                    await asyncio.sleep(0.05)
             while not (self.tracker.state.armed and self.tracker.state.in_mode(gm)):
                 await asyncio.sleep(0.05)
             self.out("pilot handed over")
@@ -340,9 +382,7 @@ class Service:
             reboots = self.tracker.reboots
             new_pos = self.tracker.update(msg, now)
             if self.tracker.reboots != reboots:
-                self.out("WARNING: the vehicle's time_boot_ms went back: vehicle restarted")
-                if self.phase in COMMANDING_PHASES:
-                    self._trip("vehicle restarted in flight")
+                self._on_vehicle_restart()
             mtype = msg.get_type()
             if mtype in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME") and msg.get_srcComponent() == 1:
                 self.stale.tick(int(msg.time_boot_ms))
@@ -359,9 +399,58 @@ class Service:
             if self._done is not None:
                 self._done.set()
 
+    def _on_vehicle_restart(self) -> None:
+        """``time_boot_ms`` went back: the autopilot restarted (the tracker forgot the old boot).
+
+        In flight (we were commanding): hands off at once and the failsafe: its mode is commanded when
+        the new boot's first heartbeat says armed (ArduPilot can come back armed after a watchdog
+        reset in flight; a vehicle that comes back disarmed is beyond any command), and the run ends
+        with exit 1 once disarmed, as after any failsafe: a human looks at an autopilot that rebooted
+        in flight. Already hands off (failsafe, hand-over): stays so. Otherwise (on the ground,
+        preflight, waiting for the pilot, the pilot flying): a fresh start, as if the service had
+        just been started.
+        """
+        self.vehicle_restarts += 1
+        was_armed = self.tracker.armed_before_reboot
+        where = "in flight" if self.phase in COMMANDING_PHASES else (
+            "while armed" if was_armed else "on the ground")
+        self.out(f"WARNING: the vehicle's time_boot_ms went back: vehicle restarted {where}")
+        if self.phase in COMMANDING_PHASES:
+            self._trip("vehicle restarted in flight")
+            self._start_reread()
+        elif self.phase in (Phase.FAILSAFE, Phase.HANDED_OVER, Phase.DONE):
+            self._failsafe_pending = self.phase == Phase.FAILSAFE
+            self._start_reread()
+        else:
+            self.link.statustext("mavguide: vehicle restarted: starting afresh")
+            self.phase = Phase.PREFLIGHT     # nothing is commanded until the fresh start hands over
+            self._fresh_start.set()
+
+    def _start_reread(self) -> None:
+        if self._loop is not None and (self._reread is None or self._reread.done()):
+            self._reread = self._loop.create_task(self._guard(self._reread_vehicle()))
+
+    async def _reread_vehicle(self) -> None:
+        """After a restart in flight: the new boot's state and origin, for the log (nothing is flown)."""
+        t0 = time.monotonic()
+        while not self.tracker.has_heartbeat and time.monotonic() - t0 < 10.0:
+            await asyncio.sleep(0.05)
+        self._request_streams()
+        await self._get_origin_home()
+        s = self.tracker.state
+        self.out(f"vehicle after the restart: mode {mode_name(s.custom_mode)}, "
+                 f"{'armed' if s.armed else 'disarmed'}")
+
     def _on_heartbeat(self) -> None:
         s = self.tracker.state
         gm, fm = self.cfg.guided_mode, self.cfg.failsafe_mode
+        if self._failsafe_pending and self.phase == Phase.FAILSAFE:
+            self._failsafe_pending = False
+            if s.armed and not s.in_mode(fm):
+                self.out(f"FAILSAFE: the vehicle came back armed in {mode_name(s.custom_mode)}: "
+                         f"switching to {mode_name(fm)}")
+                self.link.set_mode(fm)
+                self._last_failsafe_send = time.monotonic()
         if not self.link_up and self.phase != Phase.CONNECTING:
             self.link_up = True
             armed = 'armed' if s.armed else 'disarmed'
@@ -411,6 +500,13 @@ class Service:
         t_step = time.perf_counter()
         cmd: Command = self.guidance.step(s.p_ned, s.v_ned)
         self.step_times_s.append(time.perf_counter() - t_step)
+        jumps = getattr(self.guidance, "position_jumps", 0)
+        if jumps != self._last_jumps:
+            self._last_jumps = jumps
+            size = float(getattr(self.guidance, "last_jump_m", math.nan))
+            self.out(f"WARNING: position jump of {size:.2f} m (EKF reset / GPS glitch): "
+                     "not taken as a velocity, flying on from the new estimate")
+            self.link.statustext(f"mavguide: position jump {size:.1f} m", mavlink.MAV_SEVERITY_WARNING)
         ok = s.armed and s.in_mode(self.cfg.guided_mode)
         t_call = time.perf_counter()
         sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
@@ -486,7 +582,10 @@ class Service:
         fm = self.cfg.failsafe_mode
         self.out(f"FAILSAFE: {reason}: stopped commanding, switching to {mode_name(fm)}")
         self.link.statustext(f"mavguide failsafe: {reason}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
-        self.link.set_mode(fm)
+        if self.tracker.has_heartbeat:
+            self.link.set_mode(fm)
+        else:  # the vehicle just restarted: command it once its new boot says it is armed
+            self._failsafe_pending = True
         self._last_failsafe_send = time.monotonic()
         if self.flightlog is not None:
             self.flightlog.flush()

@@ -57,18 +57,47 @@ class VehicleState:
         return self.custom_mode == mode
 
 
+_CLOCK_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
+REBOOT_BACKSTEP_MS = 1000   # time_boot_ms this far behind the vehicle's clock: the vehicle rebooted
+
+
 class VehicleTracker:
-    """Updates a VehicleState from MAVLink messages; ``reboots`` counts time_boot_ms going back."""
+    """Updates a VehicleState from MAVLink messages.
+
+    ``reboots`` counts the vehicle's ``time_boot_ms`` going back by more than a second on any message
+    that carries it (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYSTEM_TIME): the autopilot
+    restarted. Then everything learnt from the old boot is forgotten (position, attitude, origin,
+    home, and the mode and armed state until the next heartbeat, so nothing is commanded on the old
+    boot's word); ``armed_before_reboot`` keeps what the last heartbeat said before it.
+    """
 
     def __init__(self) -> None:
         self.state = VehicleState()
         self.reboots = 0
         self.position_samples = 0
+        self.clock_ms = -1
+        self.armed_before_reboot = False
+
+    @property
+    def has_heartbeat(self) -> bool:
+        """A heartbeat of the current boot has been seen."""
+        return self.state.custom_mode >= 0
+
+    def _clock(self, tb: int) -> None:
+        if self.clock_ms >= 0 and tb < self.clock_ms - REBOOT_BACKSTEP_MS:
+            self.reboots += 1
+            self.armed_before_reboot = self.state.armed
+            self.state = VehicleState(heartbeat_wall_s=self.state.heartbeat_wall_s)
+            self.clock_ms = tb
+        else:
+            self.clock_ms = max(self.clock_ms, tb)
 
     def update(self, msg: Any, now_wall_s: float) -> bool:
         """Fold one message in; True when it was a new position sample."""
-        s = self.state
         t = msg.get_type()
+        if t in _CLOCK_MESSAGES:
+            self._clock(int(msg.time_boot_ms))
+        s = self.state
         if t == "HEARTBEAT":
             if msg.type in _AUTOPILOT_TYPES_EXCLUDED or msg.get_srcComponent() != 1:
                 return False
@@ -79,9 +108,7 @@ class VehicleTracker:
             tb = int(msg.time_boot_ms)
             if tb == s.time_boot_ms:
                 return False
-            if s.time_boot_ms >= 0 and tb < s.time_boot_ms - 1000:
-                self.reboots += 1
-            elif s.time_boot_ms >= 0 and tb < s.time_boot_ms:
+            if s.time_boot_ms >= 0 and tb < s.time_boot_ms:
                 return False  # reordered: older than what we have
             self.position_samples += 1
             self.state = replace(s, time_boot_ms=tb, position_wall_s=now_wall_s,
