@@ -5,6 +5,7 @@ Paths in the file (mission, obstacles, fence, log directory) are relative to the
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Literal
 
@@ -34,15 +35,23 @@ class _Section(BaseModel):
 
 class LinkConfig(_Section):
     connection: str = Field("udpout:127.0.0.1:14550", description="pymavlink connection string")
-    baud: int = Field(115200, gt=0, description="serial baud rate (serial devices only)")
+    baud: int = Field(115200, gt=0, le=20_000_000, description="serial baud rate (serial devices only)")
     system_id: int = Field(1, ge=1, le=255, description="our own MAVLink system id")
     component_id: int = Field(191, ge=1, le=255, description="our component id (191 = onboard computer)")
     target_system: int = Field(1, ge=1, le=255, description="the vehicle's system id (others are ignored)")
     target_component: int = Field(1, ge=0, le=255)
-    heartbeat_timeout_s: float = Field(3.0, gt=0.0, description="no vehicle heartbeat this long = link lost")
+    heartbeat_timeout_s: float = Field(3.0, gt=0.0, le=60.0,
+                                       description="no vehicle heartbeat this long = link lost")
     time_scale: float = Field(
-        1.0, gt=0.0, description="vehicle seconds per wall second (a SITL's speedup); scales wall timeouts"
+        1.0, gt=0.0, le=100.0,
+        description="vehicle seconds per wall second (a SITL's speedup); scales wall timeouts"
     )
+    signing_key_file: str | None = Field(
+        None, description="MAVLink 2 signing key file: 32 raw bytes or 64 hex digits, chmod 600; "
+        "everything sent is signed")
+    require_signed: bool | None = Field(
+        None,
+        description="accept only correctly signed messages from the vehicle; None: yes when a key is set")
 
     allow_all_interfaces: bool = Field(
         False, description="allow listening on every interface (udpin:0.0.0.0:...); off: refused")
@@ -64,22 +73,33 @@ class LinkConfig(_Section):
                 raise ValueError(
                     f"connection {self.connection!r} listens on every interface; give an address such as "
                     f"{kind}:127.0.0.1:PORT, or set link.allow_all_interfaces: true")
+        if self.require_signed and self.signing_key_file is None:
+            raise ValueError("require_signed: true needs a key: set link.signing_key_file")
         return self
+
+    @property
+    def signed_only(self) -> bool:
+        """Incoming messages must be signed (a key is set and require_signed is not false)."""
+        return self.signing_key_file is not None and self.require_signed is not False
 
 
 class MissionConfig(_Section):
     file: str = Field(..., description="Mission Planner waypoint file (QGC WPL 110)")
     obstacles: str | None = Field(None, description="obstacle YAML file")
     fence: str | None = Field(None, description="Mission Planner fence file")
-    box_margin_m: float = Field(5.0, gt=0.0, description="position box = mission bounding box + this")
-    max_speed_mps: float | None = Field(None, gt=0.0, description="cap on the mission's speeds")
+    box_margin_m: float = Field(5.0, gt=0.0, le=10_000.0,
+                                description="position box = mission bounding box + this")
+    max_speed_mps: float | None = Field(None, gt=0.0, le=100.0, description="cap on the mission's speeds")
 
 
 class VehicleConfig(_Section):
-    mass_kg: float | None = Field(None, gt=0.0, description="None: guidance.mass_kg")
+    mass_kg: float | None = Field(None, gt=0.0, le=10_000.0, description="None: guidance.mass_kg")
     hover_throttle: float | None = Field(
         None, gt=0.0, lt=1.0, description="normalized hover throttle; None: read MOT_THST_HOVER"
     )
+    angle_boost: Literal["auto", "on", "off"] = Field(
+        "auto", description="the vehicle divides our thrust by cos(tilt) (ArduCopter ATC_ANGLE_BOOST): "
+        "send thrust x cos(tilt) to undo it; auto: read ATC_ANGLE_BOOST (unreadable: off)")
 
 
 class BehaviourConfig(_Section):
@@ -91,14 +111,16 @@ class BehaviourConfig(_Section):
     set_guid_options: bool = Field(False, description="set GUID_OPTIONS bit 3 (thrust as thrust) if unset")
     resume: bool = Field(False, description="resume commanding when guided mode comes back")
     exit_when_hovering_s: float | None = Field(
-        None, gt=0.0, description="exit 0 after hovering at the last waypoint this long (demo, tests)"
+        None, gt=0.0, le=1e6, description="exit 0 after hovering at the last waypoint this long (demo, tests)"
     )
 
 
 class FailsafeConfig(_Section):
     mode: Literal["LAND", "LOITER", "BRAKE", "RTL"] = Field("LAND", description="LOITER/BRAKE/RTL need GPS")
-    stale_position_s: float = Field(0.5, gt=0.0, description="vehicle seconds without a position sample")
-    max_solver_failures: int = Field(10, ge=1, description="consecutive braking steps before the failsafe")
+    stale_position_s: float = Field(0.5, gt=0.0, le=60.0,
+                                    description="vehicle seconds without a position sample")
+    max_solver_failures: int = Field(10, ge=1, le=100_000,
+                                     description="consecutive braking steps before the failsafe")
 
 
 class LogConfig(_Section):
@@ -130,10 +152,24 @@ class ServiceConfig(_Section):
 
 
 def load_service_config(path: str | Path) -> ServiceConfig:
-    """Read and validate a service YAML file; raises ConfigError (file, field, problem)."""
-    from mavguide.config import load_yaml_file
+    """Read and validate a service YAML file; raises ConfigError (file, field, problem).
 
-    raw = load_yaml_file(path)
+    Also refused here, so that ``--check-config`` sees it: numbers that are NaN or infinite, files
+    that are not there, and a signing key file that is unusable or readable by others.
+    """
+    from mavguide.config import load_yaml_file
+    from mavguide.service.signing import SigningKeyError, load_signing_key
+
+    try:
+        raw = load_yaml_file(path)
+    except ConfigError:
+        raise
+    except (ValueError, TypeError, AttributeError, RecursionError) as e:
+        # PyYAML lets some constructor errors through (a date such as 2001-13-01, !!float 'x', deep nesting)
+        raise ConfigError(f"{path}: invalid YAML: {type(e).__name__}: {str(e)[:200]}") from None
+    bad = _non_finite(raw)
+    if bad:
+        raise ConfigError("\n".join(f"{path}: {loc}: not a finite number" for loc in bad))
     if isinstance(raw, dict) and "base_dir" in raw:
         raise ConfigError(f"{path}: base_dir: not a setting (paths are relative to the config file)")
     if isinstance(raw, dict):
@@ -141,6 +177,42 @@ def load_service_config(path: str | Path) -> ServiceConfig:
     cfg = load_model(path, ServiceConfig, data=raw if raw is not None else {})
     for name in ("file", "obstacles", "fence"):
         p = getattr(cfg.mission, name)
-        if p is not None and not cfg.path(p).is_file():
-            raise ConfigError(f"{path}: mission.{name}: file not found: {cfg.path(p)}")
+        if p is not None and not _is_file(cfg, p):
+            raise ConfigError(f"{path}: mission.{name}: file not found: {_resolved(cfg, p) or p}")
+    if cfg.link.signing_key_file is not None:
+        key_path = _resolved(cfg, cfg.link.signing_key_file)
+        if key_path is None:
+            where = cfg.link.signing_key_file
+            raise ConfigError(f"{path}: link.signing_key_file: not a usable path: {where!r}")
+        try:
+            load_signing_key(key_path)
+        except SigningKeyError as e:
+            raise ConfigError(f"{path}: link.signing_key_file: {e}") from None
+        cfg = cfg.model_copy(update={"link": cfg.link.model_copy(update={"signing_key_file": str(key_path)})})
     return cfg
+
+
+def _resolved(cfg: ServiceConfig, p: str) -> Path | None:
+    try:
+        return cfg.path(p)
+    except (RuntimeError, ValueError, OSError):  # "~nobody/x": no such home
+        return None
+
+
+def _is_file(cfg: ServiceConfig, p: str) -> bool:
+    q = _resolved(cfg, p)
+    try:
+        return q is not None and q.is_file()
+    except (OSError, ValueError):  # embedded NUL, name too long
+        return False
+
+
+def _non_finite(raw: object, loc: str = "") -> list[str]:
+    """Dotted locations of NaN / inf floats anywhere in a parsed YAML document."""
+    if isinstance(raw, float):
+        return [] if math.isfinite(raw) else [loc or "(top level)"]
+    if isinstance(raw, dict):
+        return [x for k, v in raw.items() for x in _non_finite(v, f"{loc}.{k}" if loc else str(k))]
+    if isinstance(raw, list):
+        return [x for i, v in enumerate(raw) for x in _non_finite(v, f"{loc}.{i}" if loc else str(i))]
+    return []

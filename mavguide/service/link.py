@@ -3,6 +3,18 @@
 Only messages from the configured vehicle (``target_system``) are passed on; everything else is
 ignored and counted. Reading happens in an event-loop reader callback, so a position sample is
 handled the moment its datagram arrives.
+
+Bad input never reaches the service: malformed frames (BAD_DATA), messages failing the signature
+check (with ``link.signing_key_file``), and messages whose fields are NaN, infinite or physically
+absurd (:func:`implausible_reason`) are dropped and counted; a WARNING line with the counters
+(:meth:`Link.status_line`) is printed when they change, at most every 10 s. On ``udpin`` only
+addresses that sent a valid message of the vehicle receive what the service sends.
+
+Angle boost: ArduCopter with GUID_OPTIONS bit 3 divides the thrust of SET_ATTITUDE_TARGET by
+cos(tilt) (``set_throttle_out(thrust, apply_angle_boost=true)``, ATC_ANGLE_BOOST = 1). With boost on
+(``vehicle.angle_boost``: on, or auto and the vehicle's ATC_ANGLE_BOOST >= 1) the thrust is sent
+multiplied by the cos(tilt) of the commanded attitude (:func:`thrust_for_angle_boost`), so the
+vehicle applies the thrust the guidance asked for.
 """
 
 from __future__ import annotations
@@ -12,7 +24,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from typing import Any
+from typing import Any, Literal
 
 # MAVLink 2 on the wire (signing needs it; ArduPilot speaks it): pymavlink picks the protocol from
 # this variable when a connection sets its dialect.
@@ -21,6 +33,7 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink import mavutil  # noqa: E402
 
 from mavguide.service.config import LinkConfig
+from mavguide.service.signing import SigningKeyError, load_signing_key, setup_signing
 
 mavlink = mavutil.mavlink
 
@@ -32,6 +45,16 @@ ATTITUDE_THRUST_MASK = (
 )
 
 MessageHandler = Callable[[Any, float], None]  # (message, perf_counter at receipt)
+Printer = Callable[[str], None]
+AngleBoost = Literal["auto", "on", "off"]
+
+# plausibility bounds of incoming fields (beyond them a message is a corrupted or forged one)
+MAX_POSITION_M = 1e5          # |x|, |y|, |z| of LOCAL_POSITION_NED: 100 km from the EKF origin
+MAX_SPEED_MPS = 200.0         # |v| of LOCAL_POSITION_NED
+MAX_RATE_RADPS = 50.0         # body rates of ATTITUDE (gyros saturate near 35 rad/s)
+MAX_ALT_MM = 100_000_000      # |altitude| of GPS_GLOBAL_ORIGIN / HOME_POSITION: 100 km
+REPORT_PERIOD_S = 10.0        # at most one counters line this often
+BOOST_READ_TRIES = 5          # ATC_ANGLE_BOOST requests (one per vehicle heartbeat) before giving up
 
 
 class LinkError(Exception):
@@ -42,18 +65,55 @@ class Link:
     """One pymavlink connection to one vehicle, driven by the asyncio loop."""
 
     def __init__(self, cfg: LinkConfig, on_message: MessageHandler,
-                 on_raw: Callable[[bytes, bool], None] | None = None) -> None:
+                 on_raw: Callable[[bytes, bool], None] | None = None, *,
+                 out: Printer | None = None, angle_boost: AngleBoost = "auto") -> None:
         self.cfg = cfg
         self.on_message = on_message
         self.on_raw = on_raw  # (bytes, outgoing) for the tlog
+        self.out: Printer = out or (lambda line: print(line, flush=True))
         self.conn: Any = None
         self._fd: int | None = None
         self._loop: asyncio.AbstractEventLoop | None = None
         self._waiters: list[tuple[str, Callable[[Any], bool], asyncio.Future[Any]]] = []
-        self.ignored = 0
-        self.dropped = 0
+        self.ignored = 0            # from another system id
+        self.bad_frames = 0         # malformed MAVLink (bad CRC, truncated, junk bytes)
+        self.unsigned_refused = 0   # unsigned or badly signed while signatures are required
+        self.implausible: dict[str, int] = {}  # message type -> dropped for NaN / absurd fields
         self.received = 0
         self.send_errors = 0
+        # angle boost (module docstring)
+        self.angle_boost = angle_boost
+        self.vehicle_angle_boost: float | None = None   # ATC_ANGLE_BOOST as read from the vehicle
+        self._boost_tries = 0
+        self._last_addr: Any = None       # udpin: sender of the datagram being parsed
+        self._reported: tuple[int, ...] = (0, 0, 0)
+        self._report_wall = -1e9
+        self._warned_signed = False
+
+    @property
+    def dropped(self) -> int:
+        """Messages dropped as bad input (malformed, unsigned, implausible)."""
+        return self.bad_frames + self.unsigned_refused + sum(self.implausible.values())
+
+    def counters(self) -> dict[str, int]:
+        return {"received": self.received, "ignored_other_system": self.ignored,
+                "bad_frames": self.bad_frames,
+                "unsigned_refused": self.unsigned_refused, "implausible": sum(self.implausible.values()),
+                "send_errors": self.send_errors}
+
+    def status_line(self) -> str:
+        kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.implausible.items()))
+        imp = sum(self.implausible.values())
+        return (f"link: {self.received} messages from the vehicle; dropped {self.bad_frames} malformed, "
+                f"{imp} implausible{f' ({kinds})' if kinds else ''}, {self.unsigned_refused} unsigned or "
+                f"badly signed; ignored {self.ignored} from other systems")
+
+    @property
+    def boost_compensated(self) -> bool:
+        """True when the thrust is sent multiplied by cos(tilt) (see the module docstring)."""
+        if self.angle_boost == "auto":
+            return self.vehicle_angle_boost is not None and self.vehicle_angle_boost >= 1.0
+        return self.angle_boost == "on"
 
     # -- connection -------------------------------------------------------------------------
     def open(self) -> None:
@@ -65,8 +125,21 @@ class Link:
             )
         except Exception as e:  # pymavlink raises many types for a bad string or device
             raise LinkError(f"cannot open link {self.cfg.connection!r}: {e}") from None
+        if self.cfg.signing_key_file is not None:
+            try:
+                key = load_signing_key(self.cfg.signing_key_file)
+            except SigningKeyError as e:
+                self.conn.close()
+                self.conn = None
+                raise LinkError(str(e)) from None
+            setup_signing(self.conn, key, require_signed=self.cfg.signed_only)
+        if getattr(self.conn, "udp_server", False):
+            self._wrap_udpin_recv()
         self.conn.mav.set_send_callback(self._sent)
         self.conn.mav.robust_parsing = True
+        if self.angle_boost != "auto":
+            self.out(f"angle boost: {self.angle_boost} (vehicle.angle_boost): thrust sent "
+                     + ("x cos(tilt)" if self.angle_boost == "on" else "as is"))
         self._fd = self.conn.fd
         if self._fd is not None:
             self._loop.add_reader(self._fd, self._readable)
@@ -94,16 +167,42 @@ class Link:
         if self.on_raw is not None:
             self.on_raw(bytes(msg.get_msgbuf()), True)
 
+    def _wrap_udpin_recv(self) -> None:
+        """udpin: pymavlink sends to every address that ever sent a datagram; keep only those that
+        sent a valid message of the vehicle (a stranger spraying our port gets nothing back)."""
+        conn = self.conn
+        sock = conn.port
+
+        def recv(n: int | None = None) -> Any:
+            try:
+                data, addr = sock.recvfrom(65535)
+            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                return b""
+            self._last_addr = addr
+            return data
+
+        conn.recv = recv
+
     def _readable(self) -> None:
+        if self.conn is None:
+            return
         for _ in range(200):
             t = time.perf_counter()  # the receipt of the datagram this message comes in
             try:
                 msg = self.conn.recv_msg()
-            except (OSError, ValueError):
+            except OSError:
+                break
+            except Exception:  # malformed input pymavlink did not turn into BAD_DATA: never fatal
+                self.bad_frames += 1
+                self._reset_parser()
                 break
             if msg is None:
                 break
             self._dispatch(msg, t)
+            if self.conn is None:
+                return
+        if time.monotonic() - self._report_wall >= REPORT_PERIOD_S:
+            self._report()
         if self.conn is not None and self.conn.fd != self._fd and self._loop is not None:
             # pymavlink reconnected a TCP/serial link on its own: follow the new descriptor
             if self._fd is not None:
@@ -115,18 +214,48 @@ class Link:
             if self._fd is not None:
                 self._loop.add_reader(self._fd, self._readable)
 
+    def _reset_parser(self) -> None:
+        mav = self.conn.mav if self.conn is not None else None
+        if mav is not None:
+            mav.buf = bytearray()
+            mav.buf_index = 0
+            mav.expected_length = mavlink.HEADER_LEN_V1 + 2
+            mav.have_prefix_error = False
+
+    def _report(self) -> None:
+        now = (self.bad_frames, self.unsigned_refused, sum(self.implausible.values()))
+        if now != self._reported:
+            self._reported = now
+            self._report_wall = time.monotonic()
+            self.out(f"WARNING: {self.status_line()}")
+            if self.unsigned_refused and not self.received:
+                self.out(f"WARNING: every message is refused by the signature check: does the vehicle use "
+                         f"the key in {self.cfg.signing_key_file}?")
+
     def _dispatch(self, msg: Any, t: float) -> None:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
-            self.dropped += 1
+            if "signature" in str(getattr(msg, "reason", "")):
+                self.unsigned_refused += 1
+            else:
+                self.bad_frames += 1
             return
         if msg.get_srcSystem() != self.cfg.target_system:
             self.ignored += 1
             return
-        if not _finite(msg):
-            self.dropped += 1
+        why = implausible_reason(msg)
+        if why is not None:
+            self.implausible[mtype] = self.implausible.get(mtype, 0) + 1
             return
         self.received += 1
+        addr = self._last_addr
+        if addr is not None and self.conn is not None and addr not in self.conn.clients:
+            self.conn.clients.add(addr)     # udpin: now this address gets what we send
+            self.conn.clients_last_alive[addr] = time.time()
+        if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            self._on_vehicle_heartbeat(msg)
+        elif mtype == "PARAM_VALUE" and _param_id(msg) == "ATC_ANGLE_BOOST":
+            self._on_angle_boost(float(msg.param_value))
         if self.on_raw is not None:
             self.on_raw(bytes(msg.get_msgbuf()), False)
         if self._waiters:
@@ -135,6 +264,28 @@ class Link:
                 if name == mtype and not fut.done() and pred(msg):
                     fut.set_result(msg)
         self.on_message(msg, t)
+
+    def _on_vehicle_heartbeat(self, msg: Any) -> None:
+        if self.cfg.signing_key_file is None and msg.get_signed() and not self._warned_signed:
+            self._warned_signed = True
+            self.out("WARNING: the vehicle signs its messages (MAVLink 2 signing) and link.signing_key_file "
+                     "is not set: it will ignore our commands and parameter requests")
+        if self.angle_boost == "auto" and self.vehicle_angle_boost is None:
+            if self._boost_tries < BOOST_READ_TRIES:
+                self._boost_tries += 1
+                self._send(self.conn.mav.param_request_read_send, self.cfg.target_system,
+                           self.cfg.target_component, b"ATC_ANGLE_BOOST", -1)
+            elif self._boost_tries == BOOST_READ_TRIES:
+                self._boost_tries += 1
+                self.out("WARNING: ATC_ANGLE_BOOST unreadable: assuming no angle boost, thrust sent as is "
+                         "(set vehicle.angle_boost: on for an ArduCopter that boosts)")
+
+    def _on_angle_boost(self, value: float) -> None:
+        known = self.vehicle_angle_boost
+        self.vehicle_angle_boost = value
+        if self.angle_boost == "auto" and (known is None or (known >= 1.0) != (value >= 1.0)):
+            self.out(f"angle boost: ATC_ANGLE_BOOST = {value:g}: thrust sent "
+                     + ("x cos(tilt)" if value >= 1.0 else "as is"))
 
     # -- sending ----------------------------------------------------------------------------
     def _send(self, fn: Callable[..., None], *args: Any) -> bool:
@@ -153,10 +304,13 @@ class Link:
                        mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE)
 
     def send_attitude_target(self, time_boot_ms: int, q_frd2ned: Any, thrust: float) -> bool:
+        """SET_ATTITUDE_TARGET (attitude + thrust); the thrust is the one the vehicle should apply,
+        multiplied by cos(tilt) here when the vehicle boosts it (module docstring)."""
         q = [float(x) for x in q_frd2ned]
+        t = thrust_for_angle_boost(thrust, q) if self.boost_compensated else float(thrust)
         return self._send(self.conn.mav.set_attitude_target_send, int(time_boot_ms) & 0xFFFFFFFF,
                           self.cfg.target_system, self.cfg.target_component, ATTITUDE_THRUST_MASK,
-                          q, 0.0, 0.0, 0.0, float(thrust)) if self.conn is not None else False
+                          q, 0.0, 0.0, 0.0, t) if self.conn is not None else False
 
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         if self.conn is not None:
@@ -240,14 +394,60 @@ def _param_id(m: Any) -> str:
     return str(pid).rstrip("\x00")
 
 
-def _finite(msg: Any) -> bool:
-    """Drop messages with NaN/inf in the fields the service uses."""
+def cos_tilt(q_frd2ned: Any) -> float:
+    """Cosine of the angle between body down and NED down for a quaternion (w, x, y, z), any norm:
+    the (3, 3) entry of the rotation matrix, 1 - 2 (x^2 + y^2) / |q|^2."""
+    w, x, y, z = (float(c) for c in q_frd2ned)
+    n2 = w * w + x * x + y * y + z * z
+    return 1.0 - 2.0 * (x * x + y * y) / n2 if n2 > 0.0 else 1.0
+
+
+def thrust_for_angle_boost(thrust: float, q_frd2ned: Any) -> float:
+    """The thrust to send so that a vehicle dividing it by cos(tilt) applies ``thrust``.
+
+    ArduCopter's ``get_throttle_boosted`` divides by cos(tilt) clamped to [0.1, 1] (tilts beyond
+    84 deg are not flown here); the tilt is that of the commanded attitude, which the vehicle's
+    attitude loop tracks.
+    """
+    c = min(1.0, max(0.1, cos_tilt(q_frd2ned)))
+    return min(1.0, max(0.0, float(thrust))) * c
+
+
+def _all_finite(*vals: float) -> bool:
+    return all(math.isfinite(v) for v in vals)
+
+
+def implausible_reason(msg: Any) -> str | None:
+    """Why an incoming message cannot be true (NaN, infinite or absurd fields), or None if it can."""
     mtype = msg.get_type()
-    vals: tuple[float, ...]
     if mtype == "LOCAL_POSITION_NED":
-        vals = (msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz)
+        p, v = (msg.x, msg.y, msg.z), (msg.vx, msg.vy, msg.vz)
+        if not _all_finite(*p, *v):
+            return "NaN or infinite"
+        if max(abs(c) for c in p) > MAX_POSITION_M:
+            return f"position beyond {MAX_POSITION_M:g} m"
+        if math.sqrt(sum(c * c for c in v)) > MAX_SPEED_MPS:
+            return f"speed above {MAX_SPEED_MPS:g} m/s"
     elif mtype == "ATTITUDE":
-        vals = (msg.roll, msg.pitch, msg.yaw)
-    else:
-        return True
-    return all(math.isfinite(v) and abs(v) < 1e6 for v in vals)
+        a, r = (msg.roll, msg.pitch, msg.yaw), (msg.rollspeed, msg.pitchspeed, msg.yawspeed)
+        if not _all_finite(*a, *r):
+            return "NaN or infinite"
+        if max(abs(c) for c in a) > 2 * math.pi + 1e-3 or max(abs(c) for c in r) > MAX_RATE_RADPS:
+            return "angle beyond 2 pi or rate beyond 50 rad/s"
+    elif mtype == "ATTITUDE_QUATERNION":
+        q = (msg.q1, msg.q2, msg.q3, msg.q4)
+        if not _all_finite(*q, msg.rollspeed, msg.pitchspeed, msg.yawspeed):
+            return "NaN or infinite"
+        if abs(math.sqrt(sum(c * c for c in q)) - 1.0) > 0.1:
+            return "quaternion norm not 1"
+    elif mtype in ("GPS_GLOBAL_ORIGIN", "HOME_POSITION", "GLOBAL_POSITION_INT"):
+        alt = msg.alt if mtype == "GLOBAL_POSITION_INT" else msg.altitude
+        lat = msg.lat if mtype == "GLOBAL_POSITION_INT" else msg.latitude
+        lon = msg.lon if mtype == "GLOBAL_POSITION_INT" else msg.longitude
+        if abs(lat) > 900_000_000 or abs(lon) > 1_800_000_000 or abs(alt) > MAX_ALT_MM:
+            return "latitude, longitude or altitude out of range"
+        if mtype == "HOME_POSITION" and not _all_finite(msg.x, msg.y, msg.z, *msg.q):
+            return "NaN or infinite"
+    elif mtype == "PARAM_VALUE" and not math.isfinite(msg.param_value):
+        return "NaN or infinite"
+    return None
