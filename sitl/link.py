@@ -189,6 +189,7 @@ class Channel:
             if self.mav.signing.secret_key is not None:
                 # one signing state per channel (as pymavlink's mavfile has): timestamps are shared
                 parser.signing = self.mav.signing
+                _guard_stream_timestamps(parser)
             self.parsers[addr] = parser
         return parser
 
@@ -770,6 +771,27 @@ class _Datagram:
 def _accept_for_counting(mav: Any, msg_id: int) -> bool:
     """pymavlink's allow_unsigned_callback: parse everything, :meth:`Link._receive` refuses."""
     return True
+
+
+def _guard_stream_timestamps(parser: mavlink.MAVLink) -> None:
+    """pymavlink's check_signature records a stream's timestamp BEFORE it checks the hash, so one
+    forged packet with a far-future timestamp would make every later genuine packet of that
+    (link id, system, component) look replayed. Undo the record when the check fails."""
+    check = parser.check_signature
+
+    def guarded(msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        streams = parser.signing.stream_timestamps
+        key = (msgbuf[-13], src_system, src_component)
+        before = streams.get(key)
+        ok = check(msgbuf, src_system, src_component)
+        if not ok:
+            if before is None:
+                streams.pop(key, None)
+            else:
+                streams[key] = before
+        return ok
+
+    parser.check_signature = guarded
 
 
 def signing_timestamp(unix_s: float) -> int:

@@ -159,6 +159,29 @@ def test_only_signed_commands_are_obeyed(sitl_factory: Any, mav_client: Any, sig
 
 
 @pytest.mark.e2e
+def test_a_forged_future_timestamp_does_not_block_the_signed_client(
+    sitl_factory: Any, mav_client: Any, signing_key: Any
+) -> None:
+    s = sitl_factory("--speedup", "2", signing_key=signing_key.path)
+    good = mav_client(s.port, source_system=252, signing_key=signing_key.key)
+    sg = good.mav.signing
+    # the same stream (link id, system, component) as the good client, a wrong key and a timestamp
+    # a year ahead: if the vehicle recorded it, every genuine packet after it would look replayed
+    forger = mav_client(s.port, source_system=252)
+    forger.setup_signing(
+        os.urandom(32),
+        sign_outgoing=True,
+        link_id=sg.link_id,
+        initial_timestamp=sg.timestamp + 365 * 86400 * 100_000,
+    )
+    assert (
+        ack(forger, ML.MAV_CMD_DO_SET_MODE, ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED, timeout=1.0) is None
+    )
+    assert ack(good, ML.MAV_CMD_DO_SET_MODE, ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED) == 0
+    assert heartbeat(good).custom_mode == GUIDED
+
+
+@pytest.mark.e2e
 def test_unsigned_sitl_obeys_unsigned_clients(sitl_factory: Any, mav_client: Any) -> None:
     # the control case: without --signing-key the same unsigned commands work and nothing is signed
     s = sitl_factory("--speedup", "2")
