@@ -464,6 +464,9 @@ def run_sitl(args: argparse.Namespace) -> int:
         except LogError as e:
             print(f"mavguide-sitl: error: {e}", file=sys.stderr)
             code = 1
+        summary = sitl.fault_summary()
+        if summary:
+            print(f"SITL fault summary: {summary}", flush=True)
         print(f"SITL stopped at t = {sitl.t_s:.2f} s simulated", flush=True)
     return code
 

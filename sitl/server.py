@@ -179,6 +179,8 @@ class Sitl:
             "J_kgm2": np.asarray(v.J_kgm2).tolist(),
             "hover_throttle": v.hover_throttle,
             "speedup": self.cfg.speedup,
+            "faults": self.cfg.faults.describe(),
+            "signing": self.cfg.signing_key is not None,
         }
 
     @property
@@ -377,6 +379,22 @@ class Sitl:
             f"p_ned ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m, {rate:.1f} x real time, "
             f"{self.link.rx_count} messages received"
         )
+
+    def fault_summary(self) -> str:
+        """What the injected faults and the signing check did so far ('' when neither is on)."""
+        parts: list[str] = []
+        filt = self.link.filter
+        if filt is not None:
+            for d, st in filt.stats.items():
+                parts.append(
+                    f"{d}: {st.submitted} datagrams, {st.lost} lost, {st.blackout_dropped} in blackouts, "
+                    f"{st.duplicated} duplicated, {st.reordered} held back"
+                )
+        if self.cfg.faults.restarts_s:
+            parts.append(f"{self.restart_count} autopilot restart(s)")
+        if self.cfg.signing_key is not None:
+            parts.append(f"{self.link.unsigned_refused} unsigned or badly signed message(s) refused")
+        return "; ".join(parts)
 
     def close(self) -> None:
         """Close the sockets and finish the log (idempotent)."""

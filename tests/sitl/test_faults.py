@@ -9,6 +9,7 @@ ground), never from the SITL's code.
 from __future__ import annotations
 
 import math
+import re
 import statistics
 import time
 from typing import Any
@@ -338,6 +339,12 @@ def test_blackout_and_loss_over_udp(sitl_factory: Any, mav_client: Any) -> None:
     n = len(att)
     assert binomial_ok(n, 60, 0.5)
     assert s.output().count("SITL faults") == 1
+    # the summary at exit: half of what was sent outside the blackout was lost
+    assert s.stop() == 0
+    m = re.search(r"down: (\d+) datagrams, (\d+) lost, (\d+) in blackouts", s.output())
+    assert m is not None, s.output()
+    sent, lost, dark = (int(g) for g in m.groups())
+    assert dark > 0 and binomial_ok(lost, sent - dark, 0.5)
 
 
 @pytest.mark.e2e
