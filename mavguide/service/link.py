@@ -22,6 +22,7 @@ from __future__ import annotations
 import asyncio
 import math
 import os
+import socket
 import time
 from collections.abc import Callable
 from typing import Any, Literal
@@ -85,8 +86,9 @@ class Link:
         self.angle_boost = angle_boost
         self.vehicle_angle_boost: float | None = None   # ATC_ANGLE_BOOST as read from the vehicle
         self._boost_tries = 0
-        self._last_addr: Any = None       # udpin: sender of the datagram being parsed
-        self._reported: tuple[int, ...] = (0, 0, 0)
+        self._last_addr: Any = None       # UDP: sender of the datagram being parsed
+        self.foreign_datagrams = 0        # udpout: datagrams from an address that is not the peer's
+        self._reported: tuple[int, ...] = (0, 0, 0, 0)
         self._report_wall = -1e9
         self._warned_signed = False
 
@@ -99,14 +101,15 @@ class Link:
         return {"received": self.received, "ignored_other_system": self.ignored,
                 "bad_frames": self.bad_frames,
                 "unsigned_refused": self.unsigned_refused, "implausible": sum(self.implausible.values()),
-                "send_errors": self.send_errors}
+                "foreign_datagrams": self.foreign_datagrams, "send_errors": self.send_errors}
 
     def status_line(self) -> str:
         kinds = ", ".join(f"{k} {v}" for k, v in sorted(self.implausible.items()))
         imp = sum(self.implausible.values())
         return (f"link: {self.received} messages from the vehicle; dropped {self.bad_frames} malformed, "
                 f"{imp} implausible{f' ({kinds})' if kinds else ''}, {self.unsigned_refused} unsigned or "
-                f"badly signed; ignored {self.ignored} from other systems")
+                f"badly signed; ignored {self.ignored} from other systems"
+                + (f", {self.foreign_datagrams} datagrams from strangers" if self.foreign_datagrams else ""))
 
     @property
     def boost_compensated(self) -> bool:
@@ -133,8 +136,8 @@ class Link:
                 self.conn = None
                 raise LinkError(str(e)) from None
             setup_signing(self.conn, key, require_signed=self.cfg.signed_only)
-        if getattr(self.conn, "udp_server", False):
-            self._wrap_udpin_recv()
+        if isinstance(self.conn, mavutil.mavudp):
+            self._per_datagram_reader()
         self.conn.mav.set_send_callback(self._sent)
         self.conn.mav.robust_parsing = True
         if self.angle_boost != "auto":
@@ -146,6 +149,7 @@ class Link:
         self.send_heartbeat()
 
     def close(self) -> None:
+        self._report()   # the final counters, if anything was dropped since the last line
         if self._loop is not None and self._fd is not None:
             try:
                 self._loop.remove_reader(self._fd)
@@ -167,21 +171,34 @@ class Link:
         if self.on_raw is not None:
             self.on_raw(bytes(msg.get_msgbuf()), True)
 
-    def _wrap_udpin_recv(self) -> None:
-        """udpin: pymavlink sends to every address that ever sent a datagram; keep only those that
-        sent a valid message of the vehicle (a stranger spraying our port gets nothing back)."""
+    def _per_datagram_reader(self) -> None:
+        """UDP: parse each datagram on its own (a stranger's partial frame never swallows the vehicle's
+        bytes) and know who sent each message. ``udpout``: datagrams from any address but the peer's
+        are ignored. ``udpin``: pymavlink answers every address that ever sent a datagram; here only
+        those that sent a valid message of the vehicle are answered (see ``_dispatch``)."""
         conn = self.conn
         sock = conn.port
+        pending: list[Any] = []
+        server = bool(conn.udp_server)
 
-        def recv(n: int | None = None) -> Any:
-            try:
-                data, addr = sock.recvfrom(65535)
-            except (BlockingIOError, InterruptedError, ConnectionRefusedError):
-                return b""
-            self._last_addr = addr
-            return data
+        def recv_msg() -> Any:
+            conn.pre_message()
+            while not pending:
+                try:
+                    data, addr = sock.recvfrom(65535)
+                except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+                    return None
+                if not server and addr != _resolved_peer(conn):
+                    self.foreign_datagrams += 1
+                    continue
+                self._reset_parser()
+                msgs = conn.mav.parse_buffer(data) or []
+                pending.extend((m, addr) for m in msgs)
+            m, self._last_addr = pending.pop(0)
+            conn.post_message(m)
+            return m
 
-        conn.recv = recv
+        conn.recv_msg = recv_msg
 
     def _readable(self) -> None:
         if self.conn is None:
@@ -223,7 +240,7 @@ class Link:
             mav.have_prefix_error = False
 
     def _report(self) -> None:
-        now = (self.bad_frames, self.unsigned_refused, sum(self.implausible.values()))
+        now = (self.bad_frames, self.unsigned_refused, sum(self.implausible.values()), self.foreign_datagrams)
         if now != self._reported:
             self._reported = now
             self._report_wall = time.monotonic()
@@ -249,7 +266,7 @@ class Link:
             return
         self.received += 1
         addr = self._last_addr
-        if addr is not None and self.conn is not None and addr not in self.conn.clients:
+        if addr is not None and getattr(self.conn, "udp_server", False) and addr not in self.conn.clients:
             self.conn.clients.add(addr)     # udpin: now this address gets what we send
             self.conn.clients_last_alive[addr] = time.time()
         if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
@@ -392,6 +409,19 @@ def _param_id(m: Any) -> str:
     if isinstance(pid, bytes):
         pid = pid.decode("ascii", "replace")
     return str(pid).rstrip("\x00")
+
+
+def _resolved_peer(conn: Any) -> tuple[str, int]:
+    """The udpout peer as (IP, port); pymavlink resolves a host name only at its first write."""
+    host, port = conn.destination_addr
+    if not host.replace(".", "").isdigit():
+        try:
+            host = socket.gethostbyname(host)
+        except OSError:
+            pass
+        conn.destination_addr = (host, port)
+        conn.resolved_destination_addr = host
+    return (host, int(port))
 
 
 def cos_tilt(q_frd2ned: Any) -> float:
