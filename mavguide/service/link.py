@@ -283,7 +283,7 @@ class Link:
         self.on_message(msg, t)
 
     def _on_vehicle_heartbeat(self, msg: Any) -> None:
-        if self.cfg.signing_key_file is None and msg.get_signed() and not self._warned_signed:
+        if self.cfg.signing_key_file is None and _carries_signature(msg) and not self._warned_signed:
             self._warned_signed = True
             self.out("WARNING: the vehicle signs its messages (MAVLink 2 signing) and link.signing_key_file "
                      "is not set: it will ignore our commands and parameter requests")
@@ -409,6 +409,14 @@ def _param_id(m: Any) -> str:
     if isinstance(pid, bytes):
         pid = pid.decode("ascii", "replace")
     return str(pid).rstrip("\x00")
+
+
+def _carries_signature(msg: Any) -> bool:
+    """The frame has a MAVLink 2 signature (checked or not: without a key pymavlink does not check)."""
+    try:
+        return bool(msg.get_header().incompat_flags & mavlink.MAVLINK_IFLAG_SIGNED)
+    except AttributeError:
+        return False
 
 
 def _resolved_peer(conn: Any) -> tuple[str, int]:
