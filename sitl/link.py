@@ -50,9 +50,7 @@ from __future__ import annotations
 
 import contextlib
 import math
-import os
 import socket
-import stat
 import time
 from collections.abc import Callable
 from typing import Any
@@ -63,6 +61,10 @@ import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mavguide.files.geodesy import GeoPoint, ned_to_geodetic
+
+# the key file format is shared with the service (32 raw bytes or 64 hex digits, private file)
+from mavguide.service.signing import SigningKeyError as SigningKeyError
+from mavguide.service.signing import load_signing_key as load_signing_key
 from sitl.autopilot import (
     MAV_RESULT_ACCEPTED,
     MAV_RESULT_DENIED,
@@ -797,48 +799,6 @@ def _guard_stream_timestamps(parser: mavlink.MAVLink) -> None:
 def signing_timestamp(unix_s: float) -> int:
     """MAVLink 2 signing timestamp: 10 us units since 2015-01-01 00:00 UTC."""
     return int(max(0.0, unix_s - SIGNING_EPOCH_UNIX_S) * 100_000)
-
-
-class SigningKeyError(ValueError):
-    """A signing key file that cannot be used (the message names the file and the problem)."""
-
-
-def load_signing_key(path: str | os.PathLike[str]) -> bytes:
-    """The 32-byte MAVLink 2 signing key in ``path``.
-
-    The file holds either exactly 32 raw bytes, or 64 hexadecimal digits (surrounding whitespace
-    and a trailing newline allowed). Like ssh with a private key, a file that its group or others
-    may read or write (any of the mode bits 077) is refused: ``chmod 600 FILE``.
-    """
-    name = os.fspath(path)
-    try:
-        st = os.stat(name)
-    except OSError as e:
-        raise SigningKeyError(f"signing key {name}: cannot read it ({e.strerror or e})") from None
-    if not stat.S_ISREG(st.st_mode):
-        raise SigningKeyError(f"signing key {name}: not a regular file")
-    if st.st_mode & 0o077:
-        raise SigningKeyError(
-            f"signing key {name}: permissions {stat.S_IMODE(st.st_mode):04o} are too open (group or "
-            f"others may access it); the key must be private: chmod 600 {name}"
-        )
-    try:
-        with open(name, "rb") as f:
-            raw = f.read(1024)
-    except OSError as e:
-        raise SigningKeyError(f"signing key {name}: cannot read it ({e.strerror or e})") from None
-    if len(raw) == 32:
-        return raw
-    text = raw.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    raise SigningKeyError(
-        f"signing key {name}: expected 32 raw bytes or 64 hexadecimal digits, found {len(raw)} bytes "
-        "that are neither"
-    )
 
 
 def _param_name(raw: Any) -> str:

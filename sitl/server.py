@@ -81,7 +81,7 @@ class SitlConfig:
     ekf_delay_s: float = 0.0
     params: dict[str, float] = field(default_factory=dict)
     faults: FaultConfig = field(default_factory=FaultConfig)
-    #: 32-byte MAVLink 2 signing key (``sitl.link.load_signing_key``), or None: no signing
+    #: 32-byte MAVLink 2 signing key (``sitl.link.load_signing_key``, the service's reader), or None
     signing_key: bytes | None = None
 
 

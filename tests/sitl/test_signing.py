@@ -40,8 +40,8 @@ def test_key_file_raw_or_hex(tmp_path: Path) -> None:
     ("data", "mode", "needle"),
     [
         (bytes(32), 0o644, "chmod 600"),
-        (bytes(32), 0o640, "too open"),
-        (bytes(32), 0o602, "too open"),
+        (bytes(32), 0o640, "group or others"),
+        (bytes(32), 0o602, "group or others"),
         (bytes(33), 0o600, "32 raw bytes or 64 hexadecimal digits"),
         (b"z" * 64, 0o600, "32 raw bytes or 64 hexadecimal digits"),
         (b"", 0o600, "found 0 bytes"),
