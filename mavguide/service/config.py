@@ -101,6 +101,12 @@ class VehicleConfig(_Section):
         "auto", description="the vehicle divides our thrust by cos(tilt) (ArduCopter ATC_ANGLE_BOOST): "
         "send thrust x cos(tilt) to undo it; auto: read ATC_ANGLE_BOOST (unreadable: off)")
 
+    @field_validator("angle_boost", mode="before")
+    @classmethod
+    def _yaml_on_off(cls, v: object) -> object:
+        # YAML 1.1 reads a bare on / off as true / false
+        return {True: "on", False: "off"}.get(v, v) if isinstance(v, bool) else v
+
 
 class BehaviourConfig(_Section):
     mode: Literal["GUIDED_NOGPS", "GUIDED"] = "GUIDED_NOGPS"

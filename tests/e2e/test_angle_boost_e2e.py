@@ -1,0 +1,78 @@
+"""End-to-end angle boost: the SITL, like ArduCopter with GUID_OPTIONS bit 3 and ATC_ANGLE_BOOST = 1,
+divides the commanded thrust by cos(tilt). With ``vehicle.angle_boost: auto`` the service reads the
+parameter and sends thrust x cos(tilt), so the throttle the vehicle applies (SITL ground truth) is
+the thrust the guidance wanted (flight log); with ``off`` it is larger by 1/cos(tilt), as physics says.
+"""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from e2e_helpers import DATA, read_truth, start_service, tilt_deg
+
+from mavguide.service.flightlog import read_flight_csv
+
+pytestmark = [pytest.mark.e2e, pytest.mark.slow]
+SQUARE = DATA / "square.waypoints"
+
+
+def fly(tmp_path: Path, sitl_factory: Any, boost: str) -> tuple[dict[str, Any], dict[str, Any], str]:
+    run = tmp_path / boost
+    run.mkdir()
+    sitl = sitl_factory("--speedup", "4", log=f"truth-{boost}.npz")
+    cfg = run / "config.yaml"
+    # larger horizontal forces than the paper's 1 N, so that the legs are flown tilted (up to ~30 deg)
+    cfg.write_text(f"link: {{connection: 'udpout:127.0.0.1:{sitl.port}', time_scale: 4}}\n"
+                   f"mission: {{file: '{SQUARE}'}}\nbehaviour: {{set_guid_options: true}}\n"
+                   f"vehicle: {{angle_boost: {boost}}}\nlog: {{directory: logs}}\n"
+                   "guidance: {f_min_ned: [-6, -6, -20], f_max_ned: [6, 6, -2]}\n")
+    svc = start_service(run, cfg)
+    try:
+        svc.wait_for("waypoint 3/4 reached", 90)
+        svc.signal(signal.SIGTERM)
+        assert svc.wait(20) == 0, svc.text()[-3000:]
+    finally:
+        svc.stop()
+    log = read_flight_csv(next((run / "logs").glob("flight-*/flight.csv")))
+    return read_truth(sitl), log, svc.text()
+
+
+def applied_over_wanted(z: dict[str, Any], log: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """For each command the vehicle received while tilted more than 6 deg: the throttle it applied
+    (ground truth, 20 ms after the command) over the thrust the guidance wanted (flight log), and
+    the true tilt then."""
+    sent = log["sent"] > 0.5
+    t_log, wanted = log["time_boot_s"][sent], log["thrust"][sent]
+    ratios, tilts = [], []
+    for tc in z["cmd_t_s"]:
+        i = int(np.searchsorted(t_log, tc + 1e-9)) - 1            # the step this command answers
+        k = min(int(np.searchsorted(z["t_s"], tc + 0.02)), len(z["t_s"]) - 1)
+        tilt = float(tilt_deg(z["q_frd2ned"][k])[0])
+        if i < 0 or tilt < 6.0 or wanted[i] < 0.1 or tc - t_log[i] > 0.05:
+            continue
+        ratios.append(z["throttle"][k] / wanted[i])
+        tilts.append(tilt)
+    return np.asarray(ratios), np.asarray(tilts)
+
+
+def test_thrust_is_compensated_for_the_angle_boost(tmp_path: Path, sitl_factory: Any) -> None:
+    z_on, log_on, out_on = fly(tmp_path, sitl_factory, "auto")
+    z_off, log_off, out_off = fly(tmp_path, sitl_factory, "off")
+    assert "ATC_ANGLE_BOOST = 1: thrust sent x cos(tilt)" in out_on
+    assert "angle boost: off" in out_off
+    r_on, tilt_on = applied_over_wanted(z_on, log_on)
+    r_off, tilt_off = applied_over_wanted(z_off, log_off)
+    assert len(r_on) > 20 and len(r_off) > 20
+    boosted_on, boosted_off = 1.0 / np.cos(np.radians(tilt_on)), 1.0 / np.cos(np.radians(tilt_off))
+    # with compensation the vehicle applies what the guidance wanted (the tilt changes a little between
+    # the command and its application: a few per cent), and that fits better than 1/cos(tilt) more
+    assert np.median(np.abs(r_on - 1.0)) < 0.03
+    assert np.median(np.abs(r_on - 1.0)) < np.median(np.abs(r_on - boosted_on))
+    # without, the vehicle applies 1/cos(tilt) more, and that fits better than "as wanted"
+    assert np.median(np.abs(r_off / boosted_off - 1.0)) < 0.03
+    assert np.median(np.abs(r_off - boosted_off)) < np.median(np.abs(r_off - 1.0))
+    assert np.median(r_off) > 1.0 + 0.5 * (np.median(boosted_off) - 1.0)
