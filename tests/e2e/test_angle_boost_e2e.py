@@ -6,39 +6,28 @@ the thrust the guidance wanted (flight log); with ``off`` it is larger by 1/cos(
 
 from __future__ import annotations
 
-import signal
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
-from e2e_helpers import DATA, read_truth, start_service, tilt_deg
+from e2e_helpers import read_truth, tilt_deg
+from service_runs import fly_until
 
 from mavguide.service.flightlog import read_flight_csv
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
-SQUARE = DATA / "square.waypoints"
 
 
 def fly(tmp_path: Path, sitl_factory: Any, boost: str) -> tuple[dict[str, Any], dict[str, Any], str]:
     run = tmp_path / boost
-    run.mkdir()
     sitl = sitl_factory("--speedup", "4", log=f"truth-{boost}.npz")
-    cfg = run / "config.yaml"
-    # larger horizontal forces than the paper's 1 N, so that the legs are flown tilted (up to ~30 deg)
-    cfg.write_text(f"link: {{connection: 'udpout:127.0.0.1:{sitl.port}', time_scale: 4}}\n"
-                   f"mission: {{file: '{SQUARE}'}}\nbehaviour: {{set_guid_options: true}}\n"
-                   f"vehicle: {{angle_boost: {boost}}}\nlog: {{directory: logs}}\n"
-                   "guidance: {f_min_ned: [-6, -6, -20], f_max_ned: [6, 6, -2]}\n")
-    svc = start_service(run, cfg)
-    try:
-        svc.wait_for("waypoint 3/4 reached", 90)
-        svc.signal(signal.SIGTERM)
-        assert svc.wait(20) == 0, svc.text()[-3000:]
-    finally:
-        svc.stop()
+    # larger horizontal forces than the paper's 1 N, so that the legs are flown tilted (~15 deg)
+    out = fly_until(run, sitl.port, "waypoint 3/4 reached", time_scale=4.0,
+                    extra=f"vehicle: {{angle_boost: {boost}}}\n"
+                          "guidance: {f_min_ned: [-6, -6, -20], f_max_ned: [6, 6, -2]}\n")
     log = read_flight_csv(next((run / "logs").glob("flight-*/flight.csv")))
-    return read_truth(sitl), log, svc.text()
+    return read_truth(sitl), log, out
 
 
 def applied_over_wanted(z: dict[str, Any], log: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:

@@ -7,13 +7,13 @@ nothing it sends (ArduPilot's behaviour once a key is set), the service says why
 from __future__ import annotations
 
 import re
-import signal
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 from e2e_helpers import DATA, MODES, commands_outside_guided, read_truth, start_service, write_config
+from service_runs import fly_until
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 SQUARE = DATA / "square.waypoints"
@@ -22,20 +22,8 @@ SQUARE = DATA / "square.waypoints"
 def test_signed_service_flies_with_a_signing_sitl(tmp_path: Path, sitl_factory: Any,
                                                    signing_key: Any) -> None:
     sitl = sitl_factory("--speedup", "4", signing_key=signing_key.path, log="truth.npz")
-    cfg = tmp_path / "config.yaml"
-    cfg.write_text(f"link: {{connection: 'udpout:127.0.0.1:{sitl.port}', time_scale: 4, "
-                   f"signing_key_file: '{signing_key.path}'}}\n"
-                   f"mission: {{file: '{SQUARE}'}}\nbehaviour: {{set_guid_options: true}}\n"
-                   "log: {directory: logs}\n")
-    svc = start_service(tmp_path, cfg)
-    try:
-        svc.wait_for("waypoint 2/4 reached", 90)
-        svc.signal(signal.SIGTERM)
-        code = svc.wait(20)
-    finally:
-        svc.stop()
-    out = svc.text()
-    assert code == 0, out[-3000:]
+    out = fly_until(tmp_path, sitl.port, "waypoint 2/4 reached", time_scale=4.0,
+                    link=f", signing_key_file: '{signing_key.path}'")
     assert "signs its messages" not in out
     assert all(n == "0" for n in re.findall(r"(\d+) unsigned or badly signed", out))   # all telemetry signed
     assert "signing: refused" not in sitl.output()         # the SITL refused nothing the service sent
