@@ -3,7 +3,9 @@
 
 link:
   # pymavlink connection string: a serial device ("/dev/ttyAMA0" with baud), "udpout:HOST:PORT",
-  # "udpin:127.0.0.1:PORT", "tcp:HOST:PORT". Listening on 0.0.0.0 is refused.
+  # "udpin:127.0.0.1:PORT", "tcp:HOST:PORT". Listening on 0.0.0.0 is refused (allow_all_interfaces).
+  # udpout: only datagrams from HOST:PORT are read; udpin: only addresses that sent a valid message
+  # of the vehicle get answers.
   connection: udpout:127.0.0.1:14550
   baud: 921600
   system_id: 1            # our system id (a companion usually shares the vehicle's)
@@ -12,6 +14,10 @@ link:
   heartbeat_timeout_s: 3.0
   # allow_all_interfaces: false  # true: allow udpin:0.0.0.0:PORT (listening on every interface)
   # time_scale: 1.0          # a SITL's speed-up (vehicle seconds per wall second)
+  # MAVLink 2 signing (the same key as the vehicle's: 32 raw bytes or 64 hex digits; chmod 600, a file
+  # the group or others may read is refused). Everything we send is signed.
+  # signing_key_file: /etc/mavguide/signing.key
+  # require_signed: true     # default with a key: only correctly signed vehicle messages are used
 
 mission:
   file: paper.waypoints
@@ -30,6 +36,8 @@ guidance:                 # a GuidanceConfig: defaults are the paper's Table 2
 vehicle:
   mass_kg: 1.0
   # hover_throttle: 0.39        # default: read MOT_THST_HOVER from the vehicle
+  angle_boost: auto       # the vehicle divides our thrust by cos(tilt) (ATC_ANGLE_BOOST): auto reads
+                          # the parameter, on / off force it; when on, thrust is sent x cos(tilt)
 
 behaviour:
   mode: GUIDED_NOGPS      # or GUIDED
