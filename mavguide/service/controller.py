@@ -8,11 +8,13 @@ Thrust is only ever sent while the last heartbeat says armed and in the configur
 from __future__ import annotations
 
 import asyncio
+import csv
 import math
 import os
 import sys
 import time
 import traceback
+from collections import deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -33,6 +35,11 @@ EXIT_OK, EXIT_REFUSED, EXIT_CONFIG, EXIT_INTERNAL = 0, 1, 2, 3
 
 MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION = 32, 30, 49, 242
 GUID_OPTIONS_THRUST_AS_THRUST = 8
+
+LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a lossy radio loses some
+DISARM_CONFIRM_S = 0.3      # a disarm ends the run only if no restart shows up this soon after it
+STATUS_EVERY_S = 30.0       # vehicle seconds between two "status:" lines while flying
+KEEP_LATENCIES = 6000       # latency samples kept for the summaries (10 min at 10 Hz): memory stays flat
 
 GuidanceFactory = Callable[[FlightSetup], Any]
 Printer = Callable[[str], None]
@@ -58,6 +65,23 @@ def default_guidance_factory(setup: FlightSetup) -> Any:
 
     return Guidance(setup.guidance_config, setup.waypoints_ned, setup.obstacles, radius_m=setup.radius_m,
                     speed_mps=setup.speed_mps, hold_s=setup.hold_s)
+
+
+class StreamingFlightLog(FlightLog):
+    """A FlightLog that keeps no rows in memory (a daemon flies for hours): CSV rows are written as
+    they come and the NPZ is built from the CSV at close (adapter: FlightLog keeps every row)."""
+
+    def write(self, **kwargs: Any) -> None:
+        super().write(**kwargs)
+        self.rows.clear()
+
+    def close(self) -> None:
+        if self._f is not None:
+            self._f.flush()
+            with open(self.csv_path, newline="", encoding="utf-8") as f:
+                self.rows = list(csv.reader(f))[1:]
+        super().close()
+        self.rows = []
 
 
 class Service:
@@ -87,9 +111,9 @@ class Service:
         self.link = Link(cfg.link, self._on_message, self._on_raw, out=self.out,
                          angle_boost=cfg.vehicle.angle_boost)
         self.last_cmd: Command | None = None
-        self.latencies_s: list[float] = []
-        self.step_times_s: list[float] = []    # of which Guidance.step
-        self.to_send_call_s: list[float] = []   # receipt -> the send call (before packing and sendto)
+        self.latencies_s: deque[float] = deque(maxlen=KEEP_LATENCIES)
+        self.step_times_s: deque[float] = deque(maxlen=KEEP_LATENCIES)    # of which Guidance.step
+        self.to_send_call_s: deque[float] = deque(maxlen=KEEP_LATENCIES)  # receipt -> the send call
         self.steps = 0
         self.exit_code: int | None = None
         self.failsafe_reason: str | None = None
@@ -106,6 +130,9 @@ class Service:
         self._failsafe_pending = False     # failsafe mode to command once the new boot's heartbeat is in
         self._reread: asyncio.Task[None] | None = None
         self._last_jumps = 0
+        self._last_sent_wall = -1e9
+        self._last_rx_wall = -1.0
+        self._finish_at: float | None = None
         self.vehicle_restarts = 0
 
     # -- public -------------------------------------------------------------------------------
@@ -192,6 +219,7 @@ class Service:
         self._hover_since_ms = None
         self._handover_mode = None
         self._last_jumps = 0
+        self._status_ms = -1
         self.stale.reset()
         self.solver = SolverWatch(self.cfg.failsafe.max_solver_failures)
         self.out("starting afresh: reading the vehicle's state, parameters, origin and home again")
@@ -244,8 +272,8 @@ class Service:
         t0 = time.monotonic()
         while self.tracker.state.p_ned is None:
             await self._sleep_progress(t0, "waiting for LOCAL_POSITION_NED", resend=self._request_streams)
-        guid = await self.link.read_param("GUID_OPTIONS")
-        hover_param = await self.link.read_param("MOT_THST_HOVER")
+        guid = await self.link.read_param("GUID_OPTIONS", retries=LINK_RETRIES)
+        hover_param = await self.link.read_param("MOT_THST_HOVER", retries=LINK_RETRIES)
         if guid is None:
             raise Refused("cannot read GUID_OPTIONS from the vehicle (no PARAM_VALUE answer)")
         gi = int(guid)
@@ -272,7 +300,7 @@ class Service:
         self.guidance = self.guidance_factory(self.setup)
         # the vehicle is changed only now that everything has been checked
         if not gi & GUID_OPTIONS_THRUST_AS_THRUST:
-            if not await self.link.set_param("GUID_OPTIONS", float(gi | 8)):
+            if not await self.link.set_param("GUID_OPTIONS", float(gi | 8), retries=LINK_RETRIES):
                 raise Refused(f"could not set GUID_OPTIONS to {gi | 8} (no confirmation from the vehicle)")
             self.out(f"GUID_OPTIONS set to {gi | 8} (thrust as thrust)")
         await self._take_control()
@@ -311,7 +339,7 @@ class Service:
                 if not await self._wait_state(lambda st: st.in_mode(gm), 5.0, lambda: self.link.set_mode(gm)):
                     raise Refused(f"the vehicle did not switch to {c.behaviour.mode}")
             self.out("arming")
-            res = await self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0)
+            res = await self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, retries=LINK_RETRIES)
             if res not in (None, mavlink.MAV_RESULT_ACCEPTED):
                 raise Refused(f"the vehicle refused to arm (MAV_RESULT {res})")
             if not await self._wait_state(lambda st: st.armed, 5.0):
@@ -379,6 +407,7 @@ class Service:
     def _on_message(self, msg: Any, t_recv: float) -> None:
         try:
             now = time.monotonic()
+            self._last_rx_wall = now
             reboots = self.tracker.reboots
             new_pos = self.tracker.update(msg, now)
             if self.tracker.reboots != reboots:
@@ -411,11 +440,15 @@ class Service:
         just been started.
         """
         self.vehicle_restarts += 1
+        self._finish_at = None
         was_armed = self.tracker.armed_before_reboot
-        where = "in flight" if self.phase in COMMANDING_PHASES else (
-            "while armed" if was_armed else "on the ground")
+        # the new boot's heartbeat (disarmed) may come before its first time_boot_ms: a flight that
+        # ended for "disarmed" just now ended because of the restart
+        flying = self.phase in COMMANDING_PHASES or (
+            self.phase == Phase.PILOT and time.monotonic() - self._last_sent_wall < 2.0)
+        where = "in flight" if flying else ("while armed" if was_armed else "on the ground")
         self.out(f"WARNING: the vehicle's time_boot_ms went back: vehicle restarted {where}")
-        if self.phase in COMMANDING_PHASES:
+        if flying:
             self._trip("vehicle restarted in flight")
             self._start_reread()
         elif self.phase in (Phase.FAILSAFE, Phase.HANDED_OVER, Phase.DONE):
@@ -440,6 +473,9 @@ class Service:
         s = self.tracker.state
         self.out(f"vehicle after the restart: mode {mode_name(s.custom_mode)}, "
                  f"{'armed' if s.armed else 'disarmed'}")
+        if self.phase == Phase.FAILSAFE and self.tracker.has_heartbeat and not s.armed:
+            self.out("vehicle disarmed: flight over")
+            self._finish(EXIT_REFUSED)
 
     def _on_heartbeat(self) -> None:
         s = self.tracker.state
@@ -484,7 +520,18 @@ class Service:
                 and (self.phase == Phase.PILOT or (self.phase == Phase.FAILSAFE and self._left_failsafe)):
             self._start_flying(f"{mode_name(gm)} again: resuming")
             return
-        if self.phase in (Phase.PILOT, Phase.FAILSAFE) and not s.armed:
+        rereading = self._reread is not None and not self._reread.done()
+        if self.phase in (Phase.PILOT, Phase.FAILSAFE) and not s.armed and self._finish_at is None \
+                and not rereading:
+            self._finish_at = time.monotonic() + DISARM_CONFIRM_S
+
+    def _finish_if_disarmed(self, now: float) -> None:
+        """The run ends DISARM_CONFIRM_S after a disarm, unless the vehicle restarted meanwhile."""
+        if self._finish_at is None or now < self._finish_at:
+            return
+        self._finish_at = None
+        s = self.tracker.state
+        if self.phase in (Phase.PILOT, Phase.FAILSAFE) and self.tracker.has_heartbeat and not s.armed:
             self.out("vehicle disarmed: flight over")
             self._finish(EXIT_OK if self.phase == Phase.PILOT else EXIT_REFUSED)
 
@@ -495,13 +542,16 @@ class Service:
         assert s.p_ned is not None and s.v_ned is not None
         if self._last_step_ms >= 0 and s.time_boot_ms - self._last_step_ms < 0.75 * self.T * 1000:
             return  # the stream is faster than T: keep the step period at T
+        gap_ms = s.time_boot_ms - self._last_step_ms if self._last_step_ms >= 0 else 0
         self._last_step_ms = s.time_boot_ms
         prev = self.last_cmd
         t_step = time.perf_counter()
         cmd: Command = self.guidance.step(s.p_ned, s.v_ned)
         self.step_times_s.append(time.perf_counter() - t_step)
         jumps = getattr(self.guidance, "position_jumps", 0)
-        if jumps != self._last_jumps:
+        if jumps != self._last_jumps and gap_ms > 1500 * self.T:
+            self._last_jumps = jumps   # samples were lost: the guidance used T v for this long step
+        elif jumps != self._last_jumps:
             self._last_jumps = jumps
             size = float(getattr(self.guidance, "last_jump_m", math.nan))
             self.out(f"WARNING: position jump of {size:.2f} m (EKF reset / GPS glitch): "
@@ -512,6 +562,7 @@ class Service:
         sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
         latency = time.perf_counter() - t_recv
         if sent:
+            self._last_sent_wall = time.monotonic()
             self.latencies_s.append(latency)
             self.to_send_call_s.append(t_call - t_recv)
         self.steps += 1
@@ -520,6 +571,7 @@ class Service:
             self.flightlog.write(time_boot_s=s.time_boot_ms / 1000.0, phase=self.phase.value, p_ned=s.p_ned,
                                  v_ned=s.v_ned, cmd=cmd, sent=sent, latency_s=latency)
         self._events(prev, cmd)
+        self._status_line(s.time_boot_ms)
         if self.solver.record(cmd.solver_status):
             self._trip(f"{self.solver.consecutive} consecutive solver failures")
 
@@ -551,6 +603,22 @@ class Service:
             elif s.time_boot_ms - self._hover_since_ms >= 1000 * self.cfg.behaviour.exit_when_hovering_s:
                 self.out(f"hovered at the last waypoint for {self.cfg.behaviour.exit_when_hovering_s:g} s")
                 self._finish(EXIT_OK)
+
+    def _status_line(self, time_boot_ms: int) -> None:
+        """Every STATUS_EVERY_S vehicle seconds while flying: steps, waypoint, latency, tasks, memory."""
+        if time_boot_ms - self._status_ms < 1000 * STATUS_EVERY_S and self._status_ms >= 0:
+            return
+        first = self._status_ms < 0
+        self._status_ms = time_boot_ms
+        if first or self.setup is None or self.last_cmd is None:
+            return
+        recent = list(self.latencies_s)[-int(STATUS_EVERY_S / self.T):]
+        lat = latency_summary(recent)
+        self.out(f"status: {self.steps} steps, waypoint {self.last_cmd.waypoint_index + 1}/"
+                 f"{len(self.setup.waypoints_ned)}, latency median {lat['median_ms']:.2f} ms "
+                 f"p99 {lat['p99_ms']:.2f} ms, {len(asyncio.all_tasks())} tasks, rss {_rss_mb():.1f} MB")
+
+    _status_ms = -1
 
     def _say(self, text: str) -> None:
         self.out(text)
@@ -596,9 +664,13 @@ class Service:
             await asyncio.sleep(0.02)
             now = time.monotonic()
             s = self.tracker.state
+            self._finish_if_disarmed(now)
             if self.phase in COMMANDING_PHASES and self.stale.stale(now):
                 self._trip(f"position stale for {self.stale.age_s(now):.2f} s")
-            if self.link_up and self.hb_watch.lost(s.heartbeat_wall_s, now):
+            # lost = nothing at all from the vehicle (a lossy radio loses heartbeats while the
+            # position flows; a stale position is the stale watch's business)
+            heard = max(s.heartbeat_wall_s, self._last_rx_wall) if s.heartbeat_wall_s >= 0 else -1.0
+            if self.link_up and self.hb_watch.lost(heard, now):
                 self.link_up = False
                 self.out("WARNING: link lost: no heartbeat from the vehicle")
                 if self.phase in COMMANDING_PHASES:
@@ -657,7 +729,7 @@ class Service:
             return
         try:
             self.folder = new_flight_dir(self.cfg.path(d))
-            self.flightlog = FlightLog(self.folder)
+            self.flightlog = StreamingFlightLog(self.folder)
             if self.cfg.log.tlog:
                 self.tlog = Tlog(self.folder / "mavlink.tlog")
         except OSError as e:
@@ -672,7 +744,16 @@ class Service:
             self.tlog.close()
 
 
-def latency_summary(latencies_s: list[float]) -> dict[str, float]:
+def _rss_mb() -> float:
+    """Resident memory of this process (Linux /proc; NaN elsewhere)."""
+    try:
+        with open("/proc/self/statm", encoding="ascii") as f:
+            return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+    except (OSError, ValueError, IndexError):
+        return math.nan
+
+
+def latency_summary(latencies_s: Any) -> dict[str, float]:
     if not latencies_s:
         return {"samples": 0, "median_ms": math.nan, "p99_ms": math.nan, "max_ms": math.nan}
     a = np.sort(np.asarray(latencies_s)) * 1e3
