@@ -18,7 +18,6 @@ from typing import Any
 import numpy as np
 import pytest
 from e2e_helpers import (
-    DATA,
     MODES,
     Gcs,
     commands_outside_guided,
@@ -29,21 +28,14 @@ from e2e_helpers import (
     write_config,
 )
 from pymavlink import mavutil
+from test_service_e2e import PAPER_W_NED, SQUARE, _bundled
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
-SQUARE = DATA / "square.waypoints"
-PAPER_W_NED = np.array([[1, 1, -1], [12.5, 1, -1], [12.5, 13, -1], [1, 13, -1]], dtype=float)
 HOME = (-35.363261, 149.165230, 584.0)
 # the paper's thrust box: |F| <= 20 N on 1 kg -> throttle <= t_hover 20 / (m g) (t_hover = 0.4)
 THROTTLE_MAX = 0.4 * 20.0 / 9.81
 TILT_MAX_DEG = math.degrees(math.atan(math.sqrt(2) / 2))
-
-
-def _bundled(name: str) -> Path:
-    import mavguide.missions as m
-
-    return Path(m.__file__).parent / name
 
 
 def _sitl_time(sitl: Any, pattern: str) -> float:
