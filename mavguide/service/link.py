@@ -188,7 +188,9 @@ class Link:
                     data, addr = sock.recvfrom(65535)
                 except (BlockingIOError, InterruptedError, ConnectionRefusedError):
                     return None
-                if not server and addr != _resolved_peer(conn):
+                if conn.broadcast:         # udpbcast: the first answer fixes the peer (as pymavlink does)
+                    conn.last_address = addr
+                elif not server and addr != _resolved_peer(conn):
                     self.foreign_datagrams += 1
                     continue
                 self._reset_parser()

@@ -258,3 +258,45 @@ def test_non_finite_values_are_found_anywhere() -> None:
     from mavguide.service.config import _non_finite
 
     assert _non_finite({"a": {"b": [1.0, math.nan]}, "c": math.inf, "d": 1.5}) == ["a.b.1", "c"]
+
+
+async def _udpout_with_a_stranger() -> tuple[Link, list[Any], bytes]:
+    import asyncio
+    import socket
+
+    veh, stranger = (socket.socket(socket.AF_INET, socket.SOCK_DGRAM) for _ in range(2))
+    for s in (veh, stranger):
+        s.bind(("127.0.0.1", 0))
+        s.setblocking(False)
+    got: list[Any] = []
+    link = Link(LinkConfig(connection=f"udpout:127.0.0.1:{veh.getsockname()[1]}"), lambda m, t: got.append(m),
+                out=lambda s: None, angle_boost="off")
+    link.open()
+    try:
+        ours = link.conn.port.getsockname()
+        enc = ml.MAVLink(None, srcSystem=1, srcComponent=1)
+        hb = enc.heartbeat_encode(2, 3, 0, 0, 4).pack(enc)
+        stranger.sendto(hb, ours)               # a well-formed vehicle heartbeat, from the wrong address
+        await asyncio.sleep(0.1)
+        veh.sendto(hb, ours)
+        await asyncio.sleep(0.1)
+        link.statustext("to the vehicle only")
+        await asyncio.sleep(0.05)
+        try:
+            back = stranger.recv(4096)
+        except BlockingIOError:
+            back = b""
+        return link, got, back
+    finally:
+        link.close()
+        veh.close()
+        stranger.close()
+
+
+def test_udpout_reads_only_its_peer() -> None:
+    import asyncio
+
+    link, got, back = asyncio.run(_udpout_with_a_stranger())
+    assert len(got) == 1 and got[0].get_type() == "HEARTBEAT"
+    assert link.foreign_datagrams == 1 and back == b""
+    assert "1 datagrams from strangers" in link.status_line()
