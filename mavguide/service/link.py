@@ -87,6 +87,7 @@ class Link:
         self.vehicle_angle_boost: float | None = None   # ATC_ANGLE_BOOST as read from the vehicle
         self._boost_tries = 0
         self._last_addr: Any = None       # UDP: sender of the datagram being parsed
+        self._msg_t: float | None = None  # UDP: perf_counter when that datagram was read
         self.foreign_datagrams = 0        # udpout: datagrams from an address that is not the peer's
         self._reported: tuple[int, ...] = (0, 0, 0, 0)
         self._report_wall = -1e9
@@ -193,10 +194,11 @@ class Link:
                 elif not server and addr != _resolved_peer(conn):
                     self.foreign_datagrams += 1
                     continue
+                t_recv = time.perf_counter()
                 self._reset_parser()
                 msgs = conn.mav.parse_buffer(data) or []
-                pending.extend((m, addr) for m in msgs)
-            m, self._last_addr = pending.pop(0)
+                pending.extend((m, addr, t_recv) for m in msgs)
+            m, self._last_addr, self._msg_t = pending.pop(0)
             conn.post_message(m)
             return m
 
@@ -217,7 +219,7 @@ class Link:
                 break
             if msg is None:
                 break
-            self._dispatch(msg, t)
+            self._dispatch(msg, self._msg_t if self._msg_t is not None else t)
             if self.conn is None:
                 return
         if time.monotonic() - self._report_wall >= REPORT_PERIOD_S:
