@@ -138,6 +138,11 @@ def load_yaml_file(path: str | Path) -> object:
         where = f" line {mark.line + 1}" if mark is not None else ""
         problem = getattr(e, "problem", None) or str(e).splitlines()[0]
         raise ConfigError(f"{p}:{where}: invalid YAML: {problem}") from None
+    except (ValueError, TypeError, AttributeError, RecursionError) as e:
+        # PyYAML's constructors raise these for values it parses but cannot build
+        # (an impossible date such as 2001-13-45, nesting too deep for the recursion limit, ...)
+        first = str(e).splitlines()[0] if str(e) else ""
+        raise ConfigError(f"{p}: invalid YAML value: {type(e).__name__}: {first}") from None
 
 
 def load_model(path: str | Path, model: type[M], data: object | None = None) -> M:
@@ -146,7 +151,8 @@ def load_model(path: str | Path, model: type[M], data: object | None = None) -> 
     if raw is None:
         raw = {}
     if not isinstance(raw, dict):
-        raise ConfigError(f"{path}: expected a mapping of settings at the top level, got {type(raw).__name__}")
+        kind = type(raw).__name__
+        raise ConfigError(f"{path}: expected a mapping of settings at the top level, got {kind}")
     try:
         return model.model_validate(raw)
     except ValidationError as e:

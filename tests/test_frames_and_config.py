@@ -41,3 +41,13 @@ def test_bad_yaml_names_file_and_field(tmp_path):
     f.write_text("nonsense_field: 1\n")
     with pytest.raises(ConfigError, match="nonsense_field"):
         load_model(f, GuidanceConfig)
+
+
+def test_yaml_values_pyyaml_cannot_build_are_config_errors(tmp_path):
+    f = tmp_path / "g.yaml"
+    f.write_text("horizon_n: 2001-13-45\n")  # parsed as a timestamp, then the constructor raises ValueError
+    with pytest.raises(ConfigError, match="invalid YAML"):
+        load_model(f, GuidanceConfig)
+    f.write_text("a: " + "[" * 5000 + "]" * 5000 + "\n")  # deeper than the recursion limit
+    with pytest.raises(ConfigError, match=str(f)):
+        load_model(f, GuidanceConfig)
