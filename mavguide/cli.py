@@ -16,7 +16,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "check": ("mavguide.files.check", "explain and check a mission (and obstacles) before flight"),
     "demo": ("mavguide.service.demo", "start the bundled SITL and fly the bundled paper mission"),
     "bench": ("mavguide.bench", "benchmark the guidance core and print JSON"),
-    "latency": ("mavguide.service.latency", "measure LOCAL_POSITION_NED -> SET_ATTITUDE_TARGET latency (JSON)"),
+    "latency": ("mavguide.service.latency", "time LOCAL_POSITION_NED in -> SET_ATTITUDE_TARGET out"),
 }
 
 
