@@ -81,14 +81,18 @@ class SolverWatch:
 
 @dataclass
 class HeartbeatWatch:
-    """Link lost when no vehicle heartbeat for ``timeout_s`` vehicle seconds (1 Hz nominal)."""
+    """Link lost when nothing from the vehicle for ``timeout_s`` vehicle seconds.
+
+    The caller passes the wall time of the last heartbeat or, once heartbeats have been seen, of
+    the last message of any kind: a lossy radio loses heartbeats (1 Hz) while the position stream
+    still flows, and a stale position is :class:`StaleWatch`'s business."""
 
     timeout_s: float
     time_scale: float = 1.0
 
-    def lost(self, last_heartbeat_wall_s: float, now_wall_s: float) -> bool:
-        if last_heartbeat_wall_s < 0:
+    def lost(self, last_heard_wall_s: float, now_wall_s: float) -> bool:
+        if last_heard_wall_s < 0:
             return False
         # heartbeats come at 1 Hz of wall time on a real vehicle and of vehicle time in a SITL,
         # so the scaled bound is never shorter than two wall seconds
-        return now_wall_s - last_heartbeat_wall_s > max(self.timeout_s / self.time_scale, 2.0)
+        return now_wall_s - last_heard_wall_s > max(self.timeout_s / self.time_scale, 2.0)
