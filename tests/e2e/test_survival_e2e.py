@@ -86,10 +86,11 @@ def test_lossy_slow_link_paper_mission_completes_without_penetration(tmp_path: P
                                                                      sitl_factory: Any) -> None:
     """20 % loss both ways and 50 ms +- 20 ms of latency both ways, real time. The stale bound is
     raised to 1 s: at 20 % loss five samples in a row (the default 0.5 s) are lost about once in
-    3000 samples, ten (1 s) once in 10^7. The vehicle reaches w4 at up to 3 m/s and the thrust box
-    brakes at 1 m/s^2 (v^2 / 2a = 4.5 m of overshoot at most), then settles; with 100 ms of round
-    trip the hover is a small limit cycle (the MPC models no delay), so the end is: 12 s after
-    "hovering", 5 s inside w4's ball, then SIGTERM."""
+    3000 samples, ten (1 s) once in 10^7. The vehicle reaches w4's ball at up to 3 m/s and the thrust
+    box brakes at 1 m/s^2 (v^2 / 2a = 4.5 m of overshoot, also without faults; measured: back in the
+    ball about 10 s later), and with loss and latency together the hover can stay a small limit
+    cycle (+-0.3 m; the MPC models no delay), so the end is: 20 s after "hovering", the last 5 s
+    inside w4's ball, then SIGTERM."""
     mission, obstacles = _bundled("paper.waypoints"), _bundled("paper-obstacles.yaml")
     sitl = sitl_factory(log="truth.npz", loss=20, latency=50, jitter=20, fault_seed=3)
     cfg = write_config(tmp_path, sitl.port, mission, obstacles=obstacles,
@@ -97,7 +98,7 @@ def test_lossy_slow_link_paper_mission_completes_without_penetration(tmp_path: P
     svc = start_service(tmp_path, cfg)
     try:
         svc.wait_for("hovering at the last waypoint", 120)
-        time.sleep(12.0)
+        time.sleep(20.0)
         svc.signal(signal.SIGTERM)
         code = svc.wait(15)
     finally:
