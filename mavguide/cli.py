@@ -38,7 +38,10 @@ def fix_negative_values(argv: Sequence[str], options: Sequence[str]) -> list[str
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
-    parser = argparse.ArgumentParser(prog="mavguide", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="mavguide",
+        description="MPC waypoint guidance with polytopic obstacle avoidance, flown over MAVLink.",
+    )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     if argv and argv[0] in SUBCOMMANDS:
