@@ -185,6 +185,13 @@ class Guidance:
         """The QP inputs of the last step, None before the first step or after a non-finite sample."""
         return self._last_problem
 
+    def resume(self) -> None:
+        """After a pause in the sample stream (a failsafe, the pilot flying): the next step is taken
+        as a first step, dx = 0 and u_{k-1} = 0 in (10), since the last sample before the pause is
+        no increment; the waypoint reached so far is kept."""
+        self._x_prev = None
+        self._u_prev = np.zeros(3)
+
     # -- one step ------------------------------------------------------------------------------------
     def step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike) -> Command:
         """One guidance step at sample k from the NED position (m) and velocity (m/s)."""

@@ -363,6 +363,9 @@ class Service:
 
     def _start_flying(self, why: str) -> None:
         self._last_step_ms = -1
+        self._left_failsafe = False
+        if self.last_cmd is not None and hasattr(self.guidance, "resume"):
+            self.guidance.resume()   # the samples before the pause are no increment of (10)
         self.stale.feed(time.monotonic(), self.tracker.state.time_boot_ms)
         finished = self.last_cmd is not None and self.last_cmd.finished
         self.phase = Phase.HOVERING if finished else Phase.FLYING
@@ -516,7 +519,8 @@ class Service:
         if self.phase == Phase.FAILSAFE and self._failsafe_confirmed and not s.in_mode(fm):
             self._left_failsafe = True  # the pilot chose another mode after the failsafe
         fresh = not self.stale.stale(time.monotonic())
-        if self.cfg.behaviour.resume and s.armed and s.in_mode(gm) and fresh \
+        stopping = self._stop_requested or self._fatal is not None
+        if self.cfg.behaviour.resume and s.armed and s.in_mode(gm) and fresh and not stopping \
                 and (self.phase == Phase.PILOT or (self.phase == Phase.FAILSAFE and self._left_failsafe)):
             self._start_flying(f"{mode_name(gm)} again: resuming")
             return
@@ -715,6 +719,8 @@ class Service:
         if not s.armed or s.in_mode(self.cfg.failsafe_mode):
             return
         self.phase = Phase.FAILSAFE
+        self._failsafe_confirmed = False
+        self._left_failsafe = False
         fm = self.cfg.failsafe_mode
         self.out(f"FAILSAFE: {reason}: switching to {mode_name(fm)}")
         self.link.statustext(f"mavguide failsafe: {reason}"[:50], mavlink.MAV_SEVERITY_CRITICAL)

@@ -166,6 +166,46 @@ def test_stale_position_failsafe_within_half_a_second_of_the_bound_and_no_resume
     assert "resuming" not in svc.text() and "flying the mission" in svc.text()
 
 
+def test_with_resume_configured_only_the_pilot_brings_the_mission_back(tmp_path: Path,
+                                                                     sitl_factory: Any) -> None:
+    """`behaviour.resume: true`: after a frozen position (14 s for 2 s, speedup 2) the failsafe LAND
+    stands when the position flows again; only the pilot selecting GUIDED_NOGPS resumes the mission.
+    The square at 5 m (LAND descends at 0.5 m/s: 10 s to the ground)."""
+    t0, dur = 14.0, 2.0
+    high = tmp_path / "square5.waypoints"
+    high.write_text(re.sub(r"\t1\.000\t1$", "\t5.000\t1", SQUARE.read_text(), flags=re.M))
+    sitl = sitl_factory("--speedup", "2", log="truth.npz", freeze_position=[(t0, dur)])
+    cfg = write_config(tmp_path, sitl.port, high, time_scale=2.0,
+                       extra="behaviour: {set_guid_options: true, resume: true}")
+    svc = start_service(tmp_path, cfg)
+    gcs = Gcs(sitl.port)
+    try:
+        svc.wait_for("FAILSAFE: position stale", 40)
+        assert gcs.wait_mode(MODES["LAND"], 5)
+        wait_output(sitl, "LOCAL_POSITION_NED flowing again", 10)
+        time.sleep(1.5)                                          # 3 vehicle s with the position back
+        assert "resuming" not in svc.text()
+        assert gcs.mode == MODES["LAND"] and gcs.armed
+        gcs.set_mode(MODES["GUIDED_NOGPS"])
+        svc.wait_for("GUIDED_NOGPS again: resuming", 10)
+        svc.wait_for(r"resuming[\s\S]*waypoint [0-9]/4 reached", 40)   # flown on after the resume
+        svc.signal(signal.SIGTERM)
+        assert svc.wait(15) == 0
+    finally:
+        gcs.close()
+        svc.stop()
+    text = svc.text()
+    assert text.count("resuming") == 1 and "position jump" not in text   # no resume during SIGTERM
+    z = read_truth(sitl)
+    t, mode = z["t_s"], z["mode"]
+    i_land = int(np.argmax(mode == MODES["LAND"]))
+    i_back = i_land + int(np.argmax(mode[i_land:] == MODES["GUIDED_NOGPS"]))
+    tc = np.asarray(z["cmd_t_s"])
+    assert not ((tc > t[i_land]) & (tc < t[i_back])).any()      # nothing while LAND stood
+    assert (tc > t[i_back]).sum() > 10                           # flying again after the pilot's choice
+    assert len(commands_outside_guided(z)) == 0
+
+
 def test_position_jump_is_no_violent_manoeuvre_and_the_mission_completes(tmp_path: Path,
                                                                         sitl_factory: Any) -> None:
     """At 12 s the reported position jumps 1.5 m down (an EKF reset); the vehicle does not move.

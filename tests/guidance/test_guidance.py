@@ -238,3 +238,17 @@ def test_the_jump_bound_does_not_change_a_normal_flight() -> None:
     c_off, _ = fly(off, np.array([1.0, 1.0, -1.0, 0, 0, 0]), 600)
     assert on.position_jumps == 0 and len(c_on) == len(c_off)
     np.testing.assert_allclose([c.accel_ned for c in c_on], [c.accel_ned for c in c_off], atol=1e-9)
+
+
+def test_resume_takes_the_next_step_as_a_first_step() -> None:
+    g = Guidance(CFG, PAPER_WPS, [])
+    g.step([1.0, 1.0, -1.0], [0.0, 0.0, 0.0])
+    g.step([1.15, 1.0, -1.0], [3.0, 0.0, 0.0])                # on the first leg, w1 reached
+    assert g.waypoint_index == 1
+    g.resume()                                                 # e.g. after a failsafe the pilot undid
+    p, v = np.array([6.0, 1.5, -3.0]), np.array([0.0, 0.0, 0.5])   # seconds later, elsewhere
+    g.step(p, v)
+    assert g.position_jumps == 0 and g.waypoint_index == 1
+    np.testing.assert_array_equal(g.last_problem.z[:6], 0.0)   # dx = 0, as on the first step
+    np.testing.assert_array_equal(g.last_problem.u_prev, 0.0)  # u_{k-1} = 0 (hover)
+    np.testing.assert_array_equal(g.last_problem.z[6:], p)
