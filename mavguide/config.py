@@ -6,7 +6,6 @@ the paper's Z-up numbers converted once to MAVLink local NED (N = X_G, E = Y_G, 
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Literal, TypeVar
 
@@ -23,7 +22,8 @@ class ConfigError(Exception):
 
 
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    # NaN and +-inf are refused on every float: YAML's .inf passes gt=0 (rho, mass_kg, ...)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
 
 class GuidanceConfig(_Strict):
@@ -76,8 +76,6 @@ class GuidanceConfig(_Strict):
     def _check_boxes(self) -> GuidanceConfig:
         for name_lo, name_hi in (("r_min_ned", "r_max_ned"), ("f_min_ned", "f_max_ned")):
             lo, hi = getattr(self, name_lo), getattr(self, name_hi)
-            if any(not (math.isfinite(a) and math.isfinite(b)) for a, b in zip(lo, hi, strict=True)):
-                raise ValueError(f"{name_lo}/{name_hi} must be finite")
             if any(a >= b for a, b in zip(lo, hi, strict=True)):
                 raise ValueError(f"{name_lo} must be below {name_hi} on every axis")
         return self

@@ -51,3 +51,19 @@ def test_yaml_values_pyyaml_cannot_build_are_config_errors(tmp_path):
     f.write_text("a: " + "[" * 5000 + "]" * 5000 + "\n")  # deeper than the recursion limit
     with pytest.raises(ConfigError, match=str(f)):
         load_model(f, GuidanceConfig)
+
+
+@pytest.mark.parametrize("field", ["rho", "mass_kg", "speed_mps", "slack_penalty", "yaw_deg",
+                                   "radius_m", "gravity_mps2", "perception_m", "position_jump_m"])
+@pytest.mark.parametrize("value", [".inf", "-.inf", ".nan"])
+def test_non_finite_numbers_are_refused_naming_the_field(tmp_path, field, value):
+    # YAML spells infinity .inf; rho: .inf used to pass the gt=0 check and fly a vehicle that only
+    # ever brakes, mass_kg: .inf one commanding zero thrust
+    f = tmp_path / "g.yaml"
+    f.write_text(f"{field}: {value}\n")
+    with pytest.raises(ConfigError) as e:
+        load_model(f, GuidanceConfig)
+    assert str(f) in str(e.value) and field in str(e.value)
+    f.write_text(f"r_max_ned: [30, {value}, 5]\n")
+    with pytest.raises(ConfigError, match="r_max_ned"):
+        load_model(f, GuidanceConfig)
