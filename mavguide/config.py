@@ -78,6 +78,9 @@ class GuidanceConfig(_Strict):
             lo, hi = getattr(self, name_lo), getattr(self, name_hi)
             if any(a >= b for a, b in zip(lo, hi, strict=True)):
                 raise ValueError(f"{name_lo} must be below {name_hi} on every axis")
+        from mavguide.guidance.attitude import command_limits  # the core's rule (imports this module)
+
+        command_limits(self)    # ValueError: thrust limits no command can satisfy
         return self
 
     @classmethod

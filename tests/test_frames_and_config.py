@@ -67,3 +67,17 @@ def test_non_finite_numbers_are_refused_naming_the_field(tmp_path, field, value)
     f.write_text(f"r_max_ned: [30, {value}, 5]\n")
     with pytest.raises(ConfigError, match="r_max_ned"):
         load_model(f, GuidanceConfig)
+
+
+@pytest.mark.parametrize("text, word", [
+    ("thrust_min_n: 25\n", "thrust_min_n"),                      # above the paper's 20 N maximum
+    ("thrust_min_n: 5\nthrust_max_n: 4\n", "thrust_min_n"),
+    ("f_min_ned: [-1, -1, 1]\nf_max_ned: [1, 1, 2]\n", "f_min_ned"),  # no upward thrust at all
+])
+def test_thrust_limits_no_guidance_can_fly_are_config_errors(tmp_path, text, word):
+    # these used to validate and raise a bare ValueError later, when the service built its Guidance
+    f = tmp_path / "g.yaml"
+    f.write_text(text)
+    with pytest.raises(ConfigError) as e:
+        load_model(f, GuidanceConfig)
+    assert str(f) in str(e.value) and word in str(e.value)
