@@ -8,7 +8,6 @@ Thrust is only ever sent while the last heartbeat says armed and in the configur
 from __future__ import annotations
 
 import asyncio
-import csv
 import math
 import os
 import sys
@@ -65,23 +64,6 @@ def default_guidance_factory(setup: FlightSetup) -> Any:
 
     return Guidance(setup.guidance_config, setup.waypoints_ned, setup.obstacles, radius_m=setup.radius_m,
                     speed_mps=setup.speed_mps, hold_s=setup.hold_s)
-
-
-class StreamingFlightLog(FlightLog):
-    """A FlightLog that keeps no rows in memory (a daemon flies for hours): CSV rows are written as
-    they come and the NPZ is built from the CSV at close (adapter: FlightLog keeps every row)."""
-
-    def write(self, **kwargs: Any) -> None:
-        super().write(**kwargs)
-        self.rows.clear()
-
-    def close(self) -> None:
-        if self._f is not None:
-            self._f.flush()
-            with open(self.csv_path, newline="", encoding="utf-8") as f:
-                self.rows = list(csv.reader(f))[1:]
-        super().close()
-        self.rows = []
 
 
 class Service:
@@ -735,7 +717,7 @@ class Service:
             return
         try:
             self.folder = new_flight_dir(self.cfg.path(d))
-            self.flightlog = StreamingFlightLog(self.folder)
+            self.flightlog = FlightLog(self.folder)
             if self.cfg.log.tlog:
                 self.tlog = Tlog(self.folder / "mavlink.tlog")
         except OSError as e:

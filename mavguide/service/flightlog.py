@@ -10,6 +10,7 @@ import csv
 import os
 import struct
 import time
+from array import array
 from pathlib import Path
 from typing import IO, Any
 
@@ -38,8 +39,15 @@ def new_flight_dir(root: Path, prefix: str = "flight") -> Path:
     raise OSError(f"cannot create a new flight folder in {root}")
 
 
+TEXT_COLUMNS = ("phase", "solver_status")
+
+
 class FlightLog:
-    """One CSV row per guidance step; ``close()`` also writes the same table as ``flight.npz``."""
+    """One CSV row per guidance step; ``close()`` also writes the same table as ``flight.npz``.
+
+    No row is kept in memory (a daemon flies for hours): each row goes to the CSV as it comes and
+    the NPZ is built from the CSV at close.
+    """
 
     def __init__(self, folder: Path) -> None:
         self.folder = folder
@@ -48,7 +56,6 @@ class FlightLog:
         self._f: IO[str] | None = open(self.csv_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
         self._w = csv.writer(self._f)
         self._w.writerow(COLUMNS)
-        self.rows: list[list[Any]] = []
 
     def write(self, *, time_boot_s: float, phase: str, p_ned: Any, v_ned: Any, cmd: Any, sent: bool,
               latency_s: float) -> None:
@@ -65,7 +72,6 @@ class FlightLog:
                     float(cmd.constraint_violation), int(cmd.clipped)]
         row += [int(sent), latency_s]
         self._w.writerow(row)
-        self.rows.append(row)
 
     def flush(self) -> None:
         if self._f is not None:
@@ -76,11 +82,7 @@ class FlightLog:
             return
         self._f.close()
         self._f = None
-        numeric = {c: np.array([r[i] for r in self.rows], dtype=float) for i, c in enumerate(COLUMNS)
-                   if c not in ("phase", "solver_status")}
-        text = {c: np.array([str(r[i]) for r in self.rows]) for i, c in enumerate(COLUMNS)
-                if c in ("phase", "solver_status")}
-        arrays: dict[str, Any] = {**numeric, **text}
+        arrays = read_flight_csv(self.csv_path)
         tmp = self.npz_path.with_suffix(".npz.tmp")
         with open(tmp, "wb") as f:               # complete or absent: written aside, renamed into place
             np.savez(f, **arrays)
@@ -107,12 +109,21 @@ class Tlog:
 
 
 def read_flight_csv(path: Path) -> dict[str, np.ndarray]:
-    """Read a flight.csv back into numpy columns (text columns stay strings)."""
+    """Read a flight.csv back into numpy columns (text columns stay strings).
+
+    Streamed column by column: 8 bytes per number, never a list of every row's strings.
+    """
     with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.reader(f))
-    head, body = rows[0], rows[1:]
+        reader = csv.reader(f)
+        head = next(reader)
+        numeric = {i: array("d") for i, c in enumerate(head) if c not in TEXT_COLUMNS}
+        text: dict[int, list[str]] = {i: [] for i, c in enumerate(head) if c in TEXT_COLUMNS}
+        for r in reader:
+            for i, col in numeric.items():
+                col.append(float(r[i]))
+            for i, tcol in text.items():
+                tcol.append(r[i])
     out: dict[str, np.ndarray] = {}
     for i, c in enumerate(head):
-        col = [r[i] for r in body]
-        out[c] = np.array(col) if c in ("phase", "solver_status") else np.array(col, dtype=float)
+        out[c] = np.array(text[i], dtype=str) if i in text else np.frombuffer(numeric[i], dtype=float).copy()
     return out

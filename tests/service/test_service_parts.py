@@ -146,6 +146,32 @@ def test_flight_log_csv_and_npz_round_trip(tmp_path: Path) -> None:
     assert list(npz["solver_status"]) == ["solved"] * 3
 
 
+def test_flight_log_keeps_no_rows_in_memory(tmp_path: Path) -> None:
+    """A daemon flies for hours: memory must not grow with the rows (one row is ~1 kB as Python
+    objects, so 3000 kept rows would hold ~3 MB); the NPZ written at close still has every row."""
+    import tracemalloc
+
+    log = FlightLog(new_flight_dir(tmp_path))
+    tracemalloc.start()
+    try:
+        for k in range(200):   # warm-up: the csv writer's and the file's buffers
+            log.write(time_boot_s=0.1 * k, phase="flying", p_ned=[k, 0, -1], v_ned=[1, 0, 0], cmd=_cmd(0),
+                      sent=True, latency_s=0.0005)
+        before = tracemalloc.get_traced_memory()[0]
+        for k in range(200, 3200):
+            log.write(time_boot_s=0.1 * k, phase="flying", p_ned=[k, 0, -1], v_ned=[1, 0, 0],
+                      cmd=None if k % 7 == 0 else _cmd(k % 4), sent=True, latency_s=0.0005)
+        grown = tracemalloc.get_traced_memory()[0] - before
+    finally:
+        tracemalloc.stop()
+    log.close()
+    assert grown < 200_000, f"{grown / 1e3:.0f} kB kept for 3000 rows"
+    npz = np.load(log.npz_path)
+    assert len(npz["p_n"]) == 3200 and npz["p_n"][-1] == 3199.0
+    assert npz["solver_status"][203] == "" and npz["solver_status"][204] == "solved"
+    assert np.isnan(npz["thrust"][203]) and npz["waypoint_index"][203] == -1
+
+
 def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
     mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     path = tmp_path / "x.tlog"
