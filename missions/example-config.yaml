@@ -11,7 +11,8 @@ link:
   system_id: 1            # our system id (a companion usually shares the vehicle's)
   component_id: 191       # MAV_COMP_ID_ONBOARD_COMPUTER
   target_system: 1        # the vehicle; messages from any other system are ignored
-  heartbeat_timeout_s: 3.0
+  # target_component: 1     # the autopilot's component id
+  heartbeat_timeout_s: 3.0  # nothing at all heard from the vehicle this long = link lost
   # allow_all_interfaces: false  # true: allow udpin:0.0.0.0:PORT (listening on every interface)
   # time_scale: 1.0          # a SITL's speed-up (vehicle seconds per wall second)
   # MAVLink 2 signing (the same key as the vehicle's: 32 raw bytes or 64 hex digits; chmod 600, a file
@@ -26,12 +27,31 @@ mission:
   box_margin_m: 5.0             # position box = mission bounding box + this margin
   # max_speed_mps: 3.0          # cap on the mission's speeds
 
-guidance:                 # a GuidanceConfig: defaults are the paper's Table 2
-  horizon_n: 20
-  sample_time_s: 0.1
-  speed_mps: 3.0
-  radius_m: 0.5
-  perception_m: 1.5
+guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (mavguide check --config
+                          # FILE checks this section with the mission)
+  horizon_n: 20           # prediction horizon N (steps)
+  sample_time_s: 0.1      # sample time T (s); the position stream is requested at this period
+  speed_mps: 3.0          # reference speed v-bar (the mission's DO_CHANGE_SPEED overrides it)
+  radius_m: 0.5           # waypoint detection radius lambda (24), m
+  perception_m: 1.5       # obstacle perception radius beta (14), m; 0 = avoidance off
+  # rho: 5.0                        # weight of ||dU||^2 in the cost (35)
+  # f_min_ned: [-1.0, -1.0, -20.0]  # thrust box (5), N, NED (z down: -20 = 20 N up)
+  # f_max_ned: [1.0, 1.0, -2.0]
+  # thrust_min_n: null              # outgoing F-bar limits; null: from the thrust box (2 N, 20 N)
+  # thrust_max_n: null
+  # tilt_max_deg: null              # outgoing tilt limit; null: from the thrust box
+  # yaw_deg: 0.0                    # heading held (0 = North)
+  # gravity_mps2: 9.81
+  # mass_kg / hover_throttle: taken from the vehicle section (and MOT_THST_HOVER)
+  # r_min_ned / r_max_ned (position box (3)): replaced by the mission box (mission.box_margin_m) or fence
+  # slack_penalty: 1.0e4            # exact-penalty weight of the softened position/obstacle rows, per m
+  # qp_max_iter: 100                # PIQP iteration limit; beyond it the step brakes
+  # position_jump_m: 0.5            # a sample this far off T x its mean velocity is a position jump
+  #                                 # (EKF reset, GPS glitch), not a velocity; null: off
+  # reference_mode: paper           # paper: (20) literally (the default). hold_at_waypoint: the
+  #                                 # decelerated reference stops at the waypoint; flies better near
+  #                                 # obstacles (the literal (20) can stall ~1 m short of a waypoint
+  #                                 # when slow near an obstacle): set it when flying near obstacles
 
 vehicle:
   mass_kg: 1.0
@@ -45,6 +65,7 @@ behaviour:
   end: mission            # mission (what the file says) | hover | land | rtl
   set_guid_options: false # true: set GUID_OPTIONS bit 3 (thrust as thrust) if it is not set
   resume: false           # resume commanding when the pilot selects guided mode again
+  # exit_when_hovering_s: 2 # exit 0 after hovering this long at the last waypoint (demo, tests)
 
 failsafe:
   mode: LAND              # LAND, or LOITER / BRAKE / RTL with GPS

@@ -41,7 +41,8 @@ class LinkConfig(_Section):
     target_system: int = Field(1, ge=1, le=255, description="the vehicle's system id (others are ignored)")
     target_component: int = Field(1, ge=0, le=255)
     heartbeat_timeout_s: float = Field(3.0, gt=0.0, le=60.0,
-                                       description="no vehicle heartbeat this long = link lost")
+                                       description="nothing at all heard from the vehicle for this many "
+                                       "vehicle seconds (at least 2 wall s) = link lost")
     time_scale: float = Field(
         1.0, gt=0.0, le=100.0,
         description="vehicle seconds per wall second (a SITL's speedup); scales wall timeouts"

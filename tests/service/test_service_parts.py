@@ -81,6 +81,22 @@ def test_example_config_validates() -> None:
     assert cfg.guided_mode == 20 and cfg.failsafe_mode == 9         # ArduCopter mode numbers
 
 
+def test_example_config_documents_every_setting() -> None:
+    """The README says missions/example-config.yaml documents every setting: each field of each
+    section appears in it (set or commented out), and its guidance section keeps the paper's
+    reference (20) as the default while naming the alternative."""
+    from pydantic import BaseModel
+
+    text = (ROOT / "missions/example-config.yaml").read_text()
+    missing = [f"{sec}.{name}" for sec, f in ServiceConfig.model_fields.items()
+               if isinstance(f.annotation, type) and issubclass(f.annotation, BaseModel)
+               for name in f.annotation.model_fields if f"{name}" not in text]
+    assert missing == []
+    cfg = load_model("example-config.yaml", ServiceConfig, data=__import__("yaml").safe_load(text))
+    assert cfg.guidance.reference_mode == "paper" and "hold_at_waypoint" in text
+    assert cfg.guidance.position_jump_m == 0.5 and "# position_jump_m: 0.5" in text
+
+
 def test_example_config_with_its_files_checks_ok() -> None:
     r = run_cli("run", "--config", str(ROOT / "missions/example-config.yaml"), "--check-config")
     assert r.returncode == 0, r.stderr
