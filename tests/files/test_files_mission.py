@@ -184,10 +184,14 @@ def test_fuzz_rows_only_mission_errors(rows: list[str], header: bool) -> None:
 @settings(max_examples=300, deadline=None)
 @given(st.text(max_size=400))
 def test_fuzz_any_text_only_mission_errors(text: str) -> None:
+    n_lines = len(text.splitlines()) + 1
     try:
-        parse_mission(text, "f")
-    except MissionError:
-        pass
+        m = parse_mission(text, "f")
+    except MissionError as e:      # anything else (a traceback) fails the test
+        assert e.problems and all(line.startswith("f:") for line in str(e).splitlines())
+        assert all(p.line is None or 1 <= p.line <= n_lines for p in e.problems)
+    else:
+        assert all(1 <= it.line <= n_lines for it in m.items)
 
 
 @settings(max_examples=200, deadline=None)
