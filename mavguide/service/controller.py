@@ -27,7 +27,7 @@ from mavguide.service.flightlog import FlightLog, Tlog, new_flight_dir
 from mavguide.service.link import Link, LinkError, mavlink
 from mavguide.service.plan import FlightSetup, Refused, prepare_flight
 from mavguide.service.sdnotify import SdNotify
-from mavguide.service.vehicle import COMMANDING_PHASES, Phase, VehicleTracker
+from mavguide.service.vehicle import AUTOPILOT_COMPONENT, COMMANDING_PHASES, Phase, VehicleTracker
 
 # exit codes of `mavguide run`
 EXIT_OK, EXIT_REFUSED, EXIT_CONFIG, EXIT_INTERNAL = 0, 1, 2, 3
@@ -392,18 +392,20 @@ class Service:
     def _on_message(self, msg: Any, t_recv: float) -> None:
         try:
             now = time.monotonic()
+            mtype = msg.get_type()
+            if mtype == "STATUSTEXT" and self.phase in COMMANDING_PHASES + (Phase.FAILSAFE,):
+                self.out(f"vehicle: {msg.text}")
+            if msg.get_srcComponent() != AUTOPILOT_COMPONENT:   # a camera, a companion: not the vehicle
+                return
             self._last_rx_wall = now
             reboots = self.tracker.reboots
             new_pos = self.tracker.update(msg, now)
             if self.tracker.reboots != reboots:
                 self._on_vehicle_restart()
-            mtype = msg.get_type()
-            if mtype in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME") and msg.get_srcComponent() == 1:
+            if mtype in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME"):
                 self.stale.tick(int(msg.time_boot_ms))
-            if mtype == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            if mtype == "HEARTBEAT":
                 self._on_heartbeat()
-            elif mtype == "STATUSTEXT" and self.phase in COMMANDING_PHASES + (Phase.FAILSAFE,):
-                self.out(f"vehicle: {msg.text}")
             if new_pos:
                 self.stale.feed(now, self.tracker.state.time_boot_ms)
                 if self.phase in COMMANDING_PHASES:

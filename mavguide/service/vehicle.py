@@ -16,6 +16,7 @@ from mavguide.service.config import GUIDED_MODES
 
 MAV_MODE_FLAG_SAFETY_ARMED = 128
 _AUTOPILOT_TYPES_EXCLUDED = (6, 18)  # MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER
+AUTOPILOT_COMPONENT = 1              # MAV_COMP_ID_AUTOPILOT1: the vehicle's state comes from it only
 
 
 class Phase(StrEnum):
@@ -93,13 +94,18 @@ class VehicleTracker:
             self.clock_ms = max(self.clock_ms, tb)
 
     def update(self, msg: Any, now_wall_s: float) -> bool:
-        """Fold one message in; True when it was a new position sample."""
+        """Fold one message in; True when it was a new position sample.
+
+        Only the autopilot's messages count: another component of the vehicle's system (a camera, a
+        companion program) has its own clock and is not the vehicle."""
+        if msg.get_srcComponent() != AUTOPILOT_COMPONENT:
+            return False
         t = msg.get_type()
         if t in _CLOCK_MESSAGES:
             self._clock(int(msg.time_boot_ms))
         s = self.state
         if t == "HEARTBEAT":
-            if msg.type in _AUTOPILOT_TYPES_EXCLUDED or msg.get_srcComponent() != 1:
+            if msg.type in _AUTOPILOT_TYPES_EXCLUDED:
                 return False
             self.state = replace(s, heartbeat_wall_s=now_wall_s, custom_mode=int(msg.custom_mode),
                                  armed=bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),

@@ -288,9 +288,9 @@ def test_unit_has_the_required_settings() -> None:
 
 
 # -- link filtering and vehicle tracking ------------------------------------------------------
-def _decoded(msg: Any, src: int) -> Any:
-    """A message as it arrives on the wire from system ``src``."""
-    enc = mavutil.mavlink.MAVLink(None, srcSystem=src, srcComponent=1)
+def _decoded(msg: Any, src: int, comp: int = 1) -> Any:
+    """A message as it arrives on the wire from system ``src``, component ``comp``."""
+    enc = mavutil.mavlink.MAVLink(None, srcSystem=src, srcComponent=comp)
     raw = msg.pack(enc)
     return mavutil.mavlink.MAVLink(None).decode(bytearray(raw))
 
@@ -333,6 +333,30 @@ def test_tracker_reads_mode_and_armed_from_the_autopilot_heartbeat_only() -> Non
     assert tr.state.armed and tr.state.custom_mode == 20 and tr.state.guided
     tr.update(_decoded(enc.heartbeat_encode(6, 8, 0, 0, 4), src=1), 2.0)           # a GCS on the same system
     assert tr.state.armed and tr.state.custom_mode == 20
+
+
+def test_tracker_and_link_loss_watch_use_only_the_autopilot_component() -> None:
+    """Other components of the vehicle's system (a camera, a companion program such as MAVROS,
+    which sends SYSTEM_TIME on its own clock) are not the vehicle: their position is not ours, their
+    clock is no reboot, and their messages do not keep a lost autopilot link alive."""
+    from mavguide.service.controller import Service
+    from mavguide.service.vehicle import VehicleTracker
+
+    enc = mavutil.mavlink.MAVLink(None)
+    tr = VehicleTracker()
+    assert tr.update(_decoded(enc.local_position_ned_encode(50_000, 1.0, 2.0, -3.0, 0, 0, 0), src=1), 0.0)
+    assert not tr.update(_decoded(enc.local_position_ned_encode(50_100, 9.0, 9.0, -9.0, 0, 0, 0), src=1,
+                                  comp=197), 0.0)
+    tr.update(_decoded(enc.system_time_encode(0, 1_000), src=1, comp=240), 0.0)     # companion's clock
+    tr.update(_decoded(enc.attitude_encode(2_000, 0.5, 0, 0, 0, 0, 0), src=1, comp=154), 0.0)
+    assert tr.reboots == 0 and tr.state.p_ned is not None and tr.state.p_ned[0] == 1.0
+    assert tr.state.attitude_rpy is None
+
+    svc = Service(ServiceConfig(mission={"file": "m.waypoints"}), out=lambda line: None)
+    svc._on_message(_decoded(enc.system_time_encode(0, 1_000), src=1, comp=240), 0.0)
+    assert svc._last_rx_wall < 0                 # heard nothing from the autopilot yet
+    svc._on_message(_decoded(enc.system_time_encode(0, 1_000), src=1, comp=1), 0.0)
+    assert svc._last_rx_wall > 0
 
 
 def test_mavguide_never_imports_the_sitl() -> None:
