@@ -719,9 +719,9 @@ class Service:
             return
         try:
             self.folder = new_flight_dir(self.cfg.path(d))
-            self.flightlog = FlightLog(self.folder)
+            self.flightlog = FlightLog(self.folder, warn=self.out)
             if self.cfg.log.tlog:
-                self.tlog = Tlog(self.folder / "mavlink.tlog")
+                self.tlog = Tlog(self.folder / "mavlink.tlog", warn=self.out)
         except OSError as e:
             where = self.cfg.path(d)
             raise Refused(f"log.directory: cannot write flight logs in {where}: {e.strerror}") from None

@@ -11,6 +11,7 @@ import os
 import struct
 import time
 from array import array
+from collections.abc import Callable
 from pathlib import Path
 from typing import IO, Any
 
@@ -40,18 +41,43 @@ def new_flight_dir(root: Path, prefix: str = "flight") -> Path:
 
 
 TEXT_COLUMNS = ("phase", "solver_status")
+Warn = Callable[[str], None]
 
 
-class FlightLog:
+class _LogFile:
+    """A log file that never stops a flight: a write error (disk full, device gone) closes it, says
+    so once through ``warn`` and the flight goes on without it."""
+
+    _f: IO[Any] | None
+    path: Path
+
+    def __init__(self, warn: Warn | None) -> None:
+        self.warn = warn
+        self.failed = False
+
+    def _fail(self, e: OSError) -> None:
+        f, self._f = self._f, None
+        self.failed = True
+        if f is not None:
+            try:
+                f.close()
+            except OSError:
+                pass
+        if self.warn is not None:
+            self.warn(f"WARNING: {self.path}: {e.strerror or e}: this log stops here, flying on")
+
+
+class FlightLog(_LogFile):
     """One CSV row per guidance step; ``close()`` also writes the same table as ``flight.npz``.
 
     No row is kept in memory (a daemon flies for hours): each row goes to the CSV as it comes and
     the NPZ is built from the CSV at close.
     """
 
-    def __init__(self, folder: Path) -> None:
+    def __init__(self, folder: Path, warn: Warn | None = None) -> None:
+        super().__init__(warn)
         self.folder = folder
-        self.csv_path = folder / "flight.csv"
+        self.csv_path = self.path = folder / "flight.csv"
         self.npz_path = folder / "flight.npz"
         self._f: IO[str] | None = open(self.csv_path, "w", newline="", encoding="utf-8")  # noqa: SIM115
         self._w = csv.writer(self._f)
@@ -71,41 +97,64 @@ class FlightLog:
                     getattr(cmd.solver_status, "value", str(cmd.solver_status)), float(cmd.solve_time_s),
                     float(cmd.constraint_violation), int(cmd.clipped)]
         row += [int(sent), latency_s]
-        self._w.writerow(row)
+        try:
+            self._w.writerow(row)
+        except OSError as e:
+            self._fail(e)
 
     def flush(self) -> None:
         if self._f is not None:
-            self._f.flush()
+            try:
+                self._f.flush()
+            except OSError as e:
+                self._fail(e)
 
     def close(self) -> None:
         if self._f is None:
             return
-        self._f.close()
-        self._f = None
-        arrays = read_flight_csv(self.csv_path)
+        f, self._f = self._f, None
+        try:
+            f.close()
+        except OSError as e:
+            self._f = f
+            self._fail(e)
+            return
         tmp = self.npz_path.with_suffix(".npz.tmp")
-        with open(tmp, "wb") as f:               # complete or absent: written aside, renamed into place
-            np.savez(f, **arrays)
-        os.replace(tmp, self.npz_path)
+        try:
+            arrays = read_flight_csv(self.csv_path)
+            with open(tmp, "wb") as out:           # complete or absent: written aside, renamed into place
+                np.savez(out, **arrays)
+            os.replace(tmp, self.npz_path)
+        except (OSError, ValueError, IndexError, StopIteration) as e:
+            tmp.unlink(missing_ok=True)
+            if self.warn is not None:
+                self.warn(f"WARNING: {self.npz_path} not written: {getattr(e, 'strerror', None) or e}")
 
 
-class Tlog:
+class Tlog(_LogFile):
     """MAVLink telemetry log (both directions)."""
 
-    def __init__(self, path: Path) -> None:
+    def __init__(self, path: Path, warn: Warn | None = None) -> None:
+        super().__init__(warn)
         self.path = path
-        self._f: IO[bytes] | None = open(path, "wb")  # noqa: SIM115
+        self._f = open(path, "wb")  # noqa: SIM115
 
     def write(self, raw: bytes, outgoing: bool = False) -> None:
         if self._f is None:
             return
         usec = int(time.time() * 1e6)
-        self._f.write(struct.pack(">Q", usec) + raw)
+        try:
+            self._f.write(struct.pack(">Q", usec) + raw)
+        except OSError as e:
+            self._fail(e)
 
     def close(self) -> None:
         if self._f is not None:
-            self._f.close()
-            self._f = None
+            try:
+                self._f.close()
+                self._f = None
+            except OSError as e:
+                self._fail(e)
 
 
 def read_flight_csv(path: Path) -> dict[str, np.ndarray]:

@@ -188,6 +188,28 @@ def test_flight_log_keeps_no_rows_in_memory(tmp_path: Path) -> None:
     assert np.isnan(npz["thrust"][203]) and npz["waypoint_index"][203] == -1
 
 
+def test_a_full_disk_stops_the_logs_not_the_flight(tmp_path: Path) -> None:
+    """Writing the logs to a full disk (/dev/full: every write fails with ENOSPC) never raises into the
+    control loop: each log says so once and stops; close() leaves no NPZ and no temporary file."""
+    if not Path("/dev/full").exists():
+        pytest.skip("needs /dev/full")
+    d = new_flight_dir(tmp_path)
+    (d / "flight.csv").symlink_to("/dev/full")
+    said: list[str] = []
+    log = FlightLog(d, warn=said.append)
+    tlog = Tlog(Path("/dev/full"), warn=said.append)
+    for k in range(1000):                      # far more than a write buffer
+        log.write(time_boot_s=0.1 * k, phase="flying", p_ned=[k, 0, -1], v_ned=[1, 0, 0], cmd=_cmd(0),
+                  sent=True, latency_s=0.0005)
+        tlog.write(b"\xfd" + bytes(40))
+    log.flush()
+    log.close()
+    tlog.close()
+    assert len(said) == 2 and all("No space left on device" in x and "flying on" in x for x in said), said
+    assert log.failed and tlog.failed
+    assert sorted(p.name for p in d.iterdir()) == ["flight.csv"]
+
+
 def test_tlog_is_readable_by_pymavlink(tmp_path: Path) -> None:
     mav = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     path = tmp_path / "x.tlog"
