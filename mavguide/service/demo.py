@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import math
 import os
 import re
 import socket
@@ -34,11 +35,29 @@ from mavguide.service.run import run_service
 SITL_READY = "SITL ready"
 
 
+def _number_in(lo: float, hi: float) -> Callable[[str], float]:
+    """An argparse type: a finite number in (lo, hi]; otherwise a one-line usage error (exit 2)."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not (math.isfinite(v) and lo < v <= hi):
+            raise argparse.ArgumentTypeError(f"{text}: must be above {lo:g} and at most {hi:g}")
+        return v
+
+    return parse
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs", metavar="udp:HOST:PORT", help="also send the vehicle's telemetry to a GCS there")
-    p.add_argument("--speedup", type=float, default=5.0, help="simulation speed-up (default 5)")
+    # at most the service's link.time_scale limit
+    p.add_argument("--speedup", type=_number_in(0.0, 100.0), default=5.0,
+                   help="simulation speed-up (default 5, at most 100)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: ./mavguide-demo-<time>)")
-    p.add_argument("--timeout", type=float, default=180.0, help="give up after this many vehicle seconds")
+    p.add_argument("--timeout", type=_number_in(0.0, 1e6), default=180.0,
+                   help="give up after this many vehicle seconds")
     p.add_argument("--mission", metavar="FILE", help="another mission file (default: the bundled paper one)")
     p.add_argument("--obstacles", metavar="FILE", help="another obstacle file (default: the bundled one)")
 

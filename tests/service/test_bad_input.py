@@ -300,3 +300,17 @@ def test_udpout_reads_only_its_peer() -> None:
     assert len(got) == 1 and got[0].get_type() == "HEARTBEAT"
     assert link.foreign_datagrams == 1 and back == b""
     assert "1 datagrams from strangers" in link.status_line()
+
+
+@pytest.mark.parametrize("option,value", [("--speedup", "0"), ("--speedup", "-1"), ("--speedup", "nan"),
+                                          ("--speedup", "1000"), ("--speedup", "fast"), ("--timeout", "-5"),
+                                          ("--timeout", "inf")])
+def test_demo_refuses_a_bad_number_before_starting_anything(tmp_path: Path, option: str, value: str) -> None:
+    """A speed-up the SITL cannot run or a timeout that means nothing: exit 2 with one line naming
+    the option, no SITL started (the output folder is not even created), no traceback."""
+    out = tmp_path / "demo"
+    r = subprocess.run([sys.executable, "-m", "mavguide", "demo", "--out", str(out), option, value],
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert option in r.stderr and "Traceback" not in r.stderr + r.stdout
+    assert not out.exists()
