@@ -35,7 +35,7 @@ from mavguide.service.run import run_service
 SITL_READY = "SITL ready"
 
 
-def _number_in(lo: float, hi: float) -> Callable[[str], float]:
+def bounded_number(lo: float, hi: float) -> Callable[[str], float]:
     """An argparse type: a finite number in (lo, hi]; otherwise a one-line usage error (exit 2)."""
 
     def parse(text: str) -> float:
@@ -53,10 +53,10 @@ def _number_in(lo: float, hi: float) -> Callable[[str], float]:
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gcs", metavar="udp:HOST:PORT", help="also send the vehicle's telemetry to a GCS there")
     # at most the service's link.time_scale limit
-    p.add_argument("--speedup", type=_number_in(0.0, 100.0), default=5.0,
+    p.add_argument("--speedup", type=bounded_number(0.0, 100.0), default=5.0,
                    help="simulation speed-up (default 5, at most 100)")
     p.add_argument("--out", metavar="DIR", help="output folder (default: ./mavguide-demo-<time>)")
-    p.add_argument("--timeout", type=_number_in(0.0, 1e6), default=180.0,
+    p.add_argument("--timeout", type=bounded_number(0.0, 1e6), default=180.0,
                    help="give up after this many vehicle seconds")
     p.add_argument("--mission", metavar="FILE", help="another mission file (default: the bundled paper one)")
     p.add_argument("--obstacles", metavar="FILE", help="another obstacle file (default: the bundled one)")

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from mavguide.service.config import ServiceConfig
 from mavguide.service.controller import latency_summary
-from mavguide.service.demo import bundled, demo_config, fly
+from mavguide.service.demo import bounded_number, bundled, demo_config, fly
 
 TARGET_MEDIAN_MS = 1.0
 SITL_NICE = 10
@@ -31,7 +31,8 @@ SITL_NICE = 10
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print one JSON object and nothing else")
     p.add_argument("--steps", type=int, default=300, help="guidance steps to measure (default 300)")
-    p.add_argument("--speedup", type=float, default=1.0, help="SITL speed-up (default 1: real time)")
+    p.add_argument("--speedup", type=bounded_number(0.0, 100.0), default=1.0,
+                   help="SITL speed-up (default 1: real time, at most 100)")
     p.add_argument("--verbose", action="store_true", help="show the service's output (on stderr)")
 
 

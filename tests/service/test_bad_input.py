@@ -314,3 +314,7 @@ def test_demo_refuses_a_bad_number_before_starting_anything(tmp_path: Path, opti
     assert r.returncode == 2, r.stdout + r.stderr
     assert option in r.stderr and "Traceback" not in r.stderr + r.stdout
     assert not out.exists()
+    if option == "--speedup":     # the latency tool takes the same option
+        r = subprocess.run([sys.executable, "-m", "mavguide", "latency", option, value],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and option in r.stderr and "Traceback" not in r.stderr, r.stderr
