@@ -101,6 +101,7 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         {**cfg.guidance.model_dump(), "mass_kg": mass, "hover_throttle": hover_throttle})
     extra_warnings = [] if home is not None else [
         "no HOME_POSITION from the vehicle: relative altitudes are taken above the EKF origin"]
+    extra_warnings += replaced_guidance_settings(cfg)
     geo_home = _geopoint(home) if home is not None else geo_origin
     mission_path = cfg.path(cfg.mission.file)
     try:
@@ -132,6 +133,17 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         lines=[int(x) for x in (getattr(fp, "lines", None) or [])],
         warnings=extra_warnings + [_fmt(mission_path, w) for w in (getattr(fp, "warnings", None) or [])],
     )
+
+
+def replaced_guidance_settings(cfg: ServiceConfig) -> list[str]:
+    """Warnings for the ``guidance:`` settings the service replaces, when the file sets them."""
+    given = cfg.guidance.model_fields_set
+    box = "the mission box (mission.box_margin_m) or the inclusion fence"
+    instead = {"r_min_ned": box, "r_max_ned": box,
+               "hover_throttle": "vehicle.hover_throttle, or MOT_THST_HOVER read from the vehicle"}
+    if cfg.vehicle.mass_kg is not None:
+        instead["mass_kg"] = "vehicle.mass_kg"
+    return [f"guidance.{k} is not used: the service flies with {v}" for k, v in instead.items() if k in given]
 
 
 def mission_box_with_start(waypoints_ned: FloatArray, start_ned: FloatArray,

@@ -97,6 +97,26 @@ def test_example_config_documents_every_setting() -> None:
     assert cfg.guidance.position_jump_m == 0.5 and "# position_jump_m: 0.5" in text
 
 
+def test_guidance_settings_the_service_replaces_are_named_in_a_warning() -> None:
+    """guidance.hover_throttle / r_min_ned / r_max_ned (and mass_kg under vehicle.mass_kg) are replaced
+    by the service; a file that sets them is told so instead of being silently overridden."""
+    from mavguide.service.plan import prepare_flight
+
+    home = (-35.363261, 149.165230, 584.0)      # the bundled mission's home row
+    cfg = ServiceConfig(mission={"file": str(ROOT / "missions/paper.waypoints")},
+                        guidance={"hover_throttle": 0.3, "r_min_ned": (-50.0, -50.0, -50.0), "mass_kg": 2.0},
+                        vehicle={"mass_kg": 1.5})
+    setup = prepare_flight(cfg, origin=home, home=home, start_ned=np.zeros(3), hover_throttle=0.45)
+    g = setup.guidance_config
+    assert g.hover_throttle == 0.45 and g.mass_kg == 1.5 and g.r_min_ned[0] > -50.0
+    said = [w for w in setup.warnings if "is not used" in w]
+    assert sorted(w.split()[0] for w in said) == ["guidance.hover_throttle", "guidance.mass_kg",
+                                                  "guidance.r_min_ned"]
+    plain = ServiceConfig(mission={"file": str(ROOT / "missions/paper.waypoints")}, guidance={"rho": 2.0})
+    setup = prepare_flight(plain, origin=home, home=home, start_ned=np.zeros(3), hover_throttle=0.45)
+    assert not [w for w in setup.warnings if "is not used" in w]
+
+
 def test_example_config_with_its_files_checks_ok() -> None:
     r = run_cli("run", "--config", str(ROOT / "missions/example-config.yaml"), "--check-config")
     assert r.returncode == 0, r.stderr
