@@ -160,7 +160,8 @@ class Tlog(_LogFile):
 def read_flight_csv(path: Path) -> dict[str, np.ndarray]:
     """Read a flight.csv back into numpy columns (text columns stay strings).
 
-    Streamed column by column: 8 bytes per number, never a list of every row's strings.
+    Streamed column by column: 8 bytes per number, never a list of every row's strings. A last row
+    cut short (the service killed mid-write: rows reach the disk in buffer-sized pieces) is left out.
     """
     with open(path, newline="", encoding="utf-8") as f:
         reader = csv.reader(f)
@@ -168,6 +169,8 @@ def read_flight_csv(path: Path) -> dict[str, np.ndarray]:
         numeric = {i: array("d") for i, c in enumerate(head) if c not in TEXT_COLUMNS}
         text: dict[int, list[str]] = {i: [] for i, c in enumerate(head) if c in TEXT_COLUMNS}
         for r in reader:
+            if len(r) != len(head):
+                continue
             for i, col in numeric.items():
                 col.append(float(r[i]))
             for i, tcol in text.items():

@@ -208,6 +208,21 @@ def test_flight_log_keeps_no_rows_in_memory(tmp_path: Path) -> None:
     assert np.isnan(npz["thrust"][203]) and npz["waypoint_index"][203] == -1
 
 
+def test_flight_csv_cut_mid_row_reads_back_without_the_partial_row(tmp_path: Path) -> None:
+    """SIGKILL leaves the CSV cut wherever the last buffer ended: reading it back drops that row."""
+    d = new_flight_dir(tmp_path)
+    log = FlightLog(d)
+    for k in range(3):
+        log.write(time_boot_s=0.1 * k, phase="flying", p_ned=[k, 0, -1], v_ned=[1, 0, 0], cmd=_cmd(k),
+                  sent=True, latency_s=0.0005)
+    log.flush()
+    text = (d / "flight.csv").read_text()
+    (d / "flight.csv").write_text(text[: text.rindex("flying") + 3])     # cut inside the third row
+    got = read_flight_csv(d / "flight.csv")
+    np.testing.assert_allclose(got["p_n"], [0, 1])
+    assert list(got["phase"]) == ["flying", "flying"]
+
+
 def test_a_full_disk_stops_the_logs_not_the_flight(tmp_path: Path) -> None:
     """Writing the logs to a full disk (/dev/full: every write fails with ENOSPC) never raises into the
     control loop: each log says so once and stops; close() leaves no NPZ and no temporary file."""
