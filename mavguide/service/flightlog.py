@@ -121,7 +121,7 @@ class FlightLog(_LogFile):
             return
         tmp = self.npz_path.with_suffix(".npz.tmp")
         try:
-            arrays = read_flight_csv(self.csv_path)
+            arrays: dict[str, Any] = dict(read_flight_csv(self.csv_path))
             with open(tmp, "wb") as out:           # complete or absent: written aside, renamed into place
                 np.savez(out, **arrays)
             os.replace(tmp, self.npz_path)
