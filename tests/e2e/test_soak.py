@@ -72,7 +72,7 @@ def test_soak_repeated_laps_no_memory_growth_latency_drift_or_stuck_tasks(tmp_pa
         while svc.p.poll() is None and time.monotonic() - t0 < wall_limit:
             kb = _rss_kb(svc.p.pid)
             if kb is not None and "hovering at the last waypoint" not in svc.text():
-                rss.append((time.monotonic() - t0, kb))
+                rss.append((time.time(), kb))          # the flight log's wall_s clock
             time.sleep(0.5)
         code = svc.wait(30)
     finally:
@@ -86,13 +86,21 @@ def test_soak_repeated_laps_no_memory_growth_latency_drift_or_stuck_tasks(tmp_pa
     log = read_flight_csv(next((tmp_path / "logs").glob("flight-*/flight.csv")))
     flown_s = log["time_boot_s"][-1] - log["time_boot_s"][0]
     assert flown_s >= 0.8 * minutes * 60.0, flown_s                # the soak lasted what it says
-    # memory: RSS over the last fifth of the flight vs over the second fifth (after the warm-up);
-    # a leak of one flight-log row per step (about 1 kB) would add 3 MB per 5 minutes
+    # memory: RSS over the last fifth of the flight vs over the second fifth (after the warm-up). A
+    # flight-log row kept in memory costs ~0.67 kB (measured with tracemalloc): keeping every row
+    # would add that per step between the two windows (1800 steps, 1.2 MB, in the 5-minute soak),
+    # so the bound is half of it (and never above 1 MB); without a leak RSS grows ~0.2 MB here
+    t_rss = np.array([t for t, _ in rss])
     kb = np.array([k for _, k in rss], dtype=float)
     n = len(kb)
     assert n >= 20
     early, late = np.median(kb[n // 5: 2 * n // 5]), np.median(kb[-n // 5:])
-    assert late - early < 1024.0, f"RSS grew by {(late - early) / 1024:.1f} MB ({early / 1024:.1f} MB before)"
+    t_early, t_late = np.median(t_rss[n // 5: 2 * n // 5]), np.median(t_rss[-n // 5:])
+    steps_between = int(np.count_nonzero((log["wall_s"] > t_early) & (log["wall_s"] < t_late)))
+    bound_kb = min(1024.0, 0.5 * 0.67 * steps_between)
+    assert steps_between > 1000, steps_between
+    assert late - early < bound_kb, (f"RSS grew by {late - early:.0f} kB over {steps_between} steps "
+                                     f"(bound {bound_kb:.0f} kB; {early / 1024:.1f} MB before)")
     # latency: median of the last 20 % of the sent steps vs the first 20 %
     lat = log["latency_s"][log["sent"] > 0.5] * 1e3
     m = len(lat) // 5
@@ -103,4 +111,5 @@ def test_soak_repeated_laps_no_memory_growth_latency_drift_or_stuck_tasks(tmp_pa
     assert len(tasks) >= max(2, int(0.8 * minutes * 2) - 1), tasks
     assert len(set(tasks)) == 1, tasks
     print(f"soak {minutes:g} min ({flown_s:.0f} s flown, {laps} laps): RSS {early / 1024:.1f} -> "
-          f"{late / 1024:.1f} MB, latency median {first:.2f} -> {last:.2f} ms, {tasks[0]} tasks")
+          f"{late / 1024:.1f} MB (bound +{bound_kb:.0f} kB over {steps_between} steps), latency median "
+          f"{first:.2f} -> {last:.2f} ms, {tasks[0]} tasks")
