@@ -84,6 +84,7 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         except ConfigError as e:
             raise Refused(str(e)) from None
     fence_box = None
+    fence_warnings: list[str] = []
     if cfg.mission.fence:
         from mavguide.files.fence import load_fence
 
@@ -95,13 +96,14 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
             obstacles.append(getattr(ob, "polytope", ob))
             names.append(getattr(ob, "name", f"fence exclusion {len(names) + 1}"))
         fence_box = _box_from_fence(fence)
+        fence_warnings = [_fmt(cfg.path(cfg.mission.fence), w) for w in getattr(fence, "warnings", ())]
 
     mass = cfg.vehicle.mass_kg if cfg.vehicle.mass_kg is not None else cfg.guidance.mass_kg
     base = GuidanceConfig.model_validate(
         {**cfg.guidance.model_dump(), "mass_kg": mass, "hover_throttle": hover_throttle})
     extra_warnings = [] if home is not None else [
         "no HOME_POSITION from the vehicle: relative altitudes are taken above the EKF origin"]
-    extra_warnings += replaced_guidance_settings(cfg)
+    extra_warnings += replaced_guidance_settings(cfg) + fence_warnings
     geo_home = _geopoint(home) if home is not None else geo_origin
     mission_path = cfg.path(cfg.mission.file)
     try:

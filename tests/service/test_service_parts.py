@@ -117,6 +117,21 @@ def test_guidance_settings_the_service_replaces_are_named_in_a_warning() -> None
     assert not [w for w in setup.warnings if "is not used" in w]
 
 
+def test_the_fence_files_warnings_reach_the_flight_setup(tmp_path: Path) -> None:
+    """An inclusion circle becomes its bounding box (the corners outside it are not protected): the
+    fence loader warns, and the service passes that warning on (it used to drop it)."""
+    from mavguide.service.plan import prepare_flight
+
+    home = (-35.363261, 149.165230, 584.0)
+    fence = tmp_path / "fence.waypoints"
+    fence.write_text("QGC WPL 110\n" + f"0\t0\t3\t5003\t60\t0\t0\t0\t{home[0]}\t{home[1]}\t0\t1\n")
+    cfg = ServiceConfig(mission={"file": str(ROOT / "missions/paper.waypoints"), "fence": str(fence)})
+    setup = prepare_flight(cfg, origin=home, home=home, start_ned=np.zeros(3), hover_throttle=0.4)
+    said = [w for w in setup.warnings if "not protected" in w]
+    assert len(said) == 1 and str(fence) in said[0] and "circle" in said[0], setup.warnings
+    assert setup.guidance_config.r_max_ned[0] == pytest.approx(60.0, abs=0.01)   # the circle's box
+
+
 def test_example_config_with_its_files_checks_ok() -> None:
     r = run_cli("run", "--config", str(ROOT / "missions/example-config.yaml"), "--check-config")
     assert r.returncode == 0, r.stderr
