@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 # name -> (module, one-line help)
 SUBCOMMANDS: dict[str, tuple[str, str]] = {
@@ -36,6 +36,25 @@ def fix_negative_values(argv: Sequence[str], options: Sequence[str]) -> list[str
     return out
 
 
+def parse_and_run(
+    parser: argparse.ArgumentParser,
+    subparser: argparse.ArgumentParser,
+    argv: Sequence[str],
+    fn: Callable[[argparse.Namespace], int | None],
+) -> int:
+    """Parse ``argv`` (values starting with '-' allowed after the subcommand's options) and run ``fn``.
+
+    Shared by ``mavguide`` and ``mavguide-sitl``; Ctrl-C gives exit 130 with one line, no traceback.
+    """
+    neg = [o for a in subparser._actions for o in a.option_strings if o.startswith("--")]
+    args = parser.parse_args(fix_negative_values(argv, neg))
+    try:
+        return int(fn(args) or 0)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(
@@ -50,13 +69,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         module = importlib.import_module(SUBCOMMANDS[name][0])
         p = sub.add_parser(name, help=SUBCOMMANDS[name][1], description=SUBCOMMANDS[name][1])
         module.add_arguments(p)
-        neg = [o for a in p._actions for o in a.option_strings if o.startswith("--")]
-        args = parser.parse_args(fix_negative_values(argv, neg))
-        try:
-            return int(module.main(args) or 0)
-        except KeyboardInterrupt:
-            print("interrupted", file=sys.stderr)
-            return 130
+        return parse_and_run(parser, p, argv, module.main)
     for name, (_, help_) in SUBCOMMANDS.items():
         sub.add_parser(name, help=help_)
     parser.parse_args(argv)

@@ -22,7 +22,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from mavguide.cli import fix_negative_values
+from mavguide.cli import fix_negative_values, parse_and_run
 from mavguide.config import ConfigError
 
 MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper")
@@ -489,21 +489,14 @@ def _montecarlo(argv: list[str]) -> int:
         add, fn, help_ = table[name]
         sp = sub.add_parser(name, help=help_, description=help_)
         add(sp)
-        sp.set_defaults(_mc_main=fn)
     elif hasattr(mod, "add_arguments") and hasattr(mod, "main"):
         sp = sub.add_parser(name)
-        mod.add_arguments(sp)
-        sp.set_defaults(_mc_main=mod.main)
+        add, fn = mod.add_arguments, mod.main
+        add(sp)
     else:
         print(f"mavguide-sitl: error: {MONTECARLO_MODULE} does not provide '{name}'", file=sys.stderr)
         return 2
-    neg = [o for a in sp._actions for o in a.option_strings if o.startswith("--")]
-    args = parser.parse_args(fix_negative_values(argv, neg))
-    try:
-        return int(args._mc_main(args) or 0)
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    return parse_and_run(parser, sp, argv, fn)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
