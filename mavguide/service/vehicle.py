@@ -60,16 +60,22 @@ class VehicleState:
 
 _CLOCK_MESSAGES = ("LOCAL_POSITION_NED", "ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME")
 REBOOT_BACKSTEP_MS = 1000   # time_boot_ms this far behind the vehicle's clock: the vehicle rebooted
+# After a silence of the vehicle's clock (no clock message for CLOCK_SILENCE_S wall seconds) any step
+# back is a new boot: a reordered or delayed message comes within a fraction of a second of newer
+# ones, and a stalled simulator resumes forward. This catches an autopilot restarted soon after its
+# own boot, whose new clock is behind the old one by less than REBOOT_BACKSTEP_MS.
+CLOCK_SILENCE_S = 1.0
 
 
 class VehicleTracker:
     """Updates a VehicleState from MAVLink messages.
 
     ``reboots`` counts the vehicle's ``time_boot_ms`` going back by more than a second on any message
-    that carries it (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYSTEM_TIME): the autopilot
-    restarted. Then everything learnt from the old boot is forgotten (position, attitude, origin,
-    home, and the mode and armed state until the next heartbeat, so nothing is commanded on the old
-    boot's word); ``armed_before_reboot`` keeps what the last heartbeat said before it.
+    that carries it (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYSTEM_TIME), or by any
+    amount after a silence of its clock of CLOCK_SILENCE_S: the autopilot restarted. Then everything
+    learnt from the old boot is forgotten (position, attitude, origin, home, and the mode and armed
+    state until the next heartbeat, so nothing is commanded on the old boot's word);
+    ``armed_before_reboot`` keeps what the last heartbeat said before it.
     """
 
     def __init__(self) -> None:
@@ -77,6 +83,7 @@ class VehicleTracker:
         self.reboots = 0
         self.position_samples = 0
         self.clock_ms = -1
+        self._clock_wall_s = 0.0     # wall time of the last clock message
         self.armed_before_reboot = False
 
     @property
@@ -84,8 +91,11 @@ class VehicleTracker:
         """A heartbeat of the current boot has been seen."""
         return self.state.custom_mode >= 0
 
-    def _clock(self, tb: int) -> None:
-        if self.clock_ms >= 0 and tb < self.clock_ms - REBOOT_BACKSTEP_MS:
+    def _clock(self, tb: int, now_wall_s: float) -> None:
+        after_silence = now_wall_s - self._clock_wall_s >= CLOCK_SILENCE_S
+        self._clock_wall_s = now_wall_s
+        backstep_ms = 0 if after_silence else REBOOT_BACKSTEP_MS
+        if self.clock_ms >= 0 and tb < self.clock_ms - backstep_ms:
             self.reboots += 1
             self.armed_before_reboot = self.state.armed
             self.state = VehicleState(heartbeat_wall_s=self.state.heartbeat_wall_s)
@@ -102,7 +112,7 @@ class VehicleTracker:
             return False
         t = msg.get_type()
         if t in _CLOCK_MESSAGES:
-            self._clock(int(msg.time_boot_ms))
+            self._clock(int(msg.time_boot_ms), now_wall_s)
         s = self.state
         if t == "HEARTBEAT":
             if msg.type in _AUTOPILOT_TYPES_EXCLUDED:

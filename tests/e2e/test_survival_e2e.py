@@ -277,6 +277,7 @@ def test_sitl_restart_on_the_ground_is_a_fresh_start(tmp_path: Path, sitl_factor
     gcs = None
     try:
         svc.wait_for("waiting for the pilot", 60)
+        time.sleep(2.0)     # let the old boot's clock run ahead of where the new one will be heard
         sitl.restart()
         svc.wait_for("vehicle restarted on the ground", 15)
         svc.wait_for("starting afresh", 5)

@@ -396,6 +396,24 @@ def test_tracker_counts_reboots_and_ignores_old_samples() -> None:
     assert lpn(200) and tr.reboots == 1         # time_boot_ms went back by more than 1 s: a new boot
 
 
+def test_tracker_counts_a_small_step_back_after_a_silence_as_a_reboot() -> None:
+    """An autopilot restarted soon after its own boot: its new clock is less than a second behind the
+    old one, but it comes after a silence, which reordering never makes; a stalled clock that resumes
+    forward after a silence is no reboot."""
+    from mavguide.service.vehicle import VehicleTracker
+
+    enc = mavutil.mavlink.MAVLink(None)
+    tr = VehicleTracker()
+
+    def lpn(tb: int, wall_s: float) -> bool:
+        return tr.update(_decoded(enc.local_position_ned_encode(tb, 1.0, 0, 0, 0, 0, 0), src=1), wall_s)
+
+    assert lpn(3000, 10.0) and lpn(3100, 10.1)
+    assert not lpn(2900, 10.3) and tr.reboots == 0      # 200 ms back without a silence: reordered
+    assert lpn(3200, 14.0) and tr.reboots == 0          # 3.9 s of silence, clock resumes forward
+    assert lpn(2500, 16.0) and tr.reboots == 1          # 2 s of silence, 700 ms back: a new boot
+
+
 def test_tracker_reads_mode_and_armed_from_the_autopilot_heartbeat_only() -> None:
     from mavguide.service.vehicle import VehicleTracker
 
