@@ -78,6 +78,7 @@ class Link:
         self._waiters: list[tuple[str, Callable[[Any], bool], asyncio.Future[Any]]] = []
         self.ignored = 0            # from another system id
         self.bad_frames = 0         # malformed MAVLink (bad CRC, truncated, junk bytes)
+        self.text_bytes = 0         # printable non-MAVLink bytes (an autopilot's boot console text)
         self.unsigned_refused = 0   # unsigned or badly signed while signatures are required
         self.implausible: dict[str, int] = {}  # message type -> dropped for NaN / absurd fields
         self.received = 0
@@ -100,7 +101,7 @@ class Link:
 
     def counters(self) -> dict[str, int]:
         return {"received": self.received, "ignored_other_system": self.ignored,
-                "bad_frames": self.bad_frames,
+                "bad_frames": self.bad_frames, "console_text_bytes": self.text_bytes,
                 "unsigned_refused": self.unsigned_refused, "implausible": sum(self.implausible.values()),
                 "foreign_datagrams": self.foreign_datagrams, "send_errors": self.send_errors}
 
@@ -110,6 +111,7 @@ class Link:
         return (f"link: {self.received} messages from the vehicle; dropped {self.bad_frames} malformed, "
                 f"{imp} implausible{f' ({kinds})' if kinds else ''}, {self.unsigned_refused} unsigned or "
                 f"badly signed; ignored {self.ignored} from other systems"
+                + (f", {self.text_bytes} bytes of console text" if self.text_bytes else "")
                 + (f", {self.foreign_datagrams} datagrams from strangers" if self.foreign_datagrams else ""))
 
     @property
@@ -244,6 +246,10 @@ class Link:
             mav.have_prefix_error = False
 
     def _report(self) -> None:
+        """A WARNING line when input that needs a person shows up: malformed frames, implausible or
+        unsigned messages, datagrams from strangers. Normal traffic is only counted (the final counters
+        line has it): other systems' heartbeats forwarded by the autopilot (a ground station's), and
+        an autopilot's boot console text (printable bytes that are no MAVLink, e.g. "Init Gyro***")."""
         now = (self.bad_frames, self.unsigned_refused, sum(self.implausible.values()), self.foreign_datagrams)
         if now != self._reported:
             self._reported = now
@@ -258,9 +264,13 @@ class Link:
         if mtype == "BAD_DATA":
             if "signature" in str(getattr(msg, "reason", "")):
                 self.unsigned_refused += 1
+            elif _console_text(getattr(msg, "data", b"")):
+                self.text_bytes += len(msg.data)
             else:
                 self.bad_frames += 1
             return
+        if self.on_raw is not None:     # the tlog is the raw record: also what is dropped below
+            self.on_raw(bytes(msg.get_msgbuf()), False)
         if msg.get_srcSystem() != self.cfg.target_system:
             self.ignored += 1
             return
@@ -277,8 +287,6 @@ class Link:
             self._on_vehicle_heartbeat(msg)
         elif mtype == "PARAM_VALUE" and _param_id(msg) == "ATC_ANGLE_BOOST":
             self._on_angle_boost(float(msg.param_value))
-        if self.on_raw is not None:
-            self.on_raw(bytes(msg.get_msgbuf()), False)
         if self._waiters:
             for w in list(self._waiters):
                 name, pred, fut = w
@@ -455,6 +463,17 @@ def thrust_for_angle_boost(thrust: float, q_frd2ned: Any) -> float:
     return min(1.0, max(0.0, float(thrust))) * c
 
 
+def _console_text(data: Any) -> bool:
+    """Bytes that are printable text (with line ends), not a broken MAVLink frame: no start marker."""
+    try:
+        b = bytes(data)
+    except (TypeError, ValueError):
+        return False
+    if not b or 0xFD in b or 0xFE in b:
+        return False
+    return all(32 <= c < 127 or c in (9, 10, 13) for c in b)
+
+
 def _all_finite(*vals: float) -> bool:
     return all(math.isfinite(v) for v in vals)
 
@@ -488,7 +507,8 @@ def implausible_reason(msg: Any) -> str | None:
         lon = msg.lon if mtype == "GLOBAL_POSITION_INT" else msg.longitude
         if abs(lat) > 900_000_000 or abs(lon) > 1_800_000_000 or abs(alt) > MAX_ALT_MM:
             return "latitude, longitude or altitude out of range"
-        if mtype == "HOME_POSITION" and not _all_finite(msg.x, msg.y, msg.z, *msg.q):
+        # ArduPilot always fills HOME_POSITION.q with NaN (GCS_Common.cpp): that is normal, not checked
+        if mtype == "HOME_POSITION" and not _all_finite(msg.x, msg.y, msg.z):
             return "NaN or infinite"
     elif mtype == "PARAM_VALUE" and not math.isfinite(msg.param_value):
         return "NaN or infinite"
