@@ -10,7 +10,8 @@ Conventions (checked numerically in ``tests/guidance/test_attitude.py``):
 * Yaw is the ZYX Euler yaw (what the autopilot reports): x_b = normalize(y_c x z_b) with
   y_c = (-sin psi, cos psi, 0), y_b = z_b x x_b, so the horizontal projection of the nose points at psi.
 
-Clipping (applies to the outgoing command only; the caller keeps u* as u_{k-1}), in this order:
+Clipping (applies to the outgoing command; ``Guidance`` then takes the clipped force's u as u_{k-1},
+so nothing winds up against a limit), in this order:
 
 1. Tilt <= tilt_max, altitude first: the vertical component of F is kept and the horizontal one is
    scaled down to ``F_up tan(tilt_max)`` (the usual multirotor priority; rotating F at constant

@@ -245,13 +245,20 @@ class Guidance:
                  avoiding: bool) -> Command:
         cfg = self._config
         u = np.array(u, dtype=float)
-        self._u_prev = u.copy()
         force = cfg.mass_kg * (u - self._g)                                 # (7)
         att = force_to_attitude(
             force, yaw_rad=self._yaw_rad, thrust_min_n=self._t_min, thrust_max_n=self._t_max,
             tilt_max_rad=self._tilt_max, mass_kg=cfg.mass_kg, gravity_mps2=cfg.gravity_mps2,
             hover_throttle=cfg.hover_throttle,
         )
+        # u_{k-1} of (32) for the next step. Anti-windup: when the outgoing command was clipped (tilt
+        # limit, thrust ceiling), the vehicle gets the clipped force, so the next increment starts from
+        # the u that force gives (7), not from u* beyond it; otherwise u* keeps growing against a limit
+        # the vehicle never passes. Within the limits (the paper's box) u_{k-1} = u* exactly.
+        if att.clipped and np.all(np.isfinite(att.force_ned)):
+            self._u_prev = att.force_ned / cfg.mass_kg + self._g
+        else:
+            self._u_prev = u.copy()
         u.setflags(write=False)
         force.setflags(write=False)
         return Command(

@@ -252,3 +252,30 @@ def test_resume_takes_the_next_step_as_a_first_step() -> None:
     np.testing.assert_array_equal(g.last_problem.z[:6], 0.0)   # dx = 0, as on the first step
     np.testing.assert_array_equal(g.last_problem.u_prev, 0.0)  # u_{k-1} = 0 (hover)
     np.testing.assert_array_equal(g.last_problem.z[6:], p)
+
+
+def test_a_clipped_command_does_not_wind_up_u_prev() -> None:
+    """Anti-windup: with a 2 deg tilt limit tighter than the thrust box's 35 deg, a far waypoint asks
+    for more lateral acceleration than the vehicle gets, g tan(2 deg) = 0.34 m/s^2,
+    and u_{k-1} follows what was commanded, not u*."""
+    cfg = GuidanceConfig(tilt_max_deg=2.0)
+    g = Guidance(cfg, np.array([[40.0, 0.0, -1.0]]), [])
+    x = np.array([0.0, 0.0, -1.0, 0.0, 0.0, 0.0])
+    A, B, _ = design_model(cfg.sample_time_s)
+    for _ in range(30):
+        cmd = g.step(x[:3], x[3:])
+        x = A @ x + B @ cmd.accel_ned
+    # tilt limited with the altitude first: the vertical force is kept and the horizontal one is
+    # cut to F_up tan(2 deg), so the achieved u (7) is (g tan 2 deg, 0, u*_z) along the North leg
+    up = cfg.mass_kg * (9.81 - float(cmd.accel_ned[2]))
+    achieved = np.array([up * np.tan(np.radians(2.0)) / cfg.mass_kg, 0.0, float(cmd.accel_ned[2])])
+    assert cmd.clipped
+    assert float(cmd.accel_ned[0]) > achieved[0] + 0.05                # u* asks for more than it gets
+    np.testing.assert_allclose(g.u_prev_ned, achieved, atol=1e-9)      # ... but u_{k-1} is what it got
+
+
+def test_within_the_limits_u_prev_is_u_star() -> None:
+    g = Guidance(CFG, PAPER_WPS, [])
+    cmd = g.step(np.zeros(3), np.zeros(3))
+    assert not cmd.clipped
+    np.testing.assert_allclose(g.u_prev_ned, cmd.accel_ned, atol=0.0)
