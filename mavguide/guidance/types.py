@@ -19,6 +19,7 @@ class SolverStatus(StrEnum):
     SOFTENED = "softened"              # solved with some slack > 0: constraint_violation says how much
     BRAKING = "braking"                # the solver failed: the braking fallback was commanded
     FINISHED = "finished"              # hovering at the last waypoint (still solved; kept for logs)
+    TAKEOFF = "takeoff"                # the bounded take-off law (guidance/takeoff.py), no QP
 
 
 @dataclass(frozen=True, slots=True)

@@ -1,0 +1,97 @@
+"""The bounded take-off: from the ground to a safe height, before the MPC takes over.
+
+Why the MPC does not fly the take-off. Its model (8)-(11) is incremental: u_k = u_{k-1} + du_k, and
+z_k carries dx = x_k - x_{k-1}. On the ground nothing moves while the autopilot holds the motors
+at zero after arming (ArduCopter: 2 s, ARMING_DELAY_SEC) and spools them up (MOT_SPOOL_TIME 0.5 s),
+so the position error stays and u keeps growing: measured on a real ArduCopter SITL, the thrust
+wound up to 0.795 within 1.2 s, the vehicle left the ground at 3.2 m/s, overshot the 1 m flight
+level to 2.57 m and fell back onto the ground (ardupilot-notes.md section 8).
+
+So the take-off is a state-free law: level attitude at the held yaw and a thrust from the climb
+rate alone,
+
+    a_up = clip(k (v_climb - v_up), -a_max, a_max),    thrust = t_hover (1 + a_up / g),
+
+which has no integrator and no memory, so nothing winds up however long the vehicle cannot respond:
+on the ground (v_up = 0) it asks a constant t_hover (1 + min(k v_climb, a_max) / g), e.g.
+0.39 x 1.2 = 0.47 with the defaults, which lifts a vehicle whose true hover throttle is anything
+below that (the real one's is ~6 % under MOT_THST_HOVER) and then climbs at about v_climb.
+``airborne`` turns true once the vehicle is ``handover_height_m`` above the ground it took off
+from; then the MPC starts with its increment and u_{k-1} afresh (``Guidance.resume``).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import numpy.typing as npt
+
+from mavguide.guidance.attitude import _quat_from_body_z
+from mavguide.guidance.types import Command, SolverStatus
+
+FloatArray = npt.NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class TakeoffSettings:
+    """climb_mps: the climb rate asked (m/s, up); gain_per_s: k, m/s^2 of acceleration per m/s of
+    climb-rate error; max_accel_mps2: the bound on |a_up|; handover_height_m: height above the
+    take-off ground at which the MPC takes over."""
+
+    climb_mps: float = 0.5
+    gain_per_s: float = 4.0
+    max_accel_mps2: float = 2.5
+    handover_height_m: float = 0.5
+
+    def __post_init__(self) -> None:
+        for name in ("climb_mps", "gain_per_s", "max_accel_mps2", "handover_height_m"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"take-off {name} must be a positive number, got {v}")
+
+
+class Takeoff:
+    """The take-off law of the module docstring: ``step(p_ned, v_ned)`` -> a Command; ``airborne``."""
+
+    def __init__(self, settings: TakeoffSettings, *, ground_d_m: float, hover_throttle: float,
+                 mass_kg: float, gravity_mps2: float = 9.81, yaw_rad: float = 0.0,
+                 waypoint_index: int = 0) -> None:
+        if not (0.0 < hover_throttle < 1.0):
+            raise ValueError(f"hover_throttle must be in (0, 1), got {hover_throttle}")
+        if not math.isfinite(ground_d_m):
+            raise ValueError("the take-off ground must be a finite D")
+        self.settings = settings
+        self.ground_d_m = float(ground_d_m)
+        self.hover_throttle = float(hover_throttle)
+        self.mass_kg = float(mass_kg)
+        self.g = float(gravity_mps2)
+        self.yaw_rad = float(yaw_rad) if math.isfinite(yaw_rad) else 0.0
+        self.waypoint_index = int(waypoint_index)
+        self.airborne = False
+        self.height_m = 0.0
+
+    def height_above_ground(self, p_ned: npt.ArrayLike) -> float:
+        return self.ground_d_m - float(np.asarray(p_ned, dtype=float).reshape(3)[2])
+
+    def step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike) -> Command:
+        s = self.settings
+        p = np.asarray(p_ned, dtype=float).reshape(3)
+        v = np.asarray(v_ned, dtype=float).reshape(3)
+        v_up = -float(v[2]) if math.isfinite(float(v[2])) else 0.0
+        if math.isfinite(float(p[2])):
+            self.height_m = self.height_above_ground(p)
+            if self.height_m >= s.handover_height_m:
+                self.airborne = True        # latched: the MPC flies from here on
+        a_up = min(max(s.gain_per_s * (s.climb_mps - v_up), -s.max_accel_mps2), s.max_accel_mps2)
+        a_up = max(a_up, -0.9 * self.g)     # never ask for less than a tenth of the weight
+        thrust = min(1.0, max(0.0, self.hover_throttle * (1.0 + a_up / self.g)))
+        force = np.array([0.0, 0.0, -self.mass_kg * (self.g + a_up)])
+        accel = np.array([0.0, 0.0, -a_up])          # u = F/m + g (7)
+        q = _quat_from_body_z(0.0, 0.0, 1.0, self.yaw_rad)
+        for a in (force, accel, q):
+            a.setflags(write=False)
+        return Command(accel_ned=accel, force_ned=force, q_frd2ned=q, thrust=thrust,
+                       waypoint_index=self.waypoint_index, avoiding=False, finished=False,
+                       solver_status=SolverStatus.TAKEOFF, solve_time_s=0.0, constraint_violation=0.0)
