@@ -1,0 +1,58 @@
+"""The opt-in suite against a real ArduCopter SITL (C++), issue 9 section 3.
+
+Skipped (with the reason) unless ``ARDUPILOT_SITL`` names an ``arducopter`` binary
+(``ARDUPILOT_DEFAULTS``: its defaults file, default ``Tools/autotest/default_params/copter.parm`` of the
+binary's source tree). The SITL listens on every interface, so each test runs it, the service and its
+own MAVLink peers inside a private network namespace (loopback only; root): skipped when one cannot
+be made. ``ARDUPILOT_SPEEDUP`` (default 5) is the SITL's ``--speedup`` and the service's time_scale.
+How to build the binary and run the suite: docs/ardupilot-sitl.md.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import pytest
+from ardupilot_helpers import speedup
+
+from sitl.fidelity import RealSitl, ardupilot_from_env, private_netns
+
+
+@pytest.fixture
+def ardupilot() -> tuple[Path, Path]:
+    spec = ardupilot_from_env()
+    if isinstance(spec, str):
+        pytest.skip(spec)
+    return spec
+
+
+@pytest.fixture
+def netns(ardupilot: tuple[Path, Path]) -> Iterator[None]:
+    """The test's thread (and what it starts) in a private network namespace."""
+    try:
+        cm = private_netns()
+        cm.__enter__()
+    except OSError as e:
+        pytest.skip(f"no private network namespace: {e}")
+    try:
+        yield
+    finally:
+        cm.__exit__(None, None, None)
+
+
+@pytest.fixture
+def real_sitl(ardupilot: tuple[Path, Path], netns: None, tmp_path: Path) -> Iterator[Callable[..., RealSitl]]:
+    """``real_sitl(home)`` starts the real SITL in tmp_path/ardupilot (stopped at teardown)."""
+    started: list[RealSitl] = []
+
+    def start(home: str) -> RealSitl:
+        s = RealSitl(ardupilot[0], ardupilot[1], tmp_path / "ardupilot", home=home, speedup=speedup())
+        started.append(s)
+        s.start()
+        s.wait_port(5760, 60)
+        return s
+
+    yield start
+    for s in started:
+        s.stop()
