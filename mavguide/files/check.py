@@ -1,8 +1,12 @@
 """``mavguide check``: explain a mission (and its obstacles / fence) before flight, and find what would fail.
 
-Prints each waypoint in local NED with its lambda and v-bar, each obstacle as halfspaces, and every
-problem: a command that cannot be flown, a waypoint inside an obstacle or closer than its safety
-margin, a leg that passes through an obstacle (or its margin), a point outside the position box.
+Prints the reference points (EKF origin, vehicle home, the mission's home row) and the offsets
+between them, each waypoint in EKF-origin NED with its lambda and v-bar, each obstacle as halfspaces
+(with the frame its file declared), and every problem: a home row too far from the vehicle's home
+(the wrong mission for this field), a command that cannot be flown, a waypoint inside an obstacle
+or closer than its safety margin, a leg that passes through an obstacle (or its margin), a point
+outside the position box (whose lowest point is ``--min-height`` above the ground; a start point
+below it, on the ground, is the take-off's).
 Warnings (skipped commands, capped speeds, a perceived obstacle with no face separating a leg's two
 waypoints (16)-(17)) do not make the mission unflyable.
 
@@ -25,6 +29,14 @@ import numpy.typing as npt
 
 from mavguide.config import ConfigError, GuidanceConfig, load_model, load_yaml_file
 from mavguide.files.fence import load_fence
+from mavguide.files.frames import (
+    DEFAULT_MAX_HOME_DISTANCE_M,
+    Frames,
+    frame_offsets,
+    home_row_problem,
+    mission_home_point,
+    offset_lines,
+)
 from mavguide.files.geodesy import GeoPoint
 from mavguide.files.mission import (
     GLOBAL_FRAMES,
@@ -35,8 +47,14 @@ from mavguide.files.mission import (
     format_problem,
     load_mission,
 )
-from mavguide.files.obstacles import NamedObstacle, load_obstacles
-from mavguide.files.plan import DEFAULT_BOX_MARGIN_M, FlightPlan, mission_box, plan_mission
+from mavguide.files.obstacles import NamedObstacle, load_obstacle_set
+from mavguide.files.plan import (
+    DEFAULT_BOX_MARGIN_M,
+    DEFAULT_MIN_HEIGHT_M,
+    FlightPlan,
+    mission_box,
+    plan_mission,
+)
 from mavguide.guidance.polytope import Polytope
 
 FloatArray = npt.NDArray[np.float64]
@@ -99,6 +117,11 @@ class Report:
     start_ned: FloatArray
     problems: list[Finding]
     warnings: list[Finding]
+    frames: Frames | None = None
+    ground_d: float | None = None
+    min_height_m: float = DEFAULT_MIN_HEIGHT_M
+    obstacle_frame: str | None = None
+    obstacle_offset_ned: tuple[float, float, float] | None = None
 
 
 def _wp_name(plan: FlightPlan, i: int) -> str:
@@ -133,14 +156,20 @@ def analyse(
     def fmt(p: FloatArray) -> str:
         return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
 
-    for p, name, line in zip(pts, names, lines, strict=True):
-        if np.any(p < lo - _TOL) or np.any(p > hi + _TOL):
+    for k, (p, name, line) in enumerate(zip(pts, names, lines, strict=True)):
+        above = p.copy()
+        if k == 0:  # the start point may lie below the box (on the ground): the take-off is outside it
+            above[2] = min(above[2], hi[2])
+        if np.any(above < lo - _TOL) or np.any(above > hi + _TOL):
+            low = " (lower than its lowest point, the minimum height above the ground)" if (
+                p[2] > hi[2] + _TOL and np.all(p[:2] >= lo[:2] - _TOL) and np.all(p[:2] <= hi[:2] + _TOL)
+            ) else ""
             problems.append(
                 Problem(
                     line,
                     f"{name} {fmt(p)} is outside the position box "
                     f"N [{lo[0]:.1f}, {hi[0]:.1f}], E [{lo[1]:.1f}, {hi[1]:.1f}], "
-                    f"D [{lo[2]:.1f}, {hi[2]:.1f}]",
+                    f"D [{lo[2]:.1f}, {hi[2]:.1f}]{low}",
                 )
             )
         for ob, raw in zip(obstacles, raws, strict=True):
@@ -197,16 +226,16 @@ def _parse_triple(text: str, what: str) -> tuple[float, float, float]:
     return vals[0], vals[1], vals[2]
 
 
-def parse_origin(text: str) -> GeoPoint:
+def parse_origin(text: str, option: str = "--origin") -> GeoPoint:
     """``lat,lon,alt`` (degrees, degrees, metres AMSL) -> GeoPoint; UsageError if malformed."""
     try:
-        lat, lon, alt = _parse_triple(text, "--origin (lat,lon,alt)")
+        lat, lon, alt = _parse_triple(text, f"{option} (lat,lon,alt)")
     except ValueError:
-        raise UsageError(f"--origin must be lat,lon,alt in degrees and metres AMSL, got {text!r}") from None
+        raise UsageError(f"{option} must be lat,lon,alt in degrees and metres AMSL, got {text!r}") from None
     try:
         return GeoPoint(lat, lon, alt)
     except ValueError as e:
-        raise UsageError(f"--origin: {e}") from None
+        raise UsageError(f"{option}: {e}") from None
 
 
 def load_guidance_config(path: str | Path) -> tuple[GuidanceConfig, bool]:
@@ -235,8 +264,9 @@ def _number(section: dict[str, Any], key: str, path: str) -> float | None:
 def apply_service_config(args: argparse.Namespace) -> None:
     """Fill what the command line left open from a service configuration's ``mission:`` section.
 
-    ``file``, ``obstacles``, ``fence`` (relative to the configuration file), ``box_margin_m`` and
-    ``max_speed_mps``: so ``mavguide check --config CONFIG`` checks what ``mavguide run`` would fly.
+    ``file``, ``obstacles``, ``fence`` (relative to the configuration file), ``box_margin_m``,
+    ``max_speed_mps``, ``min_height_m`` and ``max_home_distance_m``: so
+    ``mavguide check --config CONFIG`` checks what ``mavguide run`` would fly.
     """
     if not args.config:
         return
@@ -253,6 +283,14 @@ def apply_service_config(args: argparse.Namespace) -> None:
         args.box_margin = _number(section, "box_margin_m", str(args.config))
     if args.max_speed is None:
         args.max_speed = _number(section, "max_speed_mps", str(args.config))
+    if getattr(args, "max_home_distance", None) is None:
+        args.max_home_distance = _number(section, "max_home_distance_m", str(args.config))
+    if getattr(args, "min_height", None) is None:
+        v = section.get("min_height_m")
+        if v is not None:
+            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) or v < 0:
+                raise ConfigError(f"{args.config}: mission.min_height_m: expected a number >= 0, got {v!r}")
+            args.min_height = float(v)
 
 
 def build_report(args: argparse.Namespace) -> Report:
@@ -265,11 +303,14 @@ def build_report(args: argparse.Namespace) -> Report:
     config, config_box = load_guidance_config(args.config) if args.config else (GuidanceConfig(), False)
     mission: Mission = load_mission(args.mission)
     start = np.array(_parse_triple(args.start, "--start (N,E,D)") if args.start else (0.0, 0.0, 0.0))
+    vehicle_home = parse_origin(args.home, "--home") if getattr(args, "home", None) else None
+    h = mission.home
     if args.origin:
         origin: GeoPoint | None = parse_origin(args.origin)
         origin_source = "--origin"
-    elif mission.home is not None and mission.home.frame in (0, 5, 3, 6):
-        h = mission.home
+    elif vehicle_home is not None:
+        origin, origin_source = vehicle_home, "the vehicle's home (--home)"
+    elif h is not None and h.frame in (0, 5, 3, 6):
         origin = GeoPoint(h.x, h.y, h.z if h.frame in (0, 5) else 0.0)
         origin_source = f"the home row (line {h.line})"
     else:
@@ -288,22 +329,35 @@ def build_report(args: argparse.Namespace) -> Report:
         origin_geo = GeoPoint(0.0, 0.0, 0.0)
     else:
         origin_geo = origin
-    if mission.home is not None and mission.home.frame in (3, 6) and not args.origin:
+    relative_home_row = h is not None and h.frame in (3, 6)
+    if relative_home_row and not args.origin and vehicle_home is None:
+        assert h is not None
         if any(it.frame in (0, 5) for it in mission.items if it.command in (16, 21, 22)):
             findings_w.append(
                 Finding(
                     "mission",
                     Problem(
-                        mission.home.line,
+                        h.line,
                         "the home row has a relative altitude, so AMSL (frame 0) items are placed as if home "
-                        "were at 0 m AMSL: give --origin lat,lon,alt",
+                        "were at 0 m AMSL: give --origin lat,lon,alt (or --home)",
                     ),
                 )
             )
+    frames: Frames | None = None
+    if origin is not None:
+        # the home row's altitude, when relative, is above the vehicle's home (--home, else --origin)
+        datum = vehicle_home if vehicle_home is not None else (origin if args.origin else None)
+        mission_home = mission_home_point(mission, relative_to=datum)
+        from_row = origin_source.startswith("the home row")
+        if mission_home is None and from_row and not (h and h.x == h.y == 0.0):
+            mission_home = origin  # a relative home row is the origin itself (at 0 m AMSL, warned above)
+        frames = Frames(origin, vehicle_home, mission_home, model=args.geodesy)
+    # relative altitudes are above the vehicle's home: --home, else where the vehicle's EKF origin is
+    plan_home = vehicle_home if vehicle_home is not None else origin_geo
     plan = plan_mission(
         mission,
         origin=origin_geo,
-        home=origin_geo,
+        home=plan_home,
         start_ned=start,
         config=config,
         max_speed_mps=args.max_speed,
@@ -312,14 +366,27 @@ def build_report(args: argparse.Namespace) -> Report:
     margin = args.box_margin
     if not (math.isfinite(margin) and margin > 0):
         raise UsageError(f"--box-margin must be a positive number of metres, got {margin}")
-    lo, hi = mission_box(plan.waypoints_ned, margin, start_ned=start)
-    box_source = f"the mission's bounding box + {margin:g} m"
+    min_height = DEFAULT_MIN_HEIGHT_M if args.min_height is None else args.min_height
+    if not (math.isfinite(min_height) and min_height >= 0):
+        raise UsageError(f"--min-height must be a number of metres >= 0, got {min_height}")
+    max_home = DEFAULT_MAX_HOME_DISTANCE_M if args.max_home_distance is None else args.max_home_distance
+    if not (math.isfinite(max_home) and max_home > 0):
+        raise UsageError(f"--max-home-distance must be a positive number of metres, got {max_home}")
+    # the ground under the mission: the vehicle's home; without --home the origin's altitude (or the start)
+    ground_d = float(frames.ned(vehicle_home)[2]) if frames is not None and vehicle_home is not None else None
+    lo, hi = mission_box(
+        plan.waypoints_ned, margin, start_ned=start, ground_d=ground_d, min_height_m=min_height
+    )
+    ground_shown = ground_d if ground_d is not None else float(hi[2] + min_height)
+    box_source = f"the mission's bounding box + {margin:g} m, lowest point {min_height:g} m above the ground"
+    far = home_row_problem(frames, max_home) if frames is not None else None
+    home_findings = [Finding("mission", Problem(h.line if h else None, far))] if far else []
     fence_obstacles: list[NamedObstacle] = []
     if args.fence:
-        if origin is None:
+        if frames is None:
             raise UsageError(f"{args.fence}: a fence needs the origin: give --origin lat,lon,alt")
         d_range = (float(lo[2]), float(hi[2]))
-        fence = load_fence(args.fence, origin=origin, d_range=d_range, model=args.geodesy)
+        fence = load_fence(args.fence, frames=frames, d_range=d_range)
         fence_obstacles = fence.obstacles
         findings_w += [Finding("fence", w) for w in fence.warnings]
         if fence.inclusion_box_ned is not None:
@@ -329,14 +396,27 @@ def build_report(args: argparse.Namespace) -> Report:
         lo, hi = np.array(config.r_min_ned), np.array(config.r_max_ned)
         box_source = "the configuration (r_min_ned, r_max_ned)"
     obstacles = list(fence_obstacles)
+    obstacle_frame: str | None = None
+    obstacle_offset: tuple[float, float, float] | None = None
     if args.obstacles:
-        obstacles += load_obstacles(args.obstacles, origin=origin, box_top_d=float(lo[2]), model=args.geodesy)
+        oset = load_obstacle_set(
+            args.obstacles,
+            frames=frames,
+            box_top_d=float(lo[2]),
+            model=None if frames is not None else args.geodesy,
+        )
+        obstacles += oset.obstacles
+        obstacle_frame, obstacle_offset = oset.frame, oset.offset_ned
     names = [o.name for o in obstacles]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise UsageError(f"obstacle names used twice (fence and obstacle file): {', '.join(dup)}")
     geo_problems, geo_warnings = analyse(plan, obstacles, (lo, hi), start, config.perception_m)
-    problems = [Finding("mission", p) for p in plan.problems] + [Finding("mission", p) for p in geo_problems]
+    problems = (
+        home_findings
+        + [Finding("mission", p) for p in plan.problems]
+        + [Finding("mission", p) for p in geo_problems]
+    )
     warnings = (
         [Finding("mission", w) for w in plan.warnings]
         + findings_w
@@ -353,7 +433,27 @@ def build_report(args: argparse.Namespace) -> Report:
         start,
         problems,
         warnings,
+        frames=frames,
+        ground_d=ground_shown,
+        min_height_m=min_height,
+        obstacle_frame=obstacle_frame,
+        obstacle_offset_ned=obstacle_offset,
     )
+
+
+def _point_json(p: GeoPoint | None) -> dict[str, float] | None:
+    return None if p is None else {"lat_deg": p.lat_deg, "lon_deg": p.lon_deg, "alt_m": p.alt_m}
+
+
+def _frames_json(f: Frames | None) -> dict[str, Any] | None:
+    if f is None:
+        return None
+    return {
+        "ekf_origin": _point_json(f.ekf_origin),
+        "vehicle_home": _point_json(f.vehicle_home),
+        "mission_home": _point_json(f.mission_home),
+        "offsets": [o.as_dict() for o in frame_offsets(f)],
+    }
 
 
 def _finding_json(f: Finding) -> dict[str, Any]:
@@ -363,7 +463,10 @@ def _finding_json(f: Finding) -> dict[str, Any]:
 def report_json(r: Report) -> dict[str, Any]:
     """The ``--json`` object: waypoints_ned, obstacles (name, A, b; interior A p <= b, margin applied),
     problems and warnings (line, message, file kind), plus radius_m, speed_mps, hold_s, lines, kinds,
-    end_action, position_box_ned, origin and flyable. No file paths appear in it."""
+    end_action, position_box_ned, origin, frames (ekf_origin, vehicle_home, mission_home as lat_deg /
+    lon_deg / alt_m or null, and offsets: point, from, n_m, e_m, d_m, horizontal_m), obstacle_frame
+    (frame, offset_ned: the translation applied to the obstacle file), ground_d, min_height_m and
+    flyable. No file paths appear in it."""
     p = r.plan
     return {
         "flyable": not r.problems and len(p.lines) > 0,
@@ -378,6 +481,12 @@ def report_json(r: Report) -> dict[str, Any]:
         "origin": None
         if r.origin is None
         else {"lat_deg": r.origin.lat_deg, "lon_deg": r.origin.lon_deg, "alt_m": r.origin.alt_m},
+        "frames": _frames_json(r.frames),
+        "obstacle_frame": None
+        if r.obstacle_frame is None
+        else {"frame": r.obstacle_frame, "offset_ned": list(r.obstacle_offset_ned or (0.0, 0.0, 0.0))},
+        "ground_d": r.ground_d,
+        "min_height_m": r.min_height_m,
         "position_box_ned": {"lo": r.box_lo.tolist(), "hi": r.box_hi.tolist()},
         "obstacles": [
             {"name": o.name, "A": o.polytope.A.tolist(), "b": o.polytope.b.tolist(), "margin_m": o.margin_m}
@@ -403,6 +512,8 @@ def report_text(r: Report, args: argparse.Namespace) -> str:
     o = r.origin
     where = f"{o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_m:.2f} m AMSL" if o else "none (local frame only)"
     out.append(f"mission {args.mission}: {len(p.lines)} waypoint(s), origin {where} from {r.origin_source}")
+    if r.frames is not None:
+        out += offset_lines(r.frames)
     out.append(f"start point (NED): ({r.start_ned[0]:.2f}, {r.start_ned[1]:.2f}, {r.start_ned[2]:.2f})")
     out.append("   #  line  kind           N m       E m       D m   lambda m  v-bar m/s  hold s")
     for i, w in enumerate(p.waypoints_ned):
@@ -417,8 +528,16 @@ def report_text(r: Report, args: argparse.Namespace) -> str:
         f"position box ({r.box_source}): N [{lo[0]:.2f}, {hi[0]:.2f}]  E [{lo[1]:.2f}, {hi[1]:.2f}]  "
         f"D [{lo[2]:.2f}, {hi[2]:.2f}]"
     )
+    if r.ground_d is not None:
+        out.append(f"ground under the mission: D {r.ground_d:.2f}; minimum height {r.min_height_m:g} m")
+    if r.obstacle_frame is not None and r.obstacle_offset_ned is not None:
+        n, e, d = r.obstacle_offset_ned
+        out.append(
+            f"obstacle file frame: {r.obstacle_frame}, moved by N {n:+.2f} E {e:+.2f} D {d:+.2f} m "
+            "into EKF-origin NED"
+        )
     if r.obstacles:
-        out.append(f"obstacles: {len(r.obstacles)} (interior: A p <= b, local NED, margin applied)")
+        out.append(f"obstacles: {len(r.obstacles)} (interior: A p <= b, EKF-origin NED, margin applied)")
         for ob in r.obstacles:
             out.append(f"  {ob.name}: {ob.polytope.A.shape[0]} faces, margin {ob.margin_m:g} m")
             for a, b in zip(ob.polytope.A, ob.polytope.b, strict=True):
@@ -446,6 +565,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--origin",
         metavar="LAT,LON,ALT",
         help="the EKF origin (degrees, degrees, m AMSL); default: the mission's home row",
+    )
+    parser.add_argument(
+        "--home",
+        metavar="LAT,LON,ALT",
+        help="the vehicle's home, HOME_POSITION (degrees, degrees, m AMSL): the ground and the datum of "
+        "relative altitudes; default: where the EKF origin is",
+    )
+    parser.add_argument(
+        "--max-home-distance",
+        type=float,
+        default=None,
+        metavar="M",
+        help="refuse a mission whose home row is farther than this from --home "
+        f"(default: the config's mission.max_home_distance_m, else {DEFAULT_MAX_HOME_DISTANCE_M:g})",
+    )
+    parser.add_argument(
+        "--min-height",
+        type=float,
+        default=None,
+        metavar="M",
+        help="the position box's lowest point above the ground "
+        f"(default: the config's mission.min_height_m, else {DEFAULT_MIN_HEIGHT_M:g})",
     )
     parser.add_argument(
         "--config",
@@ -496,12 +637,32 @@ def main(args: argparse.Namespace) -> int:
     return 1 if report.problems or not report.plan.lines else 0
 
 
+def _without_paths(args: argparse.Namespace, message: str) -> str:
+    """``message`` with every input file's path replaced by its kind ("mission", "obstacles", ...)."""
+    names = []
+    for attr in ("mission", "obstacles", "fence", "config"):
+        kind = attr
+        value = getattr(args, attr, None)
+        if isinstance(value, str) and value:
+            names += [(value, kind)]
+            try:
+                names += [(str(Path(value).resolve()), kind), (str(Path(value)), kind)]
+            except (OSError, RuntimeError):
+                pass
+    for value, kind in sorted(names, key=lambda t: -len(t[0])):  # the longest first: a path inside another
+        message = message.replace(value, kind)
+    return message
+
+
 def _fail(args: argparse.Namespace, message: str, problems: tuple[Problem, ...]) -> int:
     print(message, file=sys.stderr)
     if getattr(args, "json", False):
         print(
             json.dumps(
-                {"error": message, "problems": [{"line": p.line, "message": p.message} for p in problems]}
+                {
+                    "error": _without_paths(args, message),
+                    "problems": [{"line": p.line, "message": p.message} for p in problems],
+                }
             )
         )
     return 2

@@ -11,8 +11,15 @@ Two formats are read (detected from the first line):
 * The legacy format: one ``lat lon`` per line, no header, ``#`` comments; point 0 is the return
   point, the rest is the inclusion polygon, whose last point repeats the first.
 
-Exclusion polygons and circles become vertical prisms over ``d_range`` (normally from the top of the
-position box down to the ground, ``(box_lo_d, 0.0)``); a circle becomes the regular 16-gon
+Altitudes: a Mission Planner fence is horizontal only. Its vertices are latitude/longitude (global,
+placed with the EKF origin); the altitude column of its rows is ignored, as ArduPilot ignores it (the
+fence's ceiling is the parameter FENCE_ALT_MAX, above the vehicle's home, not part of the file). Its
+vertical extent is ``d_range``, given in EKF-origin NED by the caller: normally the position box's
+D range from :func:`mavguide.files.plan.mission_box` (from its top down to its lowest point above the
+ground). Without ``d_range`` it is ``DEFAULT_FENCE_D_RANGE`` relative to the ground reference of
+``frames`` (the vehicle's home, else the mission's home row, else the EKF origin).
+
+Exclusion polygons and circles become vertical prisms over ``d_range``; a circle becomes the regular 16-gon
 *circumscribed* about it, so the prism covers the whole disc (conservative). Exclusion polygons must
 be convex. The inclusion fence gives the position box: the bounding box of the intersection of the
 inclusion areas' bounding boxes in N and E, ``d_range`` in D. (The corners of that box outside a
@@ -28,6 +35,7 @@ from pathlib import Path
 import numpy as np
 import numpy.typing as npt
 
+from mavguide.files.frames import Frames, resolve_frames
 from mavguide.files.geodesy import GeoModel, GeoPoint, geodetic_to_ned
 from mavguide.files.mission import (
     MissionError,
@@ -44,7 +52,8 @@ from mavguide.guidance.polytope import Polytope, PolytopeError
 FloatArray = npt.NDArray[np.float64]
 
 CIRCLE_SIDES = 16
-DEFAULT_FENCE_D_RANGE = (-120.0, 2.0)  # 120 m up to 2 m below the origin (a grounded vehicle is inside)
+# 120 m up to 2 m below the ground reference (a grounded vehicle is strictly inside)
+DEFAULT_FENCE_D_RANGE = (-120.0, 2.0)
 POLY_INCL, POLY_EXCL, CIRCLE_INCL, CIRCLE_EXCL, RETURN_POINT, RALLY = 5001, 5002, 5003, 5004, 5000, 5100
 
 
@@ -79,36 +88,46 @@ def _bbox(poly_ne: FloatArray) -> tuple[FloatArray, FloatArray]:
 def load_fence(
     path: str | Path,
     *,
-    origin: GeoPoint,
+    origin: GeoPoint | None = None,
     d_range: tuple[float, float] | None = None,
     margin_m: float = 0.0,
-    model: GeoModel = "wgs84",
+    model: GeoModel | None = None,
+    frames: Frames | None = None,
 ) -> FenceSet:
     """Load a fence file (see the module docstring); raise MissionError ("FILE:LINE: problem") if unusable.
 
-    ``d_range`` = (d_top, d_bottom), NED, d_top < d_bottom: the vertical extent of the exclusion prisms
-    and of the inclusion box; normally (top of the position box, 0.0); default
-    ``DEFAULT_FENCE_D_RANGE`` = (-120, 2): from 120 m above the origin to 2 m below it, so that a vehicle
-    standing on the ground is strictly inside the inclusion box. ``margin_m`` grows every
-    exclusion obstacle. ``model``: the geodesy model (:mod:`mavguide.files.geodesy`).
+    Give ``frames`` (its EKF origin places the vertices, its model is the geodesy model) or, as
+    before, ``origin`` (and ``model``, default "wgs84"). ``d_range`` = (d_top, d_bottom), EKF-origin
+    NED, d_top < d_bottom: the vertical extent of the exclusion prisms and of the inclusion box;
+    normally the position box's (lo[2], hi[2]). Default: ``DEFAULT_FENCE_D_RANGE`` = (-120, 2)
+    shifted to the ground reference (``frames.ground_d()``, 0 without frames): from 120 m above it to
+    2 m below it. ``margin_m`` grows every exclusion obstacle.
     """
     text = read_text_file(path, what="fence file")
-    return parse_fence(text, path, origin=origin, d_range=d_range, margin_m=margin_m, model=model)
+    return parse_fence(
+        text, path, origin=origin, d_range=d_range, margin_m=margin_m, model=model, frames=frames
+    )
 
 
 def parse_fence(
     text: str,
     path: str | Path = "<fence>",
     *,
-    origin: GeoPoint,
+    origin: GeoPoint | None = None,
     d_range: tuple[float, float] | None = None,
     margin_m: float = 0.0,
-    model: GeoModel = "wgs84",
+    model: GeoModel | None = None,
+    frames: Frames | None = None,
 ) -> FenceSet:
     """Parse the text of a fence file; see :func:`load_fence`."""
+    fr, model = resolve_frames(frames, origin, model)
+    if fr is None:
+        raise ValueError("a fence needs the EKF origin: give frames or origin")
+    origin = fr.ekf_origin
+    ground = fr.ground_d() or 0.0
     path = str(path)
     if d_range is None:
-        d_range = DEFAULT_FENCE_D_RANGE
+        d_range = (DEFAULT_FENCE_D_RANGE[0] + ground, DEFAULT_FENCE_D_RANGE[1] + ground)
     d_top, d_bottom = float(d_range[0]), float(d_range[1])
     if not d_top < d_bottom:
         raise ValueError(f"d_range must be (d_top, d_bottom) with d_top < d_bottom, got {d_range}")

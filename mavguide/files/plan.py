@@ -48,6 +48,7 @@ EndAction = Literal["hover", "land", "rtl"]
 
 __all__ = [
     "DEFAULT_BOX_MARGIN_M",
+    "DEFAULT_MIN_HEIGHT_M",
     "EndAction",
     "FlightPlan",
     "Problem",
@@ -57,6 +58,7 @@ __all__ = [
 ]
 
 DEFAULT_BOX_MARGIN_M = 5.0
+DEFAULT_MIN_HEIGHT_M = 0.5  # a flight's lowest height above the ground (the box's bottom)
 
 NAV_WAYPOINT, NAV_RTL, NAV_LAND, NAV_TAKEOFF, NAV_DELAY, DO_CHANGE_SPEED = 16, 20, 21, 22, 93, 178
 
@@ -369,13 +371,38 @@ def mission_box(
     margin_m: float = DEFAULT_BOX_MARGIN_M,
     *,
     start_ned: npt.ArrayLike | None = None,
+    ground_d: float | None = None,
+    min_height_m: float = DEFAULT_MIN_HEIGHT_M,
 ) -> tuple[FloatArray, FloatArray]:
-    """The position box (3) for a user's mission: the bounding box of the waypoints, the start point
-    (default: the origin) and the ground (D = 0), grown by ``margin_m`` on every side. Returns (lo, hi).
+    """The position box (3) for a user's mission, in EKF-origin NED. Returns (lo, hi).
+
+    N, E and the top (smallest D): the bounding box of the waypoints and the start point (default:
+    the origin), grown by ``margin_m``. The lowest point (largest D) is ``min_height_m`` above the
+    ground under the mission: ``hi[2] = ground_d - min_height_m``, never below the ground and not
+    grown by the margin (take-off and landing below it are the service's, outside the box).
+
+    ``ground_d``: D of the ground, the vehicle's home (HOME_POSITION in EKF-origin NED) or the start
+    position when the vehicle is landed. When the caller does not know it (None), the ground is taken
+    at the EKF origin's altitude (D = 0: ArduPilot sets the origin at GPS lock, on the ground), or at
+    the start point if that is lower (``max(0, start D)``: a vehicle standing below the origin).
+    The top is at least ``margin_m`` above the lowest point, so a box exists even for a mission whose
+    waypoints are all too low (they are then outside it, and refused).
     """
     if not (math.isfinite(margin_m) and margin_m > 0):
         raise ValueError(f"the box margin must be a positive number of metres, got {margin_m}")
+    if not (math.isfinite(min_height_m) and min_height_m >= 0):
+        raise ValueError(f"the minimum height must be a number of metres >= 0, got {min_height_m}")
     pts = np.asarray(waypoints_ned, dtype=float).reshape(-1, 3)
-    start = np.zeros(3) if start_ned is None else np.asarray(start_ned, dtype=float).reshape(1, 3)
-    allp = np.vstack([pts, start.reshape(1, 3), [[start.reshape(3)[0], start.reshape(3)[1], 0.0]]])
-    return allp.min(axis=0) - margin_m, allp.max(axis=0) + margin_m
+    start = np.zeros(3) if start_ned is None else np.asarray(start_ned, dtype=float).reshape(3)
+    if ground_d is None:
+        ground = max(0.0, float(start[2]))
+    else:
+        ground = float(ground_d)
+        if not math.isfinite(ground):
+            raise ValueError(f"ground_d must be a finite D in metres, got {ground_d}")
+    allp = np.vstack([pts, start.reshape(1, 3)])
+    lo = allp.min(axis=0) - margin_m
+    hi = allp.max(axis=0) + margin_m
+    hi[2] = ground - min_height_m
+    lo[2] = min(lo[2], hi[2] - margin_m)
+    return lo, hi

@@ -55,4 +55,7 @@ def test_broken_file_as_a_process(name: str) -> None:
     )
     assert r.returncode == 2 and "Traceback" not in r.stderr
     doc = json.loads(r.stdout)  # still exactly one JSON object
-    assert str(BROKEN / name) in doc["error"]
+    # the JSON names the file by its kind, never by its path (the same input gives the same JSON
+    # wherever it lies); stderr, for the person, keeps the path
+    assert doc["error"].startswith("mission") and str(BROKEN) not in r.stdout and name not in r.stdout
+    assert str(BROKEN / name) in r.stderr

@@ -194,7 +194,14 @@ def test_exit_2_for_unreadable_input_never_a_traceback(tmp_path: Path) -> None:
         assert r.returncode == 2, (args, r.stdout, r.stderr)
         assert "Traceback" not in r.stderr and r.stderr.strip()
     r = run("--mission", plan, "--json")
-    assert r.returncode == 2 and "m.plan:1:" in json.loads(r.stdout)["error"]
+    err = json.loads(r.stdout)["error"]
+    assert r.returncode == 2 and err.startswith("mission:1: this is a JSON file") and str(tmp_path) not in err
+    assert f"{plan}:1:" in r.stderr
+    r = run("--mission", str(PAPER), "--obstacles", bad_obs, "--json")
+    err = json.loads(r.stdout)["error"]
+    assert err == "obstacles:3: obstacles.0.box.max_ned (obstacle 'x'): Field required", err
+    r = run("--mission", str(tmp_path / "missing.waypoints"), "--json")
+    assert str(tmp_path) not in r.stdout and "missing" not in r.stdout and "mission" in r.stdout
     r = run("--mission", str(PAPER), "--obstacles", bad_obs)
     assert f"{bad_obs}:3: obstacles.0.box.max_ned (obstacle 'x'): Field required" in r.stderr
 

@@ -160,15 +160,40 @@ def test_empty_mission_is_not_flyable() -> None:
     assert not p.flyable and p.problems[0].line is None
 
 
-def test_mission_box_includes_start_and_ground() -> None:
+def test_mission_box_includes_start_and_stops_above_the_ground() -> None:
+    # N, E and the top: bounding box of waypoints and start grown by the margin (2 m); the bottom: the
+    # ground not given, so the start's D (0.5, lower than the origin) is the ground, and the lowest
+    # point is the default minimum height (0.5 m) above it: D = 0.5 - 0.5 = 0 (not 0.5 + 2 = 2.5)
     lo, hi = mission_box([[10.0, 5.0, -20.0], [30.0, -5.0, -10.0]], 2.0, start_ned=[-4.0, 1.0, 0.5])
     np.testing.assert_allclose(lo, [-6.0, -7.0, -22.0])
-    np.testing.assert_allclose(hi, [32.0, 7.0, 2.5])
-    lo, hi = mission_box([[1.0, 1.0, -1.0]], 5.0)  # default start: the origin
+    np.testing.assert_allclose(hi, [32.0, 7.0, 0.0])
+    lo, hi = mission_box([[1.0, 1.0, -1.0]], 5.0)  # default start: the origin, ground at D = 0
     np.testing.assert_allclose(lo, [-5.0, -5.0, -6.0])
-    np.testing.assert_allclose(hi, [6.0, 6.0, 5.0])
+    np.testing.assert_allclose(hi, [6.0, 6.0, -0.5])
     with pytest.raises(ValueError):
         mission_box([[1.0, 1.0, -1.0]], -1.0)
+    with pytest.raises(ValueError):
+        mission_box([[1.0, 1.0, -1.0]], 5.0, min_height_m=-0.1)
+    with pytest.raises(ValueError):
+        mission_box([[1.0, 1.0, -1.0]], 5.0, ground_d=float("nan"))
+
+
+def test_mission_box_bottom_is_the_given_ground_minus_the_minimum_height() -> None:
+    # the ground (vehicle home) 0.09 m below the EKF origin, as measured on ArduCopter: D = +0.09
+    wps = [[1.0, 1.0, -0.91], [12.5, 13.0, -0.91]]  # 1 m above that ground
+    lo, hi = mission_box(wps, 5.0, start_ned=[0.12, -0.67, 0.09], ground_d=0.09, min_height_m=0.3)
+    np.testing.assert_allclose(hi, [17.5, 18.0, 0.09 - 0.3])  # never below the ground, margin not added
+    np.testing.assert_allclose(lo, [0.12 - 5.0, -0.67 - 5.0, -0.91 - 5.0])
+    # the given ground wins over the start (a vehicle started in the air, 10 m up)
+    _, hi = mission_box(wps, 5.0, start_ned=[0.0, 0.0, -10.0], ground_d=0.09, min_height_m=0.0)
+    assert hi[2] == pytest.approx(0.09)
+    # start in the air and no ground given: the origin's altitude is the ground
+    _, hi = mission_box(wps, 5.0, start_ned=[0.0, 0.0, -10.0], min_height_m=1.0)
+    assert hi[2] == pytest.approx(-1.0)
+    # every waypoint too low (0.2 m above the ground, min height 0.5): the box still has a top
+    # margin (5 m) above its bottom, and the waypoints lie outside it
+    lo, hi = mission_box([[1.0, 1.0, -0.2]], 5.0, ground_d=0.0, min_height_m=0.5)
+    assert hi[2] == pytest.approx(-0.5) and lo[2] == pytest.approx(-5.5) and -0.2 > hi[2]
 
 
 _cmds = st.sampled_from([16, 16, 16, 20, 21, 22, 93, 177, 178, 183, 82, 17, 115, 5001, 4242, 0])
