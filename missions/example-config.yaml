@@ -23,9 +23,15 @@ link:
 mission:
   file: paper.waypoints
   obstacles: paper-obstacles.yaml
-  # fence: fence.waypoints      # inclusion fence = position box; exclusions = obstacles
-  box_margin_m: 5.0             # position box = mission bounding box + this margin
+  # fence: fence.waypoints      # inclusion fence = position box; exclusions = obstacles (lat/lon;
+  #                             # their height is the position box's, in the EKF origin's NED)
+  box_margin_m: 5.0             # position box = mission bounding box + this margin (sides and top)
+  # min_height_m: 0.5           # the box's lowest point above the ground (the vehicle's home)
+  # max_home_distance_m: 100.0  # refuse a mission whose home row is farther from the vehicle's home
   # max_speed_mps: 3.0          # cap on the mission's speeds
+  min_height_m: 0.5             # the box's bottom above the ground under the mission: only the
+                                # take-off (and a LAND/RTL hand-over) fly lower
+  max_home_distance_m: 100.0    # a home row farther than this from the vehicle's home is refused
 
 guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (mavguide check --config
                           # FILE checks this section with the mission)
@@ -56,6 +62,8 @@ guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (
 vehicle:
   mass_kg: 1.0
   # hover_throttle: 0.39        # default: read MOT_THST_HOVER from the vehicle
+  # angle_max_deg: 30       # lean-angle limit; default: read ANGLE_MAX (or 4.7's ATC_ANGLE_MAX). No
+  #                         # tilt beyond it is commanded (a warning says when the thrust box implies more)
   angle_boost: auto       # the vehicle divides our thrust by cos(tilt) (ATC_ANGLE_BOOST): auto reads
                           # the parameter, on / off force it; when on, thrust is sent x cos(tilt)
 
@@ -66,6 +74,12 @@ behaviour:
   set_guid_options: false # true: set GUID_OPTIONS bit 3 (thrust as thrust) if it is not set
   resume: false           # resume commanding when the pilot selects guided mode again
   # exit_when_hovering_s: 2 # exit 0 after hovering this long at the last waypoint (demo, tests)
+
+takeoff:                  # from the ground: a bounded climb (level, thrust from the climb rate only, no
+                          # memory that could wind up during the arming delay and spool-up), then the MPC
+  climb_mps: 0.5          # climb rate asked
+  # handover_height_m: 0.5  # the MPC takes over this high above the take-off ground; default min_height_m
+  timeout_s: 15           # not airborne this many vehicle seconds after the start -> failsafe
 
 failsafe:
   mode: LAND              # LAND, or LOITER / BRAKE / RTL with GPS

@@ -91,6 +91,12 @@ class MissionConfig(_Section):
     box_margin_m: float = Field(5.0, gt=0.0, le=10_000.0,
                                 description="position box = mission bounding box + this")
     max_speed_mps: float | None = Field(None, gt=0.0, le=100.0, description="cap on the mission's speeds")
+    min_height_m: float = Field(
+        0.5, ge=0.0, le=1000.0, description="the position box's bottom above the ground under the mission: "
+        "only the take-off (and a LAND/RTL hand-over) fly lower")
+    max_home_distance_m: float = Field(
+        100.0, gt=0.0, le=1e6, description="a mission whose home row is farther than this from the "
+        "vehicle's home is refused (the wrong mission for this field)")
 
 
 class VehicleConfig(_Section):
@@ -98,6 +104,9 @@ class VehicleConfig(_Section):
     hover_throttle: float | None = Field(
         None, gt=0.0, lt=1.0, description="normalized hover throttle; None: read MOT_THST_HOVER"
     )
+    angle_max_deg: float | None = Field(
+        None, gt=0.0, lt=90.0, description="the vehicle's lean-angle limit; None: read ANGLE_MAX (cdeg) or, "
+        "on ArduPilot 4.7 and later, ATC_ANGLE_MAX (deg); no tilt beyond it is ever commanded")
     angle_boost: Literal["auto", "on", "off"] = Field(
         "auto", description="the vehicle divides our thrust by cos(tilt) (ArduCopter ATC_ANGLE_BOOST): "
         "send thrust x cos(tilt) to undo it; auto: read ATC_ANGLE_BOOST (unreadable: off)")
@@ -122,6 +131,17 @@ class BehaviourConfig(_Section):
     )
 
 
+class TakeoffConfig(_Section):
+    """The bounded take-off from the ground (mavguide.guidance.takeoff) before the MPC flies."""
+
+    climb_mps: float = Field(0.5, gt=0.0, le=5.0, description="climb rate asked during the take-off, m/s")
+    handover_height_m: float | None = Field(
+        None, gt=0.0, le=100.0, description="height above the take-off ground where the MPC takes over; "
+        "None: mission.min_height_m (at least 0.2 m)")
+    timeout_s: float = Field(15.0, gt=0.0, le=600.0, description="vehicle seconds from the start of the "
+                             "take-off (arming delay and spool-up included) to airborne, else failsafe")
+
+
 class FailsafeConfig(_Section):
     mode: Literal["LAND", "LOITER", "BRAKE", "RTL"] = Field("LAND", description="LOITER/BRAKE/RTL need GPS")
     stale_position_s: float = Field(0.5, gt=0.0, le=60.0,
@@ -141,6 +161,7 @@ class ServiceConfig(_Section):
     guidance: GuidanceConfig = GuidanceConfig()
     vehicle: VehicleConfig = VehicleConfig()
     behaviour: BehaviourConfig = BehaviourConfig()
+    takeoff: TakeoffConfig = TakeoffConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
     log: LogConfig = LogConfig()
     base_dir: str = Field(".", description="folder that relative paths are relative to (set by the loader)")
@@ -152,6 +173,11 @@ class ServiceConfig(_Section):
     @property
     def guided_mode(self) -> int:
         return COPTER_MODES[self.behaviour.mode]
+
+    @property
+    def handover_height_m(self) -> float:
+        h = self.takeoff.handover_height_m
+        return float(h) if h is not None else max(0.2, float(self.mission.min_height_m))
 
     @property
     def failsafe_mode(self) -> int:

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from mavguide.guidance.takeoff import Takeoff, TakeoffSettings
 from mavguide.guidance.types import Command
 from mavguide.service.config import ServiceConfig, mode_name
 from mavguide.service.failsafe import HeartbeatWatch, SolverWatch, StaleWatch
@@ -27,12 +28,20 @@ from mavguide.service.flightlog import FlightLog, Tlog, new_flight_dir
 from mavguide.service.link import Link, LinkError, mavlink
 from mavguide.service.plan import FlightSetup, Refused, prepare_flight
 from mavguide.service.sdnotify import SdNotify
-from mavguide.service.vehicle import AUTOPILOT_COMPONENT, COMMANDING_PHASES, Phase, VehicleTracker
+from mavguide.service.vehicle import (
+    AUTOPILOT_COMPONENT,
+    COMMANDING_PHASES,
+    LANDED_ON_GROUND,
+    Phase,
+    VehicleTracker,
+)
 
 # exit codes of `mavguide run`
 EXIT_OK, EXIT_REFUSED, EXIT_CONFIG, EXIT_INTERNAL = 0, 1, 2, 3
 
 MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION = 32, 30, 49, 242
+MSG_EXTENDED_SYS_STATE = 245
+EXTENDED_SYS_STATE_PERIOD_S = 0.2   # landed state: enough to see the take-off and the touchdown
 GUID_OPTIONS_THRUST_AS_THRUST = 8
 
 LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a lossy radio loses some
@@ -116,6 +125,8 @@ class Service:
         self._last_rx_wall = -1.0
         self._finish_at: float | None = None
         self.vehicle_restarts = 0
+        self.takeoff: Takeoff | None = None
+        self._takeoff_start_ms = 0
 
     # -- public -------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -200,6 +211,7 @@ class Service:
         self._last_step_ms = -1
         self._hover_since_ms = None
         self._handover_mode = None
+        self.takeoff = None
         self._last_jumps = 0
         self._status_ms = -1
         self.stale.reset()
@@ -272,10 +284,12 @@ class Service:
             raise Refused("no hover throttle: MOT_THST_HOVER unreadable; give vehicle.hover_throttle")
         src = " (MOT_THST_HOVER)" if c.vehicle.hover_throttle is None else ""
         self.out(f"hover throttle {hover:.3f}{src}")
+        angle_max = await self._vehicle_angle_max_deg()
         await self._get_origin_home()
         s = self.tracker.state
         assert s.p_ned is not None
-        self.setup = prepare_flight(c, origin=s.origin, home=s.home, start_ned=s.p_ned, hover_throttle=hover)
+        self.setup = prepare_flight(c, origin=s.origin, home=s.home, start_ned=s.p_ned, hover_throttle=hover,
+                                    angle_max_deg=angle_max, landed=self._landed(s))
         for w in self.setup.warnings:
             self.out(f"WARNING: {w}")
         self._describe_plan(self.setup)
@@ -286,6 +300,32 @@ class Service:
                 raise Refused(f"could not set GUID_OPTIONS to {gi | 8} (no confirmation from the vehicle)")
             self.out(f"GUID_OPTIONS set to {gi | 8} (thrust as thrust)")
         await self._take_control()
+
+    async def _vehicle_angle_max_deg(self) -> float:
+        """The vehicle's lean-angle limit: vehicle.angle_max_deg, else ANGLE_MAX (centidegrees), else
+        ATC_ANGLE_MAX (degrees; ArduPilot 4.7 renamed it), else ArduCopter's default 30 deg, said."""
+        given = self.cfg.vehicle.angle_max_deg
+        if given is not None:
+            self.out(f"lean-angle limit {given:g} deg (vehicle.angle_max_deg)")
+            return float(given)
+        v = await self.link.read_param("ANGLE_MAX", retries=3)
+        if v is not None and 100.0 <= v < 9000.0:
+            self.out(f"lean-angle limit {v / 100.0:g} deg (ANGLE_MAX)")
+            return v / 100.0
+        v = await self.link.read_param("ATC_ANGLE_MAX", retries=3)
+        if v is not None and 1.0 <= v < 90.0:
+            self.out(f"lean-angle limit {v:g} deg (ATC_ANGLE_MAX)")
+            return float(v)
+        self.out("WARNING: neither ANGLE_MAX nor ATC_ANGLE_MAX could be read: assuming ArduCopter's default "
+                 "lean-angle limit of 30 deg; set vehicle.angle_max_deg")
+        return 30.0
+
+    @staticmethod
+    def _landed(s: Any) -> bool | None:
+        """The vehicle's own word on being on the ground (EXTENDED_SYS_STATE); None if it never said."""
+        if s.landed_state is None:
+            return None
+        return bool(s.landed_state == LANDED_ON_GROUND)
 
     def _describe_plan(self, setup: FlightSetup) -> None:
         self.out(f"mission: {len(setup.waypoints_ned)} waypoints, {len(setup.obstacles)} obstacles, "
@@ -350,10 +390,47 @@ class Service:
             self.guidance.resume()   # the samples before the pause are no increment of (10)
         self.stale.feed(time.monotonic(), self.tracker.state.time_boot_ms)
         finished = self.last_cmd is not None and self.last_cmd.finished
-        self.phase = Phase.HOVERING if finished else Phase.FLYING
+        self.takeoff = None
+        if not finished and self._on_the_ground():
+            self.takeoff = self._new_takeoff()
+            self.phase = Phase.TAKEOFF
+            why += f": taking off to {self.takeoff.settings.handover_height_m:.2f} m first"
+        else:
+            self.phase = Phase.HOVERING if finished else Phase.FLYING
         self.out(why)
         self.link.statustext(f"mavguide: {why}")
         self.notifier.status(why)
+
+    def _ground_d(self) -> float:
+        """D of the ground under the vehicle: where it sits now if it says it is landed, else the
+        plan's ground (the vehicle's home, or the start position)."""
+        s = self.tracker.state
+        if self._landed(s) and s.p_ned is not None:
+            return float(s.p_ned[2])
+        if self.setup is not None and self.setup.ground_d_m is not None:
+            return float(self.setup.ground_d_m)
+        return float(s.p_ned[2]) if s.p_ned is not None else 0.0
+
+    def _on_the_ground(self) -> bool:
+        """On the ground by the vehicle's landed state; without one, lower than the hand-over height
+        above the plan's ground."""
+        s = self.tracker.state
+        landed = self._landed(s)
+        if landed is not None:
+            return landed
+        if s.p_ned is None:
+            return True
+        return self._ground_d() - float(s.p_ned[2]) < self.cfg.handover_height_m
+
+    def _new_takeoff(self) -> Takeoff:
+        assert self.setup is not None
+        g = self.setup.guidance_config
+        settings = TakeoffSettings(climb_mps=self.cfg.takeoff.climb_mps,
+                                   handover_height_m=self.cfg.handover_height_m)
+        self._takeoff_start_ms = self.tracker.state.time_boot_ms
+        return Takeoff(settings, ground_d_m=self._ground_d(), hover_throttle=g.hover_throttle,
+                       mass_kg=g.mass_kg, gravity_mps2=g.gravity_mps2, yaw_rad=math.radians(g.yaw_deg),
+                       waypoint_index=int(getattr(self.guidance, "waypoint_index", 0)))
 
     async def _wait_state(self, pred: Callable[[Any], bool], timeout_s: float,
                           resend: Callable[[], None] | None = None) -> bool:
@@ -383,6 +460,7 @@ class Service:
     def _request_streams(self) -> None:
         self.link.request_interval(MSG_LOCAL_POSITION_NED, self.T)
         self.link.request_interval(MSG_ATTITUDE, self.T)
+        self.link.request_interval(MSG_EXTENDED_SYS_STATE, EXTENDED_SYS_STATE_PERIOD_S)
 
     # -- messages and the control step ---------------------------------------------------------
     def _on_raw(self, raw: bytes, outgoing: bool) -> None:
@@ -534,7 +612,9 @@ class Service:
         self._last_step_ms = s.time_boot_ms
         prev = self.last_cmd
         t_step = time.perf_counter()
-        cmd: Command = self.guidance.step(s.p_ned, s.v_ned)
+        cmd: Command | None = self._takeoff_step(s) if self.phase == Phase.TAKEOFF else None
+        if cmd is None:
+            cmd = self.guidance.step(s.p_ned, s.v_ned)
         self.step_times_s.append(time.perf_counter() - t_step)
         jumps = getattr(self.guidance, "position_jumps", 0)
         if jumps != self._last_jumps and gap_ms > 1500 * self.T:
@@ -545,7 +625,7 @@ class Service:
             self.out(f"WARNING: position jump of {size:.2f} m (EKF reset / GPS glitch): "
                      "not taken as a velocity, flying on from the new estimate")
             self.link.statustext(f"mavguide: position jump {size:.1f} m", mavlink.MAV_SEVERITY_WARNING)
-        ok = s.armed and s.in_mode(self.cfg.guided_mode)
+        ok = s.armed and s.in_mode(self.cfg.guided_mode) and self.phase in COMMANDING_PHASES
         t_call = time.perf_counter()
         sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
         latency = time.perf_counter() - t_recv
@@ -562,6 +642,24 @@ class Service:
         self._status_line(s.time_boot_ms)
         if self.solver.record(cmd.solver_status):
             self._trip(f"{self.solver.consecutive} consecutive solver failures")
+
+    def _takeoff_step(self, s: Any) -> Command | None:
+        """The take-off's command, or None once airborne: then the MPC flies from this sample on, its
+        increment and u_{k-1} started afresh (the take-off's samples are no increment of (10))."""
+        assert self.takeoff is not None
+        cmd = self.takeoff.step(s.p_ned, s.v_ned)
+        if self.takeoff.airborne and self._landed(s) is not True:
+            if hasattr(self.guidance, "resume"):
+                self.guidance.resume()
+            self.phase = Phase.FLYING
+            took = (s.time_boot_ms - self._takeoff_start_ms) / 1000.0
+            self._say(f"airborne at {self.takeoff.height_m:.2f} m after {took:.1f} s: flying the mission")
+            self.takeoff = None
+            return None
+        if s.time_boot_ms - self._takeoff_start_ms > 1000.0 * self.cfg.takeoff.timeout_s:
+            self._trip(f"take-off: not airborne {self.cfg.takeoff.timeout_s:g} s after the start "
+                       f"({self.takeoff.height_m:.2f} m up)")
+        return cmd
 
     def _events(self, prev: Command | None, cmd: Command) -> None:
         assert self.setup is not None

@@ -7,6 +7,7 @@ position box is the mission's bounding box plus a margin, or the inclusion fence
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +35,7 @@ class FlightSetup:
     end_action: str = "hover"          # 'hover' | 'land' | 'rtl'
     lines: list[int] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
+    ground_d_m: float | None = None    # D (EKF-origin NED) of the ground under the mission
 
 
 def _geopoint(t: tuple[float, float, float] | None) -> Any:
@@ -58,8 +60,14 @@ def _box_from_fence(fence: Any) -> tuple[FloatArray, FloatArray] | None:
 
 def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | None,
                    home: tuple[float, float, float] | None, start_ned: FloatArray,
-                   hover_throttle: float) -> FlightSetup:
-    """Load and check mission, obstacles and fence; raise Refused listing every problem."""
+                   hover_throttle: float, angle_max_deg: float | None = None,
+                   landed: bool | None = None) -> FlightSetup:
+    """Load and check mission, obstacles and fence; raise Refused listing every problem.
+
+    ``angle_max_deg``: the vehicle's lean-angle limit (ANGLE_MAX): the outgoing tilt limit is the
+    smaller of it and the configured / thrust-box one, with a warning when the box implies more.
+    ``landed``: the vehicle's landed state (EXTENDED_SYS_STATE) at planning time; the ground under
+    the mission is the start position when landed, else the vehicle's home (else the start)."""
     from mavguide.files import mission as mission_mod
     from mavguide.files import plan as plan_mod
 
@@ -101,9 +109,12 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     mass = cfg.vehicle.mass_kg if cfg.vehicle.mass_kg is not None else cfg.guidance.mass_kg
     base = GuidanceConfig.model_validate(
         {**cfg.guidance.model_dump(), "mass_kg": mass, "hover_throttle": hover_throttle})
+    tilt_warnings: list[str] = []
+    if angle_max_deg is not None:
+        base, tilt_warnings = limit_tilt(base, float(angle_max_deg))
     extra_warnings = [] if home is not None else [
         "no HOME_POSITION from the vehicle: relative altitudes are taken above the EKF origin"]
-    extra_warnings += replaced_guidance_settings(cfg) + fence_warnings
+    extra_warnings += replaced_guidance_settings(cfg) + fence_warnings + tilt_warnings
     geo_home = _geopoint(home) if home is not None else geo_origin
     mission_path = cfg.path(cfg.mission.file)
     try:
@@ -118,10 +129,21 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     wps = np.asarray(fp.waypoints_ned, dtype=float).reshape(-1, 3)
     if len(wps) == 0:
         raise Refused(f"{mission_path}: no waypoint to fly")
+    start = np.asarray(start_ned, dtype=float).reshape(3)
+    ground_d = ground_under_mission(start, landed=landed, origin=geo_origin,
+                                    home=_geopoint(home) if home is not None else None)
     if fence_box is not None:
         lo, hi = fence_box
+        hi = hi.copy()
+        hi[2] = min(hi[2], ground_d - cfg.mission.min_height_m)   # the ground is a constraint too
     else:
-        lo, hi = mission_box_with_start(wps, np.asarray(start_ned, dtype=float), cfg.mission.box_margin_m)
+        lo, hi = mission_box_with_start(wps, start, cfg.mission.box_margin_m, ground_d=ground_d,
+                                        min_height_m=cfg.mission.min_height_m)
+    low = [i for i, w in enumerate(wps) if w[2] > ground_d - cfg.mission.min_height_m + 1e-9]
+    if low:
+        raise Refused(f"{mission_path}: waypoints lower than mission.min_height_m = "
+                      f"{cfg.mission.min_height_m:g} m above the ground: "
+                      + ", ".join(f"#{i + 1} ({ground_d - wps[i][2]:.2f} m)" for i in low))
     outside = [i for i, w in enumerate(wps) if np.any(w < lo) or np.any(w > hi)]
     if outside:
         raise Refused("waypoints outside the fence: " + ", ".join(f"#{i + 1}" for i in outside))
@@ -134,7 +156,38 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         hold_s=getattr(fp, "hold_s", None), end_action=end,
         lines=[int(x) for x in (getattr(fp, "lines", None) or [])],
         warnings=extra_warnings + [_fmt(mission_path, w) for w in (getattr(fp, "warnings", None) or [])],
+        ground_d_m=ground_d,
     )
+
+
+def limit_tilt(config: GuidanceConfig, angle_max_deg: float) -> tuple[GuidanceConfig, list[str]]:
+    """The config with its outgoing tilt limit at most the vehicle's ``angle_max_deg``, and a warning
+    when the thrust box (5) or the configured tilt implies more (the vehicle would clip it itself,
+    and the MPC would plan with lateral authority it does not get)."""
+    from mavguide.guidance.attitude import command_limits
+
+    _, _, tilt_rad = command_limits(config)
+    tilt_deg = math.degrees(tilt_rad)
+    if tilt_deg <= angle_max_deg + 1e-9:
+        return config, []
+    src = "guidance.tilt_max_deg" if config.tilt_max_deg is not None else "the thrust box (guidance.f_min_ned/f_max_ned)"
+    warning = (f"{src} implies tilts up to {tilt_deg:.1f} deg, beyond the vehicle's lean-angle limit of "
+               f"{angle_max_deg:g} deg (ANGLE_MAX): commands are limited to {angle_max_deg:g} deg")
+    limited = GuidanceConfig.model_validate({**config.model_dump(), "tilt_max_deg": float(angle_max_deg)})
+    return limited, [warning]
+
+
+def ground_under_mission(start_ned: FloatArray, *, landed: bool | None, origin: Any, home: Any) -> float:
+    """D (EKF-origin NED) of the ground under the mission: the start position if the vehicle says it
+    is landed; else the vehicle's home (HOME_POSITION is where it armed or was set, on the ground);
+    else the start position (a vehicle that never said otherwise is taken as on the ground)."""
+    if landed:
+        return float(start_ned[2])
+    if home is not None and origin is not None:
+        from mavguide.files.geodesy import geodetic_to_ned
+
+        return float(geodetic_to_ned(home.lat_deg, home.lon_deg, home.alt_m, origin)[2])
+    return float(start_ned[2])
 
 
 def replaced_guidance_settings(cfg: ServiceConfig) -> list[str]:
@@ -148,12 +201,14 @@ def replaced_guidance_settings(cfg: ServiceConfig) -> list[str]:
     return [f"guidance.{k} is not used: the service flies with {v}" for k, v in instead.items() if k in given]
 
 
-def mission_box_with_start(waypoints_ned: FloatArray, start_ned: FloatArray,
-                           margin_m: float) -> tuple[FloatArray, FloatArray]:
-    """The mission's bounding box (waypoints, start, ground) grown by ``margin_m`` on every side."""
+def mission_box_with_start(waypoints_ned: FloatArray, start_ned: FloatArray, margin_m: float, *,
+                           ground_d: float, min_height_m: float) -> tuple[FloatArray, FloatArray]:
+    """The mission's bounding box (waypoints, start) grown by ``margin_m``, its bottom
+    ``min_height_m`` above the ground ``ground_d`` (mavguide.files.plan.mission_box)."""
     from mavguide.files.plan import mission_box
 
-    lo, hi = mission_box(waypoints_ned, margin_m, start_ned=start_ned)
+    lo, hi = mission_box(waypoints_ned, margin_m, start_ned=start_ned, ground_d=ground_d,
+                         min_height_m=min_height_m)
     return np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
 
 

@@ -23,7 +23,8 @@ class Phase(StrEnum):
     CONNECTING = "connecting"        # waiting for the vehicle's heartbeat
     PREFLIGHT = "preflight"          # reading parameters, origin, home; planning
     WAITING = "waiting"              # waiting for the pilot to arm / select guided mode
-    FLYING = "flying"                # commanding the vehicle
+    TAKEOFF = "takeoff"              # armed on the ground: the bounded take-off until airborne
+    FLYING = "flying"                # commanding the vehicle (the MPC)
     HOVERING = "hovering"            # at the last waypoint, still commanding (hover)
     PILOT = "pilot"                  # mode taken away by the pilot: hands off
     FAILSAFE = "failsafe"            # failsafe mode commanded, hands off
@@ -32,7 +33,10 @@ class Phase(StrEnum):
     DONE = "done"
 
 
-COMMANDING_PHASES = (Phase.FLYING, Phase.HOVERING)
+COMMANDING_PHASES = (Phase.TAKEOFF, Phase.FLYING, Phase.HOVERING)
+
+# EXTENDED_SYS_STATE.landed_state (MAV_LANDED_STATE)
+LANDED_UNDEFINED, LANDED_ON_GROUND, LANDED_IN_AIR, LANDED_TAKEOFF, LANDED_LANDING = 0, 1, 2, 3, 4
 
 
 @dataclass(frozen=True, slots=True)
@@ -49,6 +53,7 @@ class VehicleState:
     attitude_time_boot_ms: int = -1
     origin: tuple[float, float, float] | None = None   # lat, lon deg; alt m AMSL
     home: tuple[float, float, float] | None = None
+    landed_state: int | None = None      # EXTENDED_SYS_STATE.landed_state; None: never heard (or undefined)
 
     @property
     def guided(self) -> bool:
@@ -136,6 +141,9 @@ class VehicleTracker:
                                  attitude_time_boot_ms=int(msg.time_boot_ms))
         elif t == "GPS_GLOBAL_ORIGIN":
             self.state = replace(s, origin=(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3))
+        elif t == "EXTENDED_SYS_STATE":
+            ls = int(msg.landed_state)
+            self.state = replace(s, landed_state=ls if ls != LANDED_UNDEFINED else None)
         elif t == "HOME_POSITION":
             self.state = replace(s, home=(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3))
         return False

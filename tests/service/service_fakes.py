@@ -102,7 +102,8 @@ class FakeVehicle:
         self.thrust = 0.0
         self.t = 0.0
         self.intervals: dict[int, float] = {}
-        self.params = {"GUID_OPTIONS": float(self.guid_options), "MOT_THST_HOVER": self.hover}
+        self.params = {"GUID_OPTIONS": float(self.guid_options), "MOT_THST_HOVER": self.hover,
+                       "ANGLE_MAX": 3000.0}
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True)
 
@@ -155,7 +156,15 @@ class FakeVehicle:
                         self._send("local_position_ned_send", tb, *self.p, *self.v)
                     elif mid == 30:
                         self._send("attitude_send", tb, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+                    elif mid == 245:
+                        self._send("extended_sys_state_send", 0, self.landed_state)
             time.sleep(max(0.0, dt / self.speedup - (time.monotonic() - t_wall)))
+
+    @property
+    def landed_state(self) -> int:
+        """MAV_LANDED_STATE as ArduCopter reports it: on the ground until it has left it."""
+        on_ground = self.p[2] >= 0.0 and abs(self.v[2]) < 1e-6
+        return ml.MAV_LANDED_STATE_ON_GROUND if on_ground or not self.armed else ml.MAV_LANDED_STATE_IN_AIR
 
     def _physics(self, dt: float) -> None:
         self.t += dt

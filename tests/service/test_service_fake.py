@@ -52,8 +52,9 @@ def patched_plan(monkeypatch: pytest.MonkeyPatch) -> dict[str, Any]:
     opts: dict[str, Any] = {"end": "hover"}
 
     def fake_prepare(cfg: ServiceConfig, *, origin: Any, home: Any, start_ned: Any,
-                     hover_throttle: float) -> FlightSetup:
+                     hover_throttle: float, **more: Any) -> FlightSetup:
         opts["hover_throttle"] = hover_throttle
+        opts.update(more)
         return FlightSetup(guidance_config=GuidanceConfig(hover_throttle=hover_throttle),
                            waypoints_ned=WAYPOINTS, obstacles=[], obstacle_names=[], end_action=opts["end"])
 
@@ -240,7 +241,7 @@ def test_solver_failures_lead_to_the_failsafe_mode(tmp_path: Any, patched_plan: 
 
         async def script() -> None:
             await until(lambda: 17 in v.modes_requested)  # BRAKE
-            assert svc.steps == 15 + 5 - 1               # 5 braking steps: steps 15..19
+            assert svc.guidance.steps == 15 + 5 - 1      # 5 braking MPC steps: 15..19 (after the take-off)
             v.armed = False
 
         code = asyncio.run(run_with(svc, script))
