@@ -1,5 +1,9 @@
-# Four convex obstacles for the paper's scenario (Section 4.2), in local NED (z down) around the
-# home row of paper.waypoints. The paper does not give its obstacles; this design is explained in
+# Four convex obstacles for the paper's scenario (Section 4.2), in local NED (z down) relative to the
+# home row of paper.waypoints (frame: mission_home below): N = E = 0 is the home row's position and
+# D = 0 its altitude, the ground there. mavguide moves them into the EKF origin's NED once, with the
+# waypoints: on a real ArduCopter the origin is set at GPS lock about 0.7 m from home, and obstacles
+# that stayed put in local NED while the waypoints moved ran leg 1 at 0.33 m from wall_leg1 instead
+# of 1 m. The paper does not give its obstacles; this design is explained in
 # the README (Monte Carlo). Waypoints, at 1 m height (D = -1):
 #   w1 (1, 1)  ->  w2 (12.5, 1)  ->  w3 (12.5, 13)  ->  w4 (1, 13)     (N, E in metres)
 #
@@ -26,9 +30,10 @@
 #    corner_w2: its slanted face on leg 2, E >= 12 on leg 3; corner_w3: E <= 14.9.
 #  * pillar stands inside the square, >= 4 m from every leg: never perceived, never reached; it
 #    checks that obstacles beyond beta are ignored (14) and exercises the prism format.
-# Heights: from the ground (D = 0) to 3 m (D = -3), above the flight level of 1 m.
+# Heights: from the ground at the home row (D = 0) to 3 m above it (D = -3), above the flight level of 1 m.
 # No safety margin, so that "inside" means inside the polytope itself (check --json's A p < b).
 # Measured (mavguide-sitl montecarlo-paper, 100 runs per campaign, seed 0): see the README.
+frame: mission_home
 margin_m: 0.0
 obstacles:
   - name: wall_leg1

@@ -241,8 +241,8 @@ def parse_origin(text: str, option: str = "--origin") -> GeoPoint:
 def load_guidance_config(path: str | Path) -> tuple[GuidanceConfig, bool]:
     """A GuidanceConfig from YAML (its ``guidance:`` section if any), and whether it sets the box."""
     raw = load_yaml_file(path)
-    if isinstance(raw, dict) and "guidance" in raw:
-        raw = raw["guidance"]
+    if isinstance(raw, dict) and ("guidance" in raw or "mission" in raw):  # a service config
+        raw = raw.get("guidance")
         if raw is None:
             raw = {}
         if not isinstance(raw, dict):

@@ -12,7 +12,9 @@ from hypothesis import strategies as st
 
 from mavguide.config import ConfigError
 from mavguide.files import bundled_path
+from mavguide.files.frames import Frames, mission_home_point
 from mavguide.files.geodesy import GeoPoint
+from mavguide.files.mission import load_mission
 from mavguide.files.obstacles import load_obstacles, parse_obstacles
 
 ORIGIN = GeoPoint(-35.363261, 149.165230, 584.0)
@@ -136,8 +138,15 @@ def test_missing_and_binary_files(tmp_path: Path) -> None:
 
 
 def test_bundled_paper_obstacles_load() -> None:
-    obs = load_obstacles(bundled_path("paper-obstacles.yaml"))
+    # the file declares frame: mission_home (the home row of paper.waypoints)
+    home = mission_home_point(load_mission(bundled_path("paper.waypoints")))
+    assert home == ORIGIN
+    obs = load_obstacles(bundled_path("paper-obstacles.yaml"), frames=Frames(ORIGIN, mission_home=home))
     assert [o.name for o in obs] == ["wall_leg1", "corner_w2", "corner_w3", "pillar"]
+    np.testing.assert_allclose(obs[0].polytope.vertices.max(axis=0), [13.0, 0.0, 0.0])  # origin = home row
+    # without any reference point the declared frame cannot be placed
+    with pytest.raises(ConfigError, match="frame: mission_home"):
+        load_obstacles(bundled_path("paper-obstacles.yaml"))
 
 
 @settings(max_examples=300, deadline=None)
