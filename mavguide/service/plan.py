@@ -170,7 +170,8 @@ def limit_tilt(config: GuidanceConfig, angle_max_deg: float) -> tuple[GuidanceCo
     tilt_deg = math.degrees(tilt_rad)
     if tilt_deg <= angle_max_deg + 1e-9:
         return config, []
-    src = "guidance.tilt_max_deg" if config.tilt_max_deg is not None else "the thrust box (guidance.f_min_ned/f_max_ned)"
+    src = ("guidance.tilt_max_deg" if config.tilt_max_deg is not None
+           else "the thrust box (guidance.f_min_ned/f_max_ned)")
     warning = (f"{src} implies tilts up to {tilt_deg:.1f} deg, beyond the vehicle's lean-angle limit of "
                f"{angle_max_deg:g} deg (ANGLE_MAX): commands are limited to {angle_max_deg:g} deg")
     limited = GuidanceConfig.model_validate({**config.model_dump(), "tilt_max_deg": float(angle_max_deg)})

@@ -46,9 +46,12 @@ class ToyGuidance:
         self.radius = radius_m
         self.steps = 0
         self.fail_from_step = fail_from_step
+        self.first_p: np.ndarray | None = None
 
     def step(self, p_ned: np.ndarray, v_ned: np.ndarray) -> Command:
         self.steps += 1
+        if self.first_p is None:
+            self.first_p = np.array(p_ned, dtype=float)
         if np.linalg.norm(p_ned - self.w[self.j]) < self.radius and self.j < len(self.w) - 1:
             self.j += 1
         finished = self.j == len(self.w) - 1 and np.linalg.norm(p_ned - self.w[self.j]) < self.radius
@@ -89,6 +92,7 @@ class FakeVehicle:
     freeze_position: bool = False
     ignore_mode_commands: bool = False
     blackout: bool = False
+    arming_delay_s: float = 0.0     # motors give no thrust this long after arming (ArduCopter: 2 s + spool)
     targets: list[Sent] = field(default_factory=list)
     modes_requested: list[int] = field(default_factory=list)
 
@@ -102,6 +106,7 @@ class FakeVehicle:
         self.thrust = 0.0
         self.t = 0.0
         self.intervals: dict[int, float] = {}
+        self.armed_at: float | None = None
         self.params = {"GUID_OPTIONS": float(self.guid_options), "MOT_THST_HOVER": self.hover,
                        "ANGLE_MAX": 3000.0}
         self._stop = threading.Event()
@@ -168,15 +173,23 @@ class FakeVehicle:
 
     def _physics(self, dt: float) -> None:
         self.t += dt
+        if self.armed and self.armed_at is None:
+            self.armed_at = self.t
+        elif not self.armed:
+            self.armed_at = None
+        motors = self.armed_at is not None and self.t - self.armed_at >= self.arming_delay_s
         if self.armed and self.mode in (4, 20):
-            acc = body_z_in_ned(self.q) * (-self.thrust / self.hover * G) + np.array([0, 0, G])
+            thrust = self.thrust if motors else 0.0
+            acc = body_z_in_ned(self.q) * (-thrust / self.hover * G) + np.array([0, 0, G])
+        elif self.armed and self.mode == 5:   # LOITER: holds where it is
+            acc = -2.0 * self.v
         elif self.armed and self.mode == 9:   # LAND: descend at 1 m/s
             acc = 2.0 * (np.array([0, 0, 1.0]) - self.v)
         else:
             acc = -2.0 * self.v + np.array([0, 0, G if self.p[2] < 0 else 0.0])
         self.v = self.v + acc * dt
         self.p = self.p + self.v * dt
-        if self.p[2] > 0:                     # the ground
+        if self.p[2] >= 0 and self.v[2] >= 0:  # the ground
             self.p[2] = 0.0
             self.v = np.zeros(3)
             if self.mode == 9 and self.armed:

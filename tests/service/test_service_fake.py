@@ -370,3 +370,62 @@ def test_failsafe_mode_is_resent_until_applied_but_never_against_the_pilot(tmp_p
 
         code = asyncio.run(run_with(svc, script))
     assert code == EXIT_REFUSED
+
+
+def test_takeoff_waits_out_the_arming_delay_without_winding_up(tmp_path: Any, patched_plan: Any) -> None:
+    """ArduCopter holds the motors at zero for 2 s after arming and spools up for 0.5 s: the take-off
+    command stays the same bounded one all that time, and the guidance starts only when airborne."""
+    lines: list[str] = []
+    hover = 0.4
+    with FakeVehicle(speedup=SPEEDUP, hover=hover, arming_delay_s=2.5) as v:
+        cfg = make_cfg(v.port, tmp_path, exit_when_hovering_s=1.0)
+        svc = Service(cfg, guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+        code = asyncio.run(run_with(svc, timeout_s=60))
+        targets = list(v.targets)
+        t_arm = v.armed_at
+    assert code == EXIT_OK, lines
+    assert t_arm is not None
+    dead = [s.thrust for s in targets if s.armed and s.t < t_arm + 2.45]   # the motors start at +2.5 s
+    assert len(dead) >= 10                                     # samples at 10 Hz while nothing moves
+    assert max(dead) - min(dead) < 1e-6                        # constant: nothing winds up
+    assert hover < max(dead) <= hover * 1.3                    # enough to lift, bounded
+    toy = svc.guidance
+    assert toy.first_p is not None and -toy.first_p[2] >= 0.5 - 1e-9   # the MPC's first sample: 0.5 m up
+    assert any("airborne at" in ln for ln in lines)
+    assert any("taking off to 0.50 m first" in ln for ln in lines)
+
+
+def test_takeoff_that_never_lifts_is_a_failsafe(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP, arming_delay_s=1e9) as v:     # the motors never run
+        cfg = make_cfg(v.port, tmp_path)
+        cfg = cfg.model_copy(update={"takeoff": cfg.takeoff.model_copy(update={"timeout_s": 3.0})})
+        svc = Service(cfg, guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: LAND in v.modes_requested)
+            v.armed = False
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_REFUSED
+    assert any("FAILSAFE: take-off: not airborne 3 s" in ln for ln in lines), lines
+    assert svc.guidance.steps == 0                             # the MPC never flew
+
+
+def test_a_vehicle_already_flying_skips_the_takeoff(tmp_path: Any, patched_plan: Any) -> None:
+    lines: list[str] = []
+    v = FakeVehicle(speedup=SPEEDUP)
+    v.p = np.array([0.0, 0.0, -2.0])                           # the pilot flew it up in another mode
+    v.mode, v.armed = LOITER, True
+    with v:
+        svc = Service(make_cfg(v.port, tmp_path, arm="pilot", exit_when_hovering_s=0.5),
+                      guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: svc.phase.value == "waiting")
+            v.mode = GUIDED_NOGPS
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_OK, lines
+    assert not any("taking off" in ln for ln in lines)
+    assert svc.guidance.first_p is not None and svc.guidance.first_p[2] < -1.5
