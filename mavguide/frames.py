@@ -3,6 +3,11 @@
 Everything inside mavguide is local NED in SI units. The paper's ground frame is Z-up
 (X_G, Y_G, Z_G); it maps to NED as N = X_G, E = Y_G, D = -Z_G (a reflection, not a rotation).
 Mission files carry altitudes (up); they become D = -(alt - alt_ref).
+
+Local NED is always around the EKF origin (GPS_GLOBAL_ORIGIN, LOCAL_POSITION_NED's frame). Which
+geodetic point a *file's* local coordinates are relative to (the mission's home row, the vehicle's
+home, the EKF origin or a given lat/lon/alt) and the one translation into the EKF origin's NED are in
+:mod:`mavguide.files.frames`.
 """
 
 from __future__ import annotations
