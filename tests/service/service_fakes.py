@@ -107,6 +107,8 @@ class FakeVehicle:
         self.t = 0.0
         self.intervals: dict[int, float] = {}
         self.armed_at: float | None = None
+        self._mode_seen = self.mode
+        self._have_target = False
         self.params = {"GUID_OPTIONS": float(self.guid_options), "MOT_THST_HOVER": self.hover,
                        "ANGLE_MAX": 3000.0}
         self._stop = threading.Event()
@@ -178,7 +180,11 @@ class FakeVehicle:
         elif not self.armed:
             self.armed_at = None
         motors = self.armed_at is not None and self.t - self.armed_at >= self.arming_delay_s
-        if self.armed and self.mode in (4, 20):
+        if self.mode != self._mode_seen:      # ArduCopter enters guided holding, until a first target
+            self._mode_seen, self._have_target = self.mode, False
+        if self.armed and self.mode in (4, 20) and not self._have_target and self.p[2] < 0:
+            acc = -2.0 * self.v
+        elif self.armed and self.mode in (4, 20):
             thrust = self.thrust if motors else 0.0
             acc = body_z_in_ned(self.q) * (-thrust / self.hover * G) + np.array([0, 0, G])
         elif self.armed and self.mode == 5:   # LOITER: holds where it is
@@ -200,6 +206,7 @@ class FakeVehicle:
         if t == "SET_ATTITUDE_TARGET":
             self.targets.append(Sent(self.t, self.mode, self.armed, float(m.thrust)))  # type: ignore[attr-defined]
             if self.armed and self.mode in (4, 20):
+                self._have_target = True
                 self.q = np.array(m.q, dtype=float)  # type: ignore[attr-defined]
                 self.thrust = float(m.thrust)  # type: ignore[attr-defined]
         elif t == "PARAM_REQUEST_READ":
