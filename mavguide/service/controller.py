@@ -330,11 +330,16 @@ class Service:
     def _describe_plan(self, setup: FlightSetup) -> None:
         self.out(f"mission: {len(setup.waypoints_ned)} waypoints, {len(setup.obstacles)} obstacles, "
                  f"end: {setup.end_action}")
+        for line in setup.info:
+            self.out(f"  {line}")
         for i, w in enumerate(setup.waypoints_ned):
             self.out(f"  w{i + 1} NED ({w[0]:.2f}, {w[1]:.2f}, {w[2]:.2f})")
         g = setup.guidance_config
         lo, hi = (tuple(round(x, 1) for x in b) for b in (g.r_min_ned, g.r_max_ned))
         self.out(f"position box NED {lo}..{hi}")
+        if setup.ground_d_m is not None:
+            self.out(f"ground D {setup.ground_d_m:.2f} m; the box's bottom is {setup.ground_d_m - hi[2]:.2f} m "
+                     "above it (only the take-off flies lower)")
 
     async def _get_origin_home(self) -> None:
         for _ in range(3):

@@ -36,6 +36,7 @@ class FlightSetup:
     lines: list[int] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
     ground_d_m: float | None = None    # D (EKF-origin NED) of the ground under the mission
+    info: list[str] = field(default_factory=list)   # frames and offsets, for the startup log
 
 
 def _geopoint(t: tuple[float, float, float] | None) -> Any:
@@ -64,12 +65,21 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
                    landed: bool | None = None) -> FlightSetup:
     """Load and check mission, obstacles and fence; raise Refused listing every problem.
 
+    Frames: everything ends in the EKF-origin NED that LOCAL_POSITION_NED uses
+    (``mavguide.files.frames.Frames`` of the EKF origin, the vehicle's home and the mission's home
+    row): global waypoints through the origin (relative altitudes above the vehicle's home, as
+    ArduPilot flies them), obstacle files in the frame they declare (default: the mission's home
+    row), fences by lat/lon. A home row farther than ``mission.max_home_distance_m`` from the
+    vehicle's home is refused. ``FlightSetup.info`` has the offsets between the three points.
+
     ``angle_max_deg``: the vehicle's lean-angle limit (ANGLE_MAX): the outgoing tilt limit is the
     smaller of it and the configured / thrust-box one, with a warning when the box implies more.
     ``landed``: the vehicle's landed state (EXTENDED_SYS_STATE) at planning time; the ground under
-    the mission is the start position when landed, else the vehicle's home (else the start)."""
+    the mission is the start position when landed, else the vehicle's home (else the start). The
+    position box's bottom is ``mission.min_height_m`` above that ground."""
     from mavguide.files import mission as mission_mod
     from mavguide.files import plan as plan_mod
+    from mavguide.files.frames import Frames, home_row_problem, mission_home_point, offset_lines
 
     try:
         mission = mission_mod.load_mission(cfg.path(cfg.mission.file))
@@ -80,31 +90,14 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
                       "cannot be placed in LOCAL_POSITION_NED: wait for a GPS fix or set the origin "
                       "(SET_GPS_GLOBAL_ORIGIN)")
     geo_origin = _geopoint(origin)
-    obstacles: list[Polytope] = []
-    names: list[str] = []
-    if cfg.mission.obstacles:
-        from mavguide.files.obstacles import load_obstacles
-
-        try:
-            for ob in load_obstacles(cfg.path(cfg.mission.obstacles), origin=geo_origin):
-                obstacles.append(ob.polytope)
-                names.append(ob.name)
-        except ConfigError as e:
-            raise Refused(str(e)) from None
-    fence_box = None
-    fence_warnings: list[str] = []
-    if cfg.mission.fence:
-        from mavguide.files.fence import load_fence
-
-        try:
-            fence = load_fence(cfg.path(cfg.mission.fence), origin=geo_origin)
-        except ConfigError as e:
-            raise Refused(str(e)) from None
-        for ob in getattr(fence, "exclusions", []) or []:
-            obstacles.append(getattr(ob, "polytope", ob))
-            names.append(getattr(ob, "name", f"fence exclusion {len(names) + 1}"))
-        fence_box = _box_from_fence(fence)
-        fence_warnings = [_fmt(cfg.path(cfg.mission.fence), w) for w in getattr(fence, "warnings", ())]
+    vehicle_home = _geopoint(home) if home is not None else None
+    frames = Frames(geo_origin, vehicle_home, mission_home_point(mission, relative_to=vehicle_home))
+    info = offset_lines(frames)
+    far = home_row_problem(frames, cfg.mission.max_home_distance_m)
+    mission_path = cfg.path(cfg.mission.file)
+    if far is not None:
+        raise Refused(f"{mission_path}: {far} (the wrong mission for this field? "
+                      f"mission.max_home_distance_m = {cfg.mission.max_home_distance_m:g} m)")
 
     mass = cfg.vehicle.mass_kg if cfg.vehicle.mass_kg is not None else cfg.guidance.mass_kg
     base = GuidanceConfig.model_validate(
@@ -114,9 +107,7 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         base, tilt_warnings = limit_tilt(base, float(angle_max_deg))
     extra_warnings = [] if home is not None else [
         "no HOME_POSITION from the vehicle: relative altitudes are taken above the EKF origin"]
-    extra_warnings += replaced_guidance_settings(cfg) + fence_warnings + tilt_warnings
-    geo_home = _geopoint(home) if home is not None else geo_origin
-    mission_path = cfg.path(cfg.mission.file)
+    geo_home = vehicle_home if vehicle_home is not None else geo_origin
     try:
         fp = plan_mod.plan_mission(mission, origin=geo_origin, home=geo_home,
                                    start_ned=np.asarray(start_ned, dtype=float), config=base,
@@ -130,20 +121,51 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     if len(wps) == 0:
         raise Refused(f"{mission_path}: no waypoint to fly")
     start = np.asarray(start_ned, dtype=float).reshape(3)
-    ground_d = ground_under_mission(start, landed=landed, origin=geo_origin,
-                                    home=_geopoint(home) if home is not None else None)
-    if fence_box is not None:
-        lo, hi = fence_box
-        hi = hi.copy()
-        hi[2] = min(hi[2], ground_d - cfg.mission.min_height_m)   # the ground is a constraint too
+    if landed:
+        ground_d = float(start[2])
     else:
-        lo, hi = mission_box_with_start(wps, start, cfg.mission.box_margin_m, ground_d=ground_d,
-                                        min_height_m=cfg.mission.min_height_m)
-    low = [i for i, w in enumerate(wps) if w[2] > ground_d - cfg.mission.min_height_m + 1e-9]
+        g = frames.ground_d()
+        ground_d = float(g) if g is not None else float(start[2])
+    min_h = float(cfg.mission.min_height_m)
+    low = [i for i, w in enumerate(wps) if w[2] > ground_d - min_h + 1e-9]
     if low:
-        raise Refused(f"{mission_path}: waypoints lower than mission.min_height_m = "
-                      f"{cfg.mission.min_height_m:g} m above the ground: "
-                      + ", ".join(f"#{i + 1} ({ground_d - wps[i][2]:.2f} m)" for i in low))
+        raise Refused(f"{mission_path}: waypoints lower than mission.min_height_m = {min_h:g} m above "
+                      "the ground: " + ", ".join(f"#{i + 1} ({ground_d - wps[i][2]:.2f} m)" for i in low))
+    lo, hi = mission_box_with_start(wps, start, cfg.mission.box_margin_m, ground_d=ground_d,
+                                    min_height_m=min_h)
+
+    obstacles: list[Polytope] = []
+    names: list[str] = []
+    if cfg.mission.obstacles:
+        from mavguide.files.obstacles import load_obstacle_set
+
+        try:
+            oset = load_obstacle_set(cfg.path(cfg.mission.obstacles), frames=frames, box_top_d=float(lo[2]))
+        except ConfigError as e:
+            raise Refused(str(e)) from None
+        for ob in oset.obstacles:
+            obstacles.append(ob.polytope)
+            names.append(ob.name)
+        off = np.asarray(oset.offset_ned, dtype=float).reshape(3)
+        info.append(f"obstacles in frame {_frame_name(oset.frame)}: moved by NED "
+                    f"({off[0]:.2f}, {off[1]:.2f}, {off[2]:.2f}) m into the EKF-origin frame")
+    fence_warnings: list[str] = []
+    if cfg.mission.fence:
+        from mavguide.files.fence import load_fence
+
+        try:
+            fence = load_fence(cfg.path(cfg.mission.fence), frames=frames, d_range=(float(lo[2]), float(hi[2])))
+        except ConfigError as e:
+            raise Refused(str(e)) from None
+        for ob in getattr(fence, "exclusions", []) or []:
+            obstacles.append(getattr(ob, "polytope", ob))
+            names.append(getattr(ob, "name", f"fence exclusion {len(names) + 1}"))
+        fence_box = _box_from_fence(fence)
+        if fence_box is not None:            # the inclusion fence's N and E; up and down as above
+            lo = np.array([fence_box[0][0], fence_box[0][1], lo[2]])
+            hi = np.array([fence_box[1][0], fence_box[1][1], hi[2]])
+        fence_warnings = [_fmt(cfg.path(cfg.mission.fence), w) for w in getattr(fence, "warnings", ())]
+    extra_warnings += replaced_guidance_settings(cfg) + fence_warnings + tilt_warnings
     outside = [i for i, w in enumerate(wps) if np.any(w < lo) or np.any(w > hi)]
     if outside:
         raise Refused("waypoints outside the fence: " + ", ".join(f"#{i + 1}" for i in outside))
@@ -156,8 +178,15 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         hold_s=getattr(fp, "hold_s", None), end_action=end,
         lines=[int(x) for x in (getattr(fp, "lines", None) or [])],
         warnings=extra_warnings + [_fmt(mission_path, w) for w in (getattr(fp, "warnings", None) or [])],
-        ground_d_m=ground_d,
+        ground_d_m=ground_d, info=info,
     )
+
+
+def _frame_name(frame: Any) -> str:
+    if isinstance(frame, str):
+        return frame
+    lat, lon, alt = (getattr(frame, k, None) for k in ("lat_deg", "lon_deg", "alt_m"))
+    return f"lat {lat:.7f} lon {lon:.7f} alt {alt:.2f} m" if lat is not None else str(frame)
 
 
 def limit_tilt(config: GuidanceConfig, angle_max_deg: float) -> tuple[GuidanceConfig, list[str]]:
@@ -176,19 +205,6 @@ def limit_tilt(config: GuidanceConfig, angle_max_deg: float) -> tuple[GuidanceCo
                f"{angle_max_deg:g} deg (ANGLE_MAX): commands are limited to {angle_max_deg:g} deg")
     limited = GuidanceConfig.model_validate({**config.model_dump(), "tilt_max_deg": float(angle_max_deg)})
     return limited, [warning]
-
-
-def ground_under_mission(start_ned: FloatArray, *, landed: bool | None, origin: Any, home: Any) -> float:
-    """D (EKF-origin NED) of the ground under the mission: the start position if the vehicle says it
-    is landed; else the vehicle's home (HOME_POSITION is where it armed or was set, on the ground);
-    else the start position (a vehicle that never said otherwise is taken as on the ground)."""
-    if landed:
-        return float(start_ned[2])
-    if home is not None and origin is not None:
-        from mavguide.files.geodesy import geodetic_to_ned
-
-        return float(geodetic_to_ned(home.lat_deg, home.lon_deg, home.alt_m, origin)[2])
-    return float(start_ned[2])
 
 
 def replaced_guidance_settings(cfg: ServiceConfig) -> list[str]:
