@@ -226,7 +226,9 @@ def fit_box(scenario: Scenario, guidance: Any, margin_m: float | None) -> Any:
     from mavguide.files.plan import mission_box
 
     if margin_m is not None:
-        lo, hi = mission_box(scenario.waypoints_ned, margin_m, start_ned=scenario.start())
+        # the in-process runs fly from their start with the MPC (no take-off phase): the box's bottom
+        # is the ground itself (min_height_m = 0; D = 0, or the start if it is lower), never below it
+        lo, hi = mission_box(scenario.waypoints_ned, margin_m, start_ned=scenario.start(), min_height_m=0.0)
         guidance = GuidanceConfig.model_validate(
             {**guidance.model_dump(), "r_min_ned": tuple(lo.tolist()), "r_max_ned": tuple(hi.tolist())})
     lo_, hi_ = np.asarray(guidance.r_min_ned), np.asarray(guidance.r_max_ned)

@@ -338,8 +338,9 @@ class Service:
         lo, hi = (tuple(round(x, 1) for x in b) for b in (g.r_min_ned, g.r_max_ned))
         self.out(f"position box NED {lo}..{hi}")
         if setup.ground_d_m is not None:
-            self.out(f"ground D {setup.ground_d_m:.2f} m; the box's bottom is {setup.ground_d_m - hi[2]:.2f} m "
-                     "above it (only the take-off flies lower)")
+            above = setup.ground_d_m - hi[2]
+            self.out(f"ground D {setup.ground_d_m:.2f} m; the box's bottom is {above:.2f} m above it "
+                     "(only the take-off flies lower)")
 
     async def _get_origin_home(self) -> None:
         for _ in range(3):

@@ -154,7 +154,8 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         from mavguide.files.fence import load_fence
 
         try:
-            fence = load_fence(cfg.path(cfg.mission.fence), frames=frames, d_range=(float(lo[2]), float(hi[2])))
+            fence = load_fence(cfg.path(cfg.mission.fence), frames=frames,
+                               d_range=(float(lo[2]), float(hi[2])))
         except ConfigError as e:
             raise Refused(str(e)) from None
         for ob in getattr(fence, "exclusions", []) or []:

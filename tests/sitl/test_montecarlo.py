@@ -333,9 +333,9 @@ def test_a_mission_outside_the_position_box_is_refused(tmp_path: Path) -> None:
     far = Scenario(waypoints_ned=np.array([[0.0, 0.0, -2.0], [40.0, 0.0, -2.0]]))
     with pytest.raises(ConfigError, match="waypoint 2 .* outside the position box"):
         fit_box(far, GuidanceConfig(), None)
-    cfg = fit_box(far, GuidanceConfig(), 5.0)  # bounding box (0..40, 0, -2..0) grown by 5 m
+    cfg = fit_box(far, GuidanceConfig(), 5.0)  # bounding box (0..40, 0, -2..0) grown by 5 m, but
     assert cfg.r_min_ned == pytest.approx((-5.0, -5.0, -7.0))
-    assert cfg.r_max_ned == pytest.approx((45.0, 5.0, 5.0))
+    assert cfg.r_max_ned == pytest.approx((45.0, 5.0, 0.0))   # not below the ground under the start
 
 
 def test_cli_refuses_bad_input_without_traceback(tmp_path: Path) -> None:
