@@ -10,11 +10,26 @@ What it copies from ArduCopter (facts and sources in the project's ArduPilot not
 * Copter mode numbers: STABILIZE 0 (boot), GUIDED 4, LOITER 5, RTL 6, LAND 9, BRAKE 17,
   GUIDED_NOGPS 20. GUIDED, LOITER, RTL and BRAKE need a position estimate; LAND, STABILIZE and
   GUIDED_NOGPS do not. RTL, LAND and BRAKE cannot be armed in.
-* Arming (MAV_CMD_COMPONENT_ARM_DISARM) is refused until the position estimate and the EKF origin
-  exist ("PreArm: Need Position Estimate"); param2 = 2989 or 21196 forces it. Disarming in the air
-  is refused unless forced (21196). Home is set at arming. After a landing the vehicle disarms by
+* Boot timeline (:class:`BootTimeline`, simulated seconds since boot; ArduPilot notes 8): the EKF
+  origin is set at "GPS lock" (``origin_s``, real SITL 18.5 s; STATUSTEXT "EKF3 IMU0 origin set";
+  home is set then too), the pre-arm checks pass at ``prearm_s`` (22 s) and the position estimate
+  (LOCAL_POSITION_NED, the modes that need a position) exists from ``position_s`` (40 s;
+  STATUSTEXT "EKF3 IMU0 is using GPS").
+* Arming (MAV_CMD_COMPONENT_ARM_DISARM) is refused before the pre-arm checks pass, with a
+  STATUSTEXT "PreArm: ..." ("Need Position Estimate" before the origin, "EKF3 still initialising"
+  after it); param2 = 2989 or 21196 forces it. Disarming in the air is refused unless forced
+  (21196). Home is set at GPS lock and again at arming. After a landing the vehicle disarms by
   itself: at once (1 s land detector) in LAND and RTL, after DISARM_DELAY (10 s) of idling on the
   ground in the other modes.
+* Motors after arming (ArduCopter motors.cpp, AP_MotorsMulticopter spool states): zero for
+  ``arming_delay_s`` (ARMING_DELAY_SEC, 2.0 s), then ground idle; whenever a throttle above ground
+  idle is wanted the achievable throttle ramps from 0 to 1 over MOT_SPOOL_TIME (0.5 s) and ramps
+  down again while the vehicle sits on the ground at idle, so a take-off from the ground always
+  waits for the ramp (the ~0.3 s dead time seen at a hand-over on the real vehicle).
+* EXTENDED_SYS_STATE.landed_state: ON_GROUND on the ground (disarmed, or idling), TAKEOFF while on
+  the ground with more than idle throttle wanted (arming delay, spool-up, thrust still below the
+  weight) and during a NAV_TAKEOFF climb, LANDING in the air in LAND or RTL's final descent, IN_AIR
+  otherwise.
 * SET_ATTITUDE_TARGET is used only in GUIDED and GUIDED_NOGPS: THROTTLE_IGNORE set, a quaternion
   whose norm is not 1 +- 1e-3, or a mix of the three body-rate bits -> rejected and the vehicle
   holds (GUIDED: position hold; GUIDED_NOGPS, which has no position controller: level attitude and
@@ -133,6 +148,7 @@ def default_param_specs(hover_throttle: float = 0.4) -> dict[str, ParamSpec]:
         ),
         "GUID_TIMEOUT": ParamSpec(3.0, PARAM_REAL32, 0.1, 5.0, "s without a new attitude target -> level"),
         "MOT_THST_HOVER": ParamSpec(hover_throttle, PARAM_REAL32, 0.125, 0.6875, "hover throttle (0..1)"),
+        "MOT_SPOOL_TIME": ParamSpec(0.5, PARAM_REAL32, 0.0, 2.0, "s to spool the motors up to full throttle"),
         "WPNAV_SPEED": ParamSpec(1000, PARAM_REAL32, 20, 2000, "cm/s horizontal speed (RTL)"),
         "WPNAV_SPEED_UP": ParamSpec(250, PARAM_REAL32, 10, 1000, "cm/s climb speed"),
         "WPNAV_SPEED_DN": ParamSpec(150, PARAM_REAL32, 10, 500, "cm/s descent speed"),
@@ -143,6 +159,31 @@ def default_param_specs(hover_throttle: float = 0.4) -> dict[str, ParamSpec]:
         "ANGLE_MAX": ParamSpec(3000, PARAM_INT16, 1000, 8000, "cdeg lean angle limit of the own controllers"),
         "ARMING_CHECK": ParamSpec(1, PARAM_INT32, 0, 1, "0 disables the pre-arm checks"),
     }
+
+
+#: ArduCopter's ARMING_DELAY_SEC (motors.cpp): motors held at zero this long after arming
+ARMING_DELAY_S = 2.0
+
+
+@dataclass(frozen=True, slots=True)
+class BootTimeline:
+    """Simulated seconds after boot when the EKF origin is set, the pre-arm checks pass and the
+    position estimate exists (:data:`REAL_TIMELINE` as measured on real ArduCopter SITL)."""
+
+    origin_s: float
+    prearm_s: float
+    position_s: float
+
+    @classmethod
+    def all_at(cls, t_s: float) -> BootTimeline:
+        """Origin, pre-arm and position all at ``t_s`` (the old ``--ekf-delay``)."""
+        return cls(t_s, t_s, t_s)
+
+
+#: ArduPilot notes 8: origin ~18.5 s, pre-arm ~22 s, first LOCAL_POSITION_NED ~40 s after boot
+REAL_TIMELINE = BootTimeline(18.5, 22.0, 40.0)
+#: ``--quick-boot``: the same order, collapsed into 1.5 s
+QUICK_TIMELINE = BootTimeline(0.8, 1.0, 1.5)
 
 
 @dataclass(frozen=True, slots=True)
@@ -326,7 +367,9 @@ def attitude_from_accel(a_ne: FloatArray, yaw: float, tilt_max: float) -> FloatA
 class Autopilot:
     """The vehicle's flight software (see the module docstring). All times are simulated seconds.
 
-    ``ekf_delay_s``: the position estimate and the EKF origin become available that long after boot.
+    ``timeline``: when the origin, the pre-arm checks and the position estimate come
+    (:class:`BootTimeline`); without it, all three at ``ekf_delay_s``. ``arming_delay_s``: motors at
+    zero after arming (ArduCopter: 2 s).
     """
 
     IDLE_THROTTLE = 0.1  # MOT_SPIN_ARM-like ground idle (well under any hover throttle)
@@ -341,16 +384,28 @@ class Autopilot:
         hover_throttle_param: float = 0.4,
         ekf_delay_s: float = 0.0,
         params: dict[str, float] | None = None,
+        timeline: BootTimeline | None = None,
+        arming_delay_s: float = ARMING_DELAY_S,
     ) -> None:
         self.specs = default_param_specs(hover_throttle_param)
         self.params: dict[str, float] = {k: float(s.default) for k, s in self.specs.items()}
         for k, v in (params or {}).items():
             self.param_set(k, v)
         self.sysid = int(self.params["SYSID_THISMAV"])
-        self.ekf_delay_s = float(ekf_delay_s)
+        self.timeline = timeline if timeline is not None else BootTimeline.all_at(float(ekf_delay_s))
+        self.arming_delay_s = float(arming_delay_s)
         self.mode = Mode.STABILIZE
         self.armed = False
+        #: the EKF origin (and home) exist; the pre-arm checks pass; the position estimate exists
+        self.origin_set = False
+        self.prearm_ok = False
         self.ekf_ready = False
+        #: simulated time of the last arming (None: not armed since boot), how often armed since boot
+        self.armed_at_s: float | None = None
+        self.arm_count = 0
+        #: the motors' spool-up ramp 0..1 (achievable throttle) and whether the last demand was idle
+        self.spool = 0.0
+        self._demand_idle = True
         #: set True when the origin/home changed; the link sends GPS_GLOBAL_ORIGIN / HOME_POSITION and clears
         self.origin_changed = False
         self.home_changed = False
@@ -434,14 +489,37 @@ class Autopilot:
 
     @property
     def landed_state(self) -> int:
+        """MAV_LANDED_STATE (see the module docstring)."""
         s = self._state
-        if s is None or s.landed:
-            if self.armed and s is not None and self._takeoff_d is not None:
+        if s is None or not self.armed:
+            return MAV_LANDED_STATE_ON_GROUND
+        if s.landed:
+            if self._takeoff_d is not None or not self._demand_idle:
                 return MAV_LANDED_STATE_TAKEOFF
             return MAV_LANDED_STATE_ON_GROUND
         if self.mode == Mode.LAND or (self.mode == Mode.RTL and self._rtl_phase == "land"):
             return MAV_LANDED_STATE_LANDING
+        if self._takeoff_d is not None:
+            return MAV_LANDED_STATE_TAKEOFF
         return MAV_LANDED_STATE_IN_AIR
+
+    @property
+    def in_arming_delay(self) -> bool:
+        s = self._state
+        return (
+            self.armed
+            and self.armed_at_s is not None
+            and s is not None
+            and s.t_s - self.armed_at_s < self.arming_delay_s
+        )
+
+    def ekf_yaw_reset(self, delta_rad: float) -> None:
+        """The EKF's yaw estimate stepped by ``delta_rad``: shift the autopilot's own yaw target with it
+        (so its modes do not turn the vehicle), as ArduCopter does on a yaw reset, and say so."""
+        self._yaw_target = math.atan2(
+            math.sin(self._yaw_target + delta_rad), math.cos(self._yaw_target + delta_rad)
+        )
+        self._say(MAV_SEVERITY_INFO, "EKF3 IMU0 MAG0 in-flight yaw alignment complete")
 
     # --- commands -------------------------------------------------------------------------------------
     def set_mode(self, number: int) -> int:
@@ -467,8 +545,9 @@ class Autopilot:
                 return MAV_RESULT_ACCEPTED
             forced = force_param in FORCE_ARM_MAGIC
             if not forced:
-                if self.params["ARMING_CHECK"] != 0 and not self.ekf_ready:
-                    self._say(MAV_SEVERITY_CRITICAL, "PreArm: Need Position Estimate")
+                if self.params["ARMING_CHECK"] != 0 and not self.prearm_ok:
+                    why = "EKF3 still initialising" if self.origin_set else "Need Position Estimate"
+                    self._say(MAV_SEVERITY_CRITICAL, f"PreArm: {why}")
                     return MAV_RESULT_FAILED
                 if self.mode in NOT_ARMABLE:
                     self._say(MAV_SEVERITY_CRITICAL, f"Arm: Mode not armable ({self.mode.name})")
@@ -477,6 +556,9 @@ class Autopilot:
                     self._say(MAV_SEVERITY_CRITICAL, "Arm: Mode requires position")
                     return MAV_RESULT_FAILED
             self.armed = True
+            self.armed_at_s = s.t_s if s is not None else 0.0
+            self.arm_count += 1
+            self.spool = 0.0
             if s is not None:
                 self.home_ned = s.p_ned.copy()
                 self.home_set = True
@@ -611,30 +693,41 @@ class Autopilot:
         self._takeoff_d = None
         self._pc.reset()
 
-    def _check_ekf(self, t_s: float) -> None:
-        if not self.ekf_ready and t_s >= self.ekf_delay_s:
-            self.ekf_ready = True
+    def _check_ekf(self, s: VehicleState) -> None:
+        tl = self.timeline
+        if not self.origin_set and s.t_s >= tl.origin_s:
+            self.origin_set = True
             self.origin_changed = True
             self._say(MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
             if not self.home_set:
+                # home = where the vehicle is at GPS lock (ArduPilot sets it once the EKF has a position)
+                self.home_ned = s.p_ned.copy()
                 self.home_set = True
                 self.home_changed = True
+        if not self.prearm_ok and self.origin_set and s.t_s >= tl.prearm_s:
+            self.prearm_ok = True
+        if not self.ekf_ready and self.prearm_ok and s.t_s >= tl.position_s:
+            self.ekf_ready = True
+            self._say(MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
 
     # --- the control step ---------------------------------------------------------------------------
     def update(self, s: VehicleState) -> Actuation:
         """One autopilot step at simulated time ``s.t_s``: mode logic, landing/disarm, controllers."""
-        dt = 0.0 if self._last_t is None else min(0.1, max(0.0, s.t_s - self._last_t))
+        dt_raw = 0.0 if self._last_t is None else max(0.0, s.t_s - self._last_t)
+        dt = min(0.1, dt_raw)
         self._last_t = s.t_s
         first = self._state is None
         self._state = s
         if first:
             self._yaw_target = euler_from_quat(s.q_frd2ned)[2]
             self._p_target = s.p_ned.copy()
-        self._check_ekf(s.t_s)
+        self._check_ekf(s)
         roll, pitch, yaw = euler_from_quat(s.q_frd2ned)
         if not self.armed:
             self._pc.reset()
             self._landed_since = None
+            self._demand_idle = True
+            self.spool = 0.0
             return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, 0.0)
 
         # land detector (1 s on the ground)
@@ -652,7 +745,8 @@ class Autopilot:
             self._disarm("Land complete: disarming")
             return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, 0.0)
 
-        act = self._run_mode(s, dt, yaw)
+        self._demand_idle = False
+        act = self._motors(s, dt_raw, self._run_mode(s, dt, yaw))
         idle = s.landed and act.throttle <= self.IDLE_THROTTLE + 1e-9
         if idle:
             if self._idle_since is None:
@@ -664,6 +758,25 @@ class Autopilot:
             self._idle_since = None
         return act
 
+    def _motors(self, s: VehicleState, dt: float, act: Actuation) -> Actuation:
+        """The spool states after arming (module docstring): zero in the arming delay, then the ramp."""
+        if self.in_arming_delay:
+            self.spool = 0.0
+            self.throttle_out = 0.0
+            return Actuation(act.q_target_frd2ned, 0.0)
+        spool_time = self.params["MOT_SPOOL_TIME"]
+        if self.armed_at_s is not None:  # the ramp starts when the arming delay ends
+            dt = min(dt, s.t_s - (self.armed_at_s + self.arming_delay_s))
+        step = math.inf if spool_time <= 0.0 else max(0.0, dt) / spool_time
+        if s.landed and self._demand_idle:
+            self.spool = max(0.0, self.spool - step)  # spooling down to ground idle
+            return act
+        self.spool = min(1.0, self.spool + step)
+        if act.throttle <= self.spool:
+            return act
+        self.throttle_out = max(self.IDLE_THROTTLE, self.spool) if s.landed else self.spool
+        return Actuation(act.q_target_frd2ned, self.throttle_out)
+
     def _out(self, q: FloatArray, throttle_in: float, throttle_out: float) -> Actuation:
         self.q_target = q
         self.throttle_in = throttle_in
@@ -672,6 +785,7 @@ class Autopilot:
 
     def _idle(self, yaw: float) -> Actuation:
         self._pc.reset()
+        self._demand_idle = True
         return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, self.IDLE_THROTTLE)
 
     def _throttle_from_accel(self, s: VehicleState, a_down: float) -> tuple[float, float]:

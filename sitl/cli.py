@@ -27,7 +27,7 @@ from mavguide.config import ConfigError
 
 MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper")
 MONTECARLO_MODULE = "sitl.montecarlo_cli"
-NEGATIVE_VALUE_OPTIONS = ("--home", "--wind", "--udp", "--out")
+NEGATIVE_VALUE_OPTIONS = ("--home", "--wind", "--udp", "--out", "--origin-offset", "--heading")
 
 
 def _floats(text: str, n: int, what: str) -> tuple[float, ...]:
@@ -52,6 +52,21 @@ def _home(text: str) -> Any:
     if not -180.0 <= lon <= 180.0:
         raise argparse.ArgumentTypeError(f"'{text}': longitude {lon} is outside -180..180")
     return GeoOrigin(lat, lon, alt)
+
+
+def _offset(text: str) -> tuple[float, float, float]:
+    n, e, d = _floats(text, 3, "N,E,D in metres")
+    if max(abs(n), abs(e), abs(d)) > 1000.0:
+        raise argparse.ArgumentTypeError(f"'{text}': an EKF origin offset is at most 1000 m per axis")
+    return (n, e, d)
+
+
+def _heading(text: str) -> float:
+    return _number(text, False, lambda v: -360.0 <= v <= 360.0, "a heading must be within -360..360 deg")
+
+
+def _drag(text: str) -> float:
+    return _number(text, False, lambda v: 0.0 <= v <= 10.0, "the drag must be within 0..10 N s/m")
 
 
 def _wind(text: str) -> tuple[float, float, float]:
@@ -188,7 +203,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=_home,
         default=None,
         metavar="LAT,LON,ALT",
-        help="home and EKF origin: degrees, degrees, metres AMSL (default -35.363261,149.165230,584)",
+        help="home, the start location on the ground: degrees, degrees, metres AMSL (default "
+        "-35.363261,149.165230,584); the EKF origin is set near it (see --origin-offset)",
     )
     p.add_argument(
         "--seed", type=_seed, default=0, help="seed of the drawn vehicle and of the gusts (default 0)"
@@ -248,13 +264,84 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="arducopter",
         help="inner attitude loop: ArduCopter-like (default) or the paper's Kp=20, Kd=8",
     )
-    p.add_argument(
+    r = p.add_argument_group(
+        "realism",
+        "By default the SITL behaves as real ArduCopter SITL was measured to (ArduPilot notes 7-8). "
+        "For fast tests and the demo: --quick-boot --stream-defaults (and, for the old idealised "
+        "vehicle, --origin-offset 0,0,0 --heading 0 --no-yaw-reset --no-gcs-heartbeats "
+        "--hover-param-exact --arming-delay 0 --param MOT_SPOOL_TIME=0 --drag 0.1).",
+    )
+    r.add_argument(
+        "--quick-boot",
+        action="store_true",
+        help="collapse the boot timeline into 1.5 simulated s (EKF origin 0.8 s, pre-arm checks 1.0 s, "
+        "position estimate 1.5 s) instead of the real 18.5 / 22 / 40 s",
+    )
+    r.add_argument(
         "--ekf-delay",
         type=_nonneg,
-        default=0.0,
+        default=None,
         metavar="S",
-        help="withhold the position estimate and origin for S simulated seconds after boot, as a "
-        "real EKF does (ArduCopter SITL: about 45 s); default 0",
+        help="EKF origin, pre-arm checks and position estimate all at S simulated seconds after boot "
+        "(overrides the timeline and --quick-boot)",
+    )
+    r.add_argument(
+        "--origin-offset",
+        type=_offset,
+        default=None,
+        metavar="N,E,D",
+        help="the EKF origin's position relative to home in metres NED (0,0,0 = origin at home); "
+        "default: a noisy GPS fix drawn with --seed, 0.5-0.9 m away and up to 0.15 m higher "
+        "(real SITL: 0.67 m east, 0.12 m south, 0.09 m up). LOCAL_POSITION_NED is relative to it",
+    )
+    r.add_argument(
+        "--stream-defaults",
+        action="store_true",
+        help="stream position, attitude, status ... at their default rates from boot (the old SITL); "
+        "default: only HEARTBEAT until asked (SET_MESSAGE_INTERVAL, REQUEST_DATA_STREAM), as ArduCopter",
+    )
+    r.add_argument(
+        "--no-gcs-heartbeats",
+        dest="gcs_heartbeats",
+        action="store_false",
+        help="do not forward the 1 Hz heartbeats of another ground station (system 255, component 190) "
+        "that ArduPilot passes on by default",
+    )
+    r.add_argument(
+        "--hover-param-exact",
+        action="store_true",
+        help="MOT_THST_HOVER equal to the true hover throttle (default: it reads 1/0.94 of it, 0.426 vs "
+        "0.4, as real SITL reads 0.39 and hovers at 0.367)",
+    )
+    r.add_argument(
+        "--heading",
+        type=_heading,
+        default=-4.7,
+        metavar="DEG",
+        help="initial heading in degrees (default -4.7, as measured)",
+    )
+    r.add_argument(
+        "--no-yaw-reset",
+        dest="yaw_reset",
+        action="store_false",
+        help="no EKF yaw error before and no yaw step at the in-flight yaw alignment (default: a 1-3 deg "
+        "error drawn with --seed, reset 3.5 s after arming)",
+    )
+    r.add_argument(
+        "--arming-delay",
+        type=_nonneg,
+        default=2.0,
+        metavar="S",
+        help="motors held at zero for S s after arming (ArduCopter ARMING_DELAY_SEC, default 2); the "
+        "spool-up that follows is the parameter MOT_SPOOL_TIME (0.5 s; --param MOT_SPOOL_TIME=0 for none)",
+    )
+    r.add_argument(
+        "--drag",
+        type=_drag,
+        default=0.35,
+        metavar="N_S_PER_M",
+        help="horizontal linear drag of the vehicle (default 0.35, fitted to real SITL: -15 deg pitch "
+        "gives 3.8 m/s after 2 s; 0.1 is the Monte Carlo's paper vehicle)",
     )
     p.add_argument(
         "--param",
@@ -343,7 +430,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(chmod 600); every message sent is signed, and only correctly signed messages are obeyed "
         "(telemetry still goes to unsigned peers)",
     )
-    p.set_defaults(uncertainty=False, gusts=False)
+    p.set_defaults(uncertainty=False, gusts=False, gcs_heartbeats=True, yaw_reset=True)
 
 
 def fault_config(args: argparse.Namespace) -> Any:
@@ -426,6 +513,15 @@ def run_sitl(args: argparse.Namespace) -> int:
         speedup=args.speedup,
         gains=args.attitude_gains,
         ekf_delay_s=args.ekf_delay,
+        quick_boot=args.quick_boot,
+        origin_offset_ned=args.origin_offset,
+        stream_defaults=args.stream_defaults,
+        gcs_heartbeats=args.gcs_heartbeats,
+        hover_param_exact=args.hover_param_exact,
+        heading_deg=args.heading,
+        yaw_reset=args.yaw_reset,
+        arming_delay_s=args.arming_delay,
+        drag_n_per_mps=args.drag,
         params=dict(args.param),
         faults=faults,
         signing_key=key,
@@ -445,7 +541,7 @@ def run_sitl(args: argparse.Namespace) -> int:
     old_term = signal.signal(signal.SIGTERM, _on_signal)
     code = 0
     try:
-        print(fmt_info(cfg, sitl.vehicle), flush=True)
+        print(fmt_info(cfg, sitl.vehicle, sitl), flush=True)
         if faults.active:
             print(faults.describe(), flush=True)
         if obstacles:

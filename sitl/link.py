@@ -7,7 +7,9 @@ is a channel of its own (own socket, own sequence numbers and rates) that sends 
 whether or not anything answers, as MAVProxy's ``--out`` does; what arrives on it is served too.
 
 Streams (rates in Hz of SIMULATED time; at ``--speedup K`` they arrive K times faster in wall time).
-Unlike a real ArduCopter (which streams nothing until asked), every channel starts with:
+As on a real ArduCopter (ArduPilot notes 7, 8), a channel streams nothing but HEARTBEAT (1 Hz) until
+asked. With ``stream_defaults`` (``--stream-defaults``) every channel starts with the rates below;
+asking (SET_MESSAGE_INTERVAL with interval 0 = "default") gives a message this rate:
 
 ====================  =====  ======================  =======================================
 message               Hz     REQUEST_DATA_STREAM id  note
@@ -25,6 +27,15 @@ EXTENDED_SYS_STATE    1      12 EXTRA3
 HOME_POSITION         1      (none)                  once home is set; also on change
 GPS_GLOBAL_ORIGIN     1      (none)                  once the origin is set; also when set
 ====================  =====  ======================  =======================================
+
+LOCAL_POSITION_NED is relative to the EKF origin (``origin``, set at "GPS lock" away from home, see
+``sitl.server``), GLOBAL_POSITION_INT and HOME_POSITION's lat/lon/alt are geodetic. HOME_POSITION
+carries a NaN quaternion, as ArduPilot's GCS_Common.cpp sends it.
+
+Other traffic. With ``gcs_heartbeats`` the link also carries the HEARTBEAT of another ground
+station (system 255, component 190 = MAV_COMP_ID_MISSIONPLANNER, MAV_TYPE_GCS,
+MAV_AUTOPILOT_INVALID) at 1 Hz, half a second after the vehicle's own, as ArduPilot forwards what
+other ground stations send on its other ports.
 
 MAV_CMD_SET_MESSAGE_INTERVAL (511: interval us, -1 off, 0 default), MAV_CMD_GET_MESSAGE_INTERVAL
 (510), MAV_CMD_REQUEST_MESSAGE (512), REQUEST_DATA_STREAM (rate Hz, start_stop 0 stops the group)
@@ -120,9 +131,16 @@ SIGNING_EPOCH_UNIX_S = 1420070400  # 2015-01-01, MAVLink 2 signing timestamps co
 REFUSED_REPORT_PERIOD_S = 5.0  # wall time between two stdout lines about refused unsigned messages
 MAX_RATE_HZ = 400.0
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
+#: the other ground station whose heartbeats are forwarded (Mission Planner's ids)
+OTHER_GCS_SYSID = 255
+OTHER_GCS_COMPID = 190
+OTHER_GCS_PHASE_S = 0.5
+#: what a channel streams before anyone asks (the real ArduCopter: HEARTBEAT only)
+ASKED_ONLY_RATES_HZ: dict[int, float] = {ML.MAVLINK_MSG_ID_HEARTBEAT: 1.0}
+NAN_QUATERNION = [math.nan, math.nan, math.nan, math.nan]
 
 
-#: The EKF origin (= the boot position, the configured home): degrees and metres AMSL.
+#: A geodetic point (home, the EKF origin): degrees and metres AMSL.
 GeoOrigin = GeoPoint
 
 
@@ -144,6 +162,7 @@ class Channel:
         fixed_dest: tuple[str, int] | None,
         sysid: int,
         emit: Callable[[Channel, bytes, tuple[str, int]], None] | None = None,
+        default_rates_hz: dict[int, float] | None = None,
     ) -> None:
         self.name = name
         #: where the encoder's datagrams go: None = straight to the socket, else e.g. a fault filter
@@ -153,8 +172,12 @@ class Channel:
         self.peers: dict[tuple[str, int], float] = {}
         self.parsers: dict[tuple[str, int], mavlink.MAVLink] = {}
         self.mav = mavlink.MAVLink(self, srcSystem=sysid, srcComponent=COMPID)
-        self.intervals: dict[int, float | None] = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
-        self.next_due: dict[int, float] = {k: 0.0 for k in DEFAULT_RATES_HZ}
+        #: the encoder of the other ground station's forwarded heartbeats (its own sequence numbers)
+        self.gcs_mav = mavlink.MAVLink(self, srcSystem=OTHER_GCS_SYSID, srcComponent=OTHER_GCS_COMPID)
+        self.default_rates_hz = dict(DEFAULT_RATES_HZ if default_rates_hz is None else default_rates_hz)
+        self.intervals: dict[int, float | None] = {}
+        self.next_due: dict[int, float] = {}
+        self.reset_streams()
         self.sent = 0
         self.send_errors = 0
 
@@ -196,9 +219,9 @@ class Channel:
         return parser
 
     def reset_streams(self) -> None:
-        """Default stream rates, due at once (after a reboot)."""
-        self.intervals = {k: 1.0 / v for k, v in DEFAULT_RATES_HZ.items()}
-        self.next_due = {k: 0.0 for k in DEFAULT_RATES_HZ}
+        """The channel's stream rates at boot, due at once (also after a reboot)."""
+        self.intervals = {k: 1.0 / v for k, v in self.default_rates_hz.items()}
+        self.next_due = {k: 0.0 for k in self.default_rates_hz}
 
     def set_interval(self, msg_id: int, interval_s: float | None, now_s: float) -> None:
         self.intervals[msg_id] = interval_s
@@ -242,6 +265,8 @@ class Link:
         faults: FaultConfig | None = None,
         signing_key: bytes | None = None,
         say: Callable[[str], None] | None = None,
+        stream_defaults: bool = True,
+        gcs_heartbeats: bool = False,
     ) -> None:
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError("a MAVLink 2 signing key has 32 bytes")
@@ -258,7 +283,11 @@ class Link:
         self.unsigned_refused = 0
         self._refused_since_report = 0
         self._refused_report_wall = -math.inf
+        #: the EKF origin: LOCAL_POSITION_NED is NED around it
         self.origin = origin
+        self.gcs_heartbeats = bool(gcs_heartbeats)
+        self._gcs_next_s = OTHER_GCS_PHASE_S
+        rates = DEFAULT_RATES_HZ if stream_defaults else ASKED_ONLY_RATES_HZ
         self.sysid = autopilot.sysid
         self.on_attitude_target = on_attitude_target
         self.unix_boot_s = time.time() if unix_time_at_boot_s is None else unix_time_at_boot_s
@@ -271,7 +300,7 @@ class Link:
             main.close()
             raise OSError(f"cannot listen on udp {udp[0]}:{udp[1]}: {e.strerror or e}") from None
         emit = self._emit_down if self.filter is not None else None
-        self.channels.append(Channel(f"udp {udp[0]}:{udp[1]}", main, None, self.sysid, emit))
+        self.channels.append(Channel(f"udp {udp[0]}:{udp[1]}", main, None, self.sysid, emit, rates))
         for host, port in outs:
             s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             s.setblocking(False)
@@ -281,7 +310,7 @@ class Link:
                 self.close()
                 s.close()
                 raise OSError(f"cannot open --out udp:{host}:{port}: {e.strerror or e}") from None
-            self.channels.append(Channel(f"out {host}:{port}", s, (host, port), self.sysid, emit))
+            self.channels.append(Channel(f"out {host}:{port}", s, (host, port), self.sysid, emit, rates))
         self._vs: VehicleState | None = None
         self._msg_cache: dict[int, mavlink.MAVLink_message | None] = {}
         self._cache_t = -1.0
@@ -314,6 +343,8 @@ class Link:
         # unsigned messages are parsed, then refused (and counted) in _receive
         sg.allow_unsigned_callback = _accept_for_counting
         sg.timestamp = max(sg.timestamp, signing_timestamp(time.time()))
+        # the other ground station signs with the same key (it is on the same signed network)
+        ch.gcs_mav.signing = sg
 
     def reboot(self, autopilot: Autopilot) -> None:
         """The autopilot rebooted: new sequence numbers, default stream rates, fresh signing state.
@@ -325,11 +356,13 @@ class Link:
             old_ts = ch.mav.signing.timestamp
             ch.mav = mavlink.MAVLink(ch, srcSystem=self.sysid, srcComponent=COMPID)
             ch.mav.signing.timestamp = old_ts  # signing timestamps never go back
+            ch.gcs_mav.signing = ch.mav.signing
             ch.parsers.clear()
             ch.reset_streams()
             self._setup_signing(ch, i)
         self._msg_cache.clear()
         self._cache_t = -1.0
+        self._gcs_next_s = OTHER_GCS_PHASE_S
 
     # --- the fault filter -------------------------------------------------------------------------
     def _emit_down(self, ch: Channel, buf: bytes, dest: tuple[str, int]) -> None:
@@ -555,7 +588,7 @@ class Link:
                 return MAV_RESULT_FAILED  # e.g. no position estimate yet
             return MAV_RESULT_ACCEPTED
         if cmd == ML.MAV_CMD_GET_HOME_POSITION:
-            return MAV_RESULT_ACCEPTED if self.ap.home_set and self.ap.ekf_ready else MAV_RESULT_FAILED
+            return MAV_RESULT_ACCEPTED if self.ap.home_set and self.ap.origin_set else MAV_RESULT_FAILED
         if cmd == ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
             return MAV_RESULT_ACCEPTED
         return MAV_RESULT_UNSUPPORTED
@@ -596,7 +629,7 @@ class Link:
             ("origin_changed", ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),
             ("home_changed", ML.MAVLINK_MSG_ID_HOME_POSITION),
         ):
-            if getattr(self.ap, flag) and self.ap.ekf_ready:
+            if getattr(self.ap, flag) and self.ap.origin_set:
                 setattr(self.ap, flag, False)
                 self._cache_t = -1.0
                 msg = self._build(msg_id)
@@ -612,7 +645,7 @@ class Link:
 
     def next_due_s(self) -> float:
         """Simulated time of the next stream message on any channel."""
-        best = math.inf
+        best = self._gcs_next_s if self.gcs_heartbeats else math.inf
         for c in self.channels:
             for k, iv in c.intervals.items():
                 if iv is not None:
@@ -626,6 +659,14 @@ class Link:
             self._msg_cache.clear()
             self._cache_t = vs.t_s
         t = vs.t_s
+        if self.gcs_heartbeats and t >= self._gcs_next_s:
+            nd = self._gcs_next_s + 1.0
+            self._gcs_next_s = nd if nd > t else t + 1.0
+            for c in self.channels:
+                hb = c.gcs_mav.heartbeat_encode(
+                    ML.MAV_TYPE_GCS, ML.MAV_AUTOPILOT_INVALID, 0, 0, ML.MAV_STATE_ACTIVE, 3
+                )
+                c.gcs_mav.send(hb)
         for c in self.channels:
             for k, iv in c.intervals.items():
                 if iv is None or c.next_due[k] > t:
@@ -706,10 +747,37 @@ class Link:
             return mav.autopilot_version_encode(
                 caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid
             )
+        o = self.origin
+        if msg_id == ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
+            if not ap.origin_set:
+                return None
+            return mav.gps_global_origin_encode(
+                int(round(o.lat_deg * 1e7)),
+                int(round(o.lon_deg * 1e7)),
+                int(round(o.alt_m * 1000)),
+                int((self.unix_boot_s + vs.t_s) * 1e6),
+            )
+        if msg_id == ML.MAVLINK_MSG_ID_HOME_POSITION:
+            if not (ap.home_set and ap.origin_set):
+                return None
+            h = ap.home_ned
+            lat, lon, alt = ned_to_lla(h, o)
+            return mav.home_position_encode(
+                int(round(lat * 1e7)),
+                int(round(lon * 1e7)),
+                int(round(alt * 1000)),
+                float(h[0]),
+                float(h[1]),
+                float(h[2]),
+                NAN_QUATERNION,  # GCS_Common.cpp: q is all NaN
+                0.0,
+                0.0,
+                0.0,
+                int((self.unix_boot_s + vs.t_s) * 1e6),
+            )
         # everything below needs the position estimate
         if not ap.ekf_ready:
             return None
-        o = self.origin
         if msg_id == ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             p, v = vs.p_ned, vs.v_ned
             return mav.local_position_ned_encode(
@@ -730,31 +798,6 @@ class Link:
                 int(round(v[1] * 100)),
                 int(round(v[2] * 100)),
                 hdg,
-            )
-        if msg_id == ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-            return mav.gps_global_origin_encode(
-                int(round(o.lat_deg * 1e7)),
-                int(round(o.lon_deg * 1e7)),
-                int(round(o.alt_m * 1000)),
-                int((self.unix_boot_s + vs.t_s) * 1e6),
-            )
-        if msg_id == ML.MAVLINK_MSG_ID_HOME_POSITION:
-            if not ap.home_set:
-                return None
-            h = ap.home_ned
-            lat, lon, alt = ned_to_lla(h, o)
-            return mav.home_position_encode(
-                int(round(lat * 1e7)),
-                int(round(lon * 1e7)),
-                int(round(alt * 1000)),
-                float(h[0]),
-                float(h[1]),
-                float(h[2]),
-                [1.0, 0.0, 0.0, 0.0],
-                0.0,
-                0.0,
-                0.0,
-                int((self.unix_boot_s + vs.t_s) * 1e6),
             )
         return None
 

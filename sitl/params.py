@@ -26,9 +26,21 @@ speed into a vertical force): ``drag_n_per_mps`` on the N and E velocity and
 to about 8 m/s in 3 s. For the nominal vehicle that is a = (0.7 * 24.525 - 9.81) N / 1 kg =
 7.3575 m/s^2 of excess thrust, v(t) = (F / c)(1 - exp(-c t / m)), v(3 s) = 7.98 m/s with
 c = 0.85 (terminal 8.66 m/s; at full throttle 17.3 m/s). It stands mostly for the loss of rotor
-thrust with climb speed (inflow) that ArduPilot's SITL models. The horizontal coefficient is small,
+thrust with climb speed (inflow) that ArduPilot's SITL models. The horizontal coefficient of the
+PAPER vehicle (``nominal_params``, ``DRAG_N_PER_MPS``, what the Monte Carlo flies) is small,
 0.1 N s/m (0.3 N at the paper's 3 m/s reference speed, well inside the MPC's 1 N lateral
 authority), so the MPC's drag-free design model stays a fair model of the vehicle.
+
+The real-time SITL flies :func:`sitl_params` instead: the same vehicle with the horizontal drag
+fitted to real ArduCopter SITL, ``DRAG_SITL_N_PER_MPS`` = 0.35 N s/m (ArduPilot notes 7: pitch
+-15 deg with thrust hover / cos 15 deg reaches 3.8 m/s north after 2 s; with 0.1 N s/m ours reached
+4.8 m/s). Its steady state a = T sin 15 / m = c v gives the scale: with 2.7 m/s^2 of horizontal
+acceleration, v(2 s) = (2.7 / 0.35)(1 - exp(-0.7)) = 3.9 m/s less the time the tilt takes.
+
+MOT_THST_HOVER. Real ArduCopter SITL reports MOT_THST_HOVER 0.39 while it hovers at 0.363-0.370
+(notes 8): its true hover throttle is ``TRUE_HOVER_PER_MOT_THST_HOVER`` = 0.94 of the parameter.
+The SITL's MOT_THST_HOVER is therefore the nominal vehicle's true hover throttle divided by 0.94
+(0.4 / 0.94 = 0.426) unless asked to make them equal.
 
 Uncertainty (``sample_params``). The six upper-triangle entries of J are drawn from
 U(J_min_ij, J_max_ij) in the order J11, J22, J33, J12, J13, J23, mirrored, and the whole draw of
@@ -65,6 +77,10 @@ KT_NOMINAL = 0.5 * (KT_RANGE[0] + KT_RANGE[1])
 THRUST_TO_WEIGHT = 2.5
 DRAG_N_PER_MPS = 0.1
 DRAG_VERTICAL_N_PER_MPS = 0.85
+#: horizontal drag of the real-time SITL's vehicle, fitted to real ArduCopter SITL (module docstring)
+DRAG_SITL_N_PER_MPS = 0.35
+#: true hover throttle / MOT_THST_HOVER on real ArduCopter SITL: 0.367 / 0.39 (ArduPilot notes 8)
+TRUE_HOVER_PER_MOT_THST_HOVER = 0.94
 
 # Order in which sample_params draws the upper triangle of J.
 _J_UPPER = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
@@ -174,6 +190,14 @@ def sample_params(rng: np.random.Generator, base: VehicleParams | None = None) -
     return replace(base if base is not None else nominal_params(), J_kgm2=J, kf=kf, kt=kt)
 
 
-def params_for_seed(seed: int) -> VehicleParams:
-    """``sample_params(np.random.default_rng(seed))``: same seed, same vehicle."""
-    return sample_params(np.random.default_rng(seed))
+def params_for_seed(seed: int, base: VehicleParams | None = None) -> VehicleParams:
+    """``sample_params(np.random.default_rng(seed), base)``: same seed, same vehicle."""
+    return sample_params(np.random.default_rng(seed), base)
+
+
+def sitl_params(drag_n_per_mps: float = DRAG_SITL_N_PER_MPS) -> VehicleParams:
+    """The real-time SITL's nominal vehicle: :func:`nominal_params` with the fitted horizontal drag.
+
+    The Monte Carlo keeps flying :func:`nominal_params` (the paper's scenario, drag 0.1 N s/m).
+    """
+    return replace(nominal_params(), drag_n_per_mps=float(drag_n_per_mps))

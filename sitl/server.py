@@ -14,10 +14,35 @@ altitude) carries the sum of past position jumps while the autopilot keeps flyin
 (as ArduPilot shifts its targets on an EKF reset, so the vehicle does not move); and at each
 restart time the AUTOPILOT reboots while the physics continues: a fresh
 :class:`sitl.autopilot.Autopilot` (time_boot_ms from 0, STABILIZE, disarmed, motors stopped, the
-position estimate again after ``ekf_delay_s``, home re-set; parameters keep their current values,
-as if stored in EEPROM), and the link's sequence numbers and stream rates start afresh. A vehicle
-in the air therefore falls to the ground, as a real flight controller that reboots in flight would
-let it. The ground-truth log keeps the process's simulated time.
+origin, pre-arm and position estimate again on the boot timeline, home re-set; parameters keep
+their current values, as if stored in EEPROM), and the link's sequence numbers and stream rates
+start afresh. A vehicle in the air therefore falls to the ground, as a real flight controller that
+reboots in flight would let it. The ground-truth log keeps the process's simulated time.
+
+Like the real one (ArduPilot notes 7, 8), by default; each has an option to switch it off:
+
+* Frames. The physics works in NED around HOME (the start location, ``cfg.home``; the ground is
+  D = 0); the obstacles and the ground-truth log are in that frame. The EKF origin is set at "GPS
+  lock" from a noisy fix: ``origin_offset_ned`` (the origin's NED position relative to home) is a
+  seeded draw, 0.5-0.9 m horizontally in any direction and 0-0.15 m higher (real SITL: 0.67 m east,
+  0.12 m south, 9 cm higher), or ``cfg.origin_offset_ned`` (``--origin-offset``; 0,0,0 = origin at
+  home). Everything the autopilot and the link see is in EKF-origin NED, p_ekf = p_home - offset,
+  so LOCAL_POSITION_NED starts at home's position in that frame (-offset), not at (0, 0, 0);
+  GPS_GLOBAL_ORIGIN is the origin, HOME_POSITION the start location.
+* Boot timeline (``sitl.autopilot.REAL_TIMELINE``: origin 18.5 s, pre-arm 22 s, position 40 s;
+  ``quick_boot``: ``QUICK_TIMELINE``, all within 1.5 s; ``ekf_delay_s`` puts all three at one time).
+* Heading ``heading_deg`` (-4.7 deg) at start. Until the EKF's in-flight yaw alignment, 3.5 s after
+  the first arming, the reported attitude's yaw is off by a seeded 1-3 deg (either sign) and the
+  attitude targets are flown in that estimated frame; at the alignment the reported yaw steps to the
+  true one ("EKF3 IMU0 MAG0 in-flight yaw alignment complete"), the autopilot shifts its own yaw
+  target with it and nothing else moves (no position jump). ``yaw_reset=False``: no error, no step.
+* Ground strike: every touchdown of a descending vehicle, at most one per simulated second, prints
+  "SIM Hit ground at X m/s" (X = the downward speed, ArduPilot's SIM_Aircraft rule and text) on
+  stdout and sends it as a STATUSTEXT.
+* MOT_THST_HOVER is the vehicle's true hover throttle / 0.94 (``hover_param_exact``: equal), the
+  horizontal drag ``drag_n_per_mps`` is the fitted 0.35 N s/m (``sitl.params``), the motors wait
+  2 s after arming and spool up (``sitl.autopilot``), the link streams nothing but HEARTBEAT until
+  asked (``stream_defaults``) and forwards another ground station's heartbeats (``gcs_heartbeats``).
 
 Order within one autopilot tick (every 5th physics step): read the sockets and handle the
 messages, run the autopilot on the true state, send STATUSTEXTs; then the physics steps with the
@@ -26,6 +51,7 @@ new attitude target and throttle held; stream messages are sent at the step when
 
 from __future__ import annotations
 
+import math
 import select
 import sys
 import time
@@ -38,18 +64,30 @@ import numpy as np
 import numpy.typing as npt
 
 from mavguide.guidance.polytope import Polytope
-from sitl.attitude_control import ARDUCOPTER_LIKE, PAPER
+from sitl.attitude_control import ARDUCOPTER_LIKE, PAPER, quat_mul
 from sitl.autopilot import (
+    ARMING_DELAY_S,
     MAV_SEVERITY_CRITICAL,
+    MAV_SEVERITY_INFO,
+    QUICK_TIMELINE,
+    REAL_TIMELINE,
     Actuation,
     Autopilot,
+    BootTimeline,
     Mode,
     VehicleState,
+    quat_from_euler,
 )
 from sitl.faults import FaultConfig
 from sitl.groundtruth import GroundTruthLog
-from sitl.link import ML, GeoOrigin, Link
-from sitl.params import VehicleParams, nominal_params, params_for_seed
+from sitl.link import ML, GeoOrigin, Link, ned_to_lla
+from sitl.params import (
+    DRAG_SITL_N_PER_MPS,
+    TRUE_HOVER_PER_MOT_THST_HOVER,
+    VehicleParams,
+    params_for_seed,
+    sitl_params,
+)
 from sitl.physics import DEFAULT_DT_S, QuadBatch
 from sitl.world import Disturbance
 
@@ -61,6 +99,13 @@ DEFAULT_UDP = ("127.0.0.1", 5760)
 AUTOPILOT_RATE_HZ = 100.0
 STATUS_PERIOD_S = 10.0  # wall time between progress lines
 GAINS = {"arducopter": ARDUCOPTER_LIKE, "paper": PAPER}
+#: real ArduCopter SITL's heading at start (ArduPilot notes 8)
+DEFAULT_HEADING_DEG = -4.7
+#: the EKF's in-flight yaw alignment comes this long after arming (ArduPilot notes 8)
+YAW_ALIGN_AFTER_ARM_S = 3.5
+#: ArduPilot SIM_Aircraft: at most one "Hit ground" report per second
+HIT_GROUND_REPORT_S = 1.0
+_STREAM_EKF = 0xE7F0  # seed stream of the origin offset and the yaw error (independent of the vehicle)
 
 
 @dataclass
@@ -78,7 +123,23 @@ class SitlConfig:
     log_path: Path | None = None
     speedup: float = 1.0
     gains: str = "arducopter"
-    ekf_delay_s: float = 0.0
+    #: all of origin, pre-arm and position at this simulated time (overrides the timeline), or None
+    ekf_delay_s: float | None = None
+    #: the boot timeline collapsed into ~1.5 s (``--quick-boot``)
+    quick_boot: bool = False
+    #: the EKF origin's NED position relative to home (m); None: a seeded draw (~0.7 m)
+    origin_offset_ned: tuple[float, float, float] | None = None
+    #: every channel starts with the old default streams (``--stream-defaults``)
+    stream_defaults: bool = False
+    #: forward another ground station's heartbeats (``--no-gcs-heartbeats`` turns it off)
+    gcs_heartbeats: bool = True
+    #: MOT_THST_HOVER equal to the true hover throttle (default: true = 0.94 x MOT_THST_HOVER)
+    hover_param_exact: bool = False
+    heading_deg: float = DEFAULT_HEADING_DEG
+    #: the EKF yaw error and its in-flight reset 3.5 s after arming
+    yaw_reset: bool = True
+    arming_delay_s: float = ARMING_DELAY_S
+    drag_n_per_mps: float = DRAG_SITL_N_PER_MPS
     params: dict[str, float] = field(default_factory=dict)
     faults: FaultConfig = field(default_factory=FaultConfig)
     #: 32-byte MAVLink 2 signing key (``sitl.link.load_signing_key``, the service's reader), or None
@@ -106,16 +167,53 @@ def penetration_depth(poly: Polytope, p_ned: FloatArray) -> float:
     return float(np.min(poly.b - poly.A @ p_ned))
 
 
+def origin_offset_and_yaw_error(cfg: SitlConfig) -> tuple[FloatArray, float]:
+    """The EKF origin's NED offset from home (m) and the yaw error before the alignment (rad).
+
+    Seeded by ``cfg.seed`` on a stream of its own: bearing U(0, 360 deg), horizontal distance
+    U(0.5, 0.9) m, height above home U(0, 0.15) m; yaw error U(1, 3) deg with a random sign.
+    ``cfg.origin_offset_ned`` replaces the offset, ``cfg.yaw_reset=False`` makes the error 0.
+    """
+    rng = np.random.default_rng([int(cfg.seed), _STREAM_EKF])
+    bearing = rng.uniform(0.0, 2.0 * np.pi)
+    dist = rng.uniform(0.5, 0.9)
+    up = rng.uniform(0.0, 0.15)
+    yaw_err = float(np.radians(rng.uniform(1.0, 3.0)) * rng.choice([-1.0, 1.0]))
+    if cfg.origin_offset_ned is not None:
+        offset = np.asarray(cfg.origin_offset_ned, dtype=float).reshape(3)
+    else:
+        offset = np.array([dist * np.cos(bearing), dist * np.sin(bearing), -up])
+    return offset, (yaw_err if cfg.yaw_reset else 0.0)
+
+
+def _yaw_quat(yaw: float) -> FloatArray:
+    return np.array([np.cos(yaw / 2.0), 0.0, 0.0, np.sin(yaw / 2.0)])
+
+
 class Sitl:
     """One simulated vehicle with its MAVLink endpoint; :meth:`run` until :meth:`stop`."""
 
     def __init__(self, cfg: SitlConfig, out: TextIO | None = None) -> None:
         self.cfg = cfg
         self.out = out or sys.stdout
-        self.vehicle: VehicleParams = params_for_seed(cfg.seed) if cfg.uncertainty else nominal_params()
+        base = sitl_params(cfg.drag_n_per_mps)
+        self.vehicle: VehicleParams = params_for_seed(cfg.seed, base) if cfg.uncertainty else base
         self.dt_s = DEFAULT_DT_S
         self.decim = max(1, round(1.0 / (AUTOPILOT_RATE_HZ * self.dt_s)))
-        self.quad = QuadBatch([self.vehicle], GAINS[cfg.gains], self.dt_s)
+        self.quad = QuadBatch(
+            [self.vehicle],
+            GAINS[cfg.gains],
+            self.dt_s,
+            q0_frd2ned=quat_from_euler(0.0, 0.0, np.radians(cfg.heading_deg)),
+        )
+        #: the EKF origin's NED position relative to home, and the origin itself
+        self.origin_offset_ned, self._yaw_err = origin_offset_and_yaw_error(cfg)
+        self.yaw_error_at_start_rad = self._yaw_err
+        lat, lon, alt = ned_to_lla(self.origin_offset_ned, cfg.home)
+        self.ekf_origin = GeoOrigin(lat, lon, alt)
+        self._yaw_reset_pending = self._yaw_err != 0.0
+        self._last_hit_report_s = -math.inf
+        self.ground_strikes: list[tuple[float, float]] = []
         self.ap = self._new_autopilot(cfg.params)
         #: simulated time of the autopilot's (last) boot: time_boot_ms counts from here
         self.boot_t_s = 0.0
@@ -130,11 +228,13 @@ class Sitl:
                 self.ap,
                 cfg.udp,
                 cfg.outs,
-                cfg.home,
+                self.ekf_origin,
                 on_attitude_target=self._log_command if self.log is not None else None,
                 faults=cfg.faults,
                 signing_key=cfg.signing_key,
                 say=self.say,
+                stream_defaults=cfg.stream_defaults,
+                gcs_heartbeats=cfg.gcs_heartbeats,
             )
         except OSError:
             if self.log is not None:
@@ -152,11 +252,25 @@ class Sitl:
         self.lagging = False
         self.max_lag_s = 0.0
 
+    @property
+    def timeline(self) -> BootTimeline:
+        cfg = self.cfg
+        if cfg.ekf_delay_s is not None:
+            return BootTimeline.all_at(cfg.ekf_delay_s)
+        return QUICK_TIMELINE if cfg.quick_boot else REAL_TIMELINE
+
+    @property
+    def mot_thst_hover(self) -> float:
+        """MOT_THST_HOVER at boot: the nominal vehicle's true hover throttle, / 0.94 by default."""
+        true_hover = sitl_params(self.cfg.drag_n_per_mps).hover_throttle
+        return true_hover if self.cfg.hover_param_exact else true_hover / TRUE_HOVER_PER_MOT_THST_HOVER
+
     def _new_autopilot(self, params: dict[str, float]) -> Autopilot:
         return Autopilot(
-            hover_throttle_param=nominal_params().hover_throttle,
-            ekf_delay_s=self.cfg.ekf_delay_s,
+            hover_throttle_param=round(self.mot_thst_hover, 4),
             params=params,
+            timeline=self.timeline,
+            arming_delay_s=self.cfg.arming_delay_s,
         )
 
     def _log_command(self, t_boot_s: float, *args: Any) -> None:
@@ -178,6 +292,17 @@ class Sitl:
             "kt": v.kt,
             "J_kgm2": np.asarray(v.J_kgm2).tolist(),
             "hover_throttle": v.hover_throttle,
+            "mot_thst_hover": self.mot_thst_hover,
+            "drag_n_per_mps": v.drag_n_per_mps,
+            "origin_offset_ned": [float(x) for x in self.origin_offset_ned],
+            "ekf_origin": [self.ekf_origin.lat_deg, self.ekf_origin.lon_deg, self.ekf_origin.alt_m],
+            "frame": "p_ned: NED around home (ground D = 0); LOCAL_POSITION_NED = p_ned - origin_offset_ned",
+            "heading_deg": self.cfg.heading_deg,
+            "yaw_error_deg": math.degrees(self.yaw_error_at_start_rad),
+            "timeline_s": [self.timeline.origin_s, self.timeline.prearm_s, self.timeline.position_s],
+            "arming_delay_s": self.cfg.arming_delay_s,
+            "stream_defaults": self.cfg.stream_defaults,
+            "gcs_heartbeats": self.cfg.gcs_heartbeats,
             "speedup": self.cfg.speedup,
             "faults": self.cfg.faults.describe(),
             "signing": self.cfg.signing_key is not None,
@@ -192,13 +317,17 @@ class Sitl:
         return float(self.quad.t_s)
 
     def state(self) -> VehicleState:
-        """The true state, at the autopilot's time since boot (what the autopilot sees)."""
+        """What the autopilot sees, at its time since boot: the true state in EKF-origin NED, with the
+        EKF's yaw error until the in-flight alignment (see the module docstring)."""
         qb = self.quad
+        q = qb.q_frd2ned[0].copy()
+        if self._yaw_err != 0.0:
+            q = quat_mul(_yaw_quat(self._yaw_err), q)
         return VehicleState(
             float(qb.t_s) - self.boot_t_s,
-            qb.p_ned[0].copy(),
+            qb.p_ned[0] - self.origin_offset_ned,
             qb.v_ned[0].copy(),
-            qb.q_frd2ned[0].copy(),
+            q,
             qb.w_frd[0].copy(),
             bool(qb.landed[0]),
         )
@@ -246,9 +375,23 @@ class Sitl:
         vs = self.state()
         self.link.sim_t_s = self.t_s
         self.link.poll(self.reported_state() if faults.position_jumps else vs)
-        act = self.ap.update(vs)
+        ap = self.ap
+        if (
+            self._yaw_reset_pending
+            and ap.armed_at_s is not None
+            and vs.t_s >= ap.armed_at_s + YAW_ALIGN_AFTER_ARM_S
+        ):
+            # the reported yaw steps from true + error to true; the autopilot's own target moves with it
+            self._yaw_reset_pending = False
+            ap.ekf_yaw_reset(-self._yaw_err)
+            self._yaw_err = 0.0
+            vs = self.state()
+        act = ap.update(vs)
         self._act = act
-        self._q_t = act.q_target_frd2ned.reshape(1, 4)
+        q_t = act.q_target_frd2ned
+        if self._yaw_err != 0.0:
+            q_t = quat_mul(_yaw_quat(-self._yaw_err), q_t)  # the estimated frame -> the true one
+        self._q_t = q_t.reshape(1, 4)
         self._thr[0] = act.throttle
         events = self.ap.drain_events()
         for ev in events:
@@ -266,8 +409,9 @@ class Sitl:
             self._check_obstacles(vs)
 
     def _check_obstacles(self, vs: VehicleState) -> None:
+        p_home = self.quad.p_ned[0]  # the obstacles are in NED around home, as the physics
         for i, poly in enumerate(self.cfg.obstacles):
-            depth = penetration_depth(poly, vs.p_ned)
+            depth = penetration_depth(poly, p_home)
             name = poly.name or f"#{i}"
             if depth > 0.0:
                 if i not in self._inside:
@@ -276,7 +420,7 @@ class Sitl:
                         vs.t_s,
                         f"OBSTACLE {name} entered",
                         f"OBSTACLE {name} entered at "
-                        f"p_ned=({vs.p_ned[0]:.2f}, {vs.p_ned[1]:.2f}, {vs.p_ned[2]:.2f})",
+                        f"p_ned=({p_home[0]:.2f}, {p_home[1]:.2f}, {p_home[2]:.2f})",
                     )
                 elif depth > self._inside[i]:
                     self._inside[i] = depth
@@ -300,7 +444,11 @@ class Sitl:
             self._tick()
         self._step_i += 1
         qb = self.quad
+        was_on_ground = bool(qb.landed[0]) or qb.p_ned[0, 2] >= 0.0
+        vd_before = float(qb.v_ned[0, 2])
         qb.step(self._q_t, self._thr, self.force(qb.t_s))
+        if not was_on_ground and vd_before > 0.0 and qb.p_ned[0, 2] >= 0.0:
+            self._hit_ground(vd_before)
         if self.log is not None:
             self.log.state(
                 qb.t_s,
@@ -319,6 +467,19 @@ class Sitl:
             self.link.sim_t_s = float(qb.t_s)
             self.link.send_due(self.reported_state())
             self._next_due = self.link.next_due_s()
+
+    def _hit_ground(self, vd_mps: float) -> None:
+        """ArduPilot's SIM_Aircraft: a touchdown, more than 1 s after the last report, is reported."""
+        t = self.t_s
+        self.ground_strikes.append((t, vd_mps))
+        if t - self._last_hit_report_s <= HIT_GROUND_REPORT_S:
+            return
+        self._last_hit_report_s = t
+        text = f"SIM Hit ground at {vd_mps:f} m/s"
+        self.say(text)
+        self.link.send_text(MAV_SEVERITY_INFO, text)
+        if self.log is not None:
+            self.log.event(t, text)
 
     # --- the loop ------------------------------------------------------------------------------
     def run(self, duration_s: float | None = None) -> None:
@@ -403,13 +564,21 @@ class Sitl:
             self.log.close()
 
 
-def fmt_info(cfg: SitlConfig, vehicle: VehicleParams) -> str:
+def fmt_info(cfg: SitlConfig, vehicle: VehicleParams, sitl: Sitl) -> str:
     """One line that describes the simulated vehicle (printed at start)."""
+    o = sitl.origin_offset_ned
+    tl = sitl.timeline
     return (
         f"SITL vehicle: {'drawn from Table 1 with seed ' + str(cfg.seed) if cfg.uncertainty else 'nominal'}, "
         f"true hover throttle {vehicle.hover_throttle:.3f}, gains {cfg.gains}, "
         f"wind {tuple(cfg.wind_ned)} N, gusts {'on' if cfg.gusts else 'off'}, speedup {cfg.speedup:g}, "
         f"home {cfg.home.lat_deg:.6f},{cfg.home.lon_deg:.6f},{cfg.home.alt_m:g}, "
-        f"position estimate after {cfg.ekf_delay_s:g} s, "
+        f"MOT_THST_HOVER {round(sitl.mot_thst_hover, 4):g}, "
+        f"horizontal drag {vehicle.drag_n_per_mps:g} N s/m, "
+        f"heading {cfg.heading_deg:g} deg, EKF origin {o[0]:+.2f},{o[1]:+.2f},{o[2]:+.2f} m NED from home, "
+        f"origin/pre-arm/position at {tl.origin_s:g}/{tl.prearm_s:g}/{tl.position_s:g} s, "
+        f"arming delay {cfg.arming_delay_s:g} s, "
+        f"streams {'default' if cfg.stream_defaults else 'HEARTBEAT only until asked'}, "
+        f"other GCS heartbeats {'on' if cfg.gcs_heartbeats else 'off'}, "
         f"signing {'on (commands need a signature)' if cfg.signing_key is not None else 'off'}"
     )

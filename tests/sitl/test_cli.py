@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from pymavlink import mavutil
-from test_protocol import GUIDED_NOGPS, arm, attitude, fly, recv, set_mode, texts
+from test_protocol import FAST, GUIDED_NOGPS, arm, attitude, fly, recv, set_mode, texts, wait_position
 
 ML = mavutil.mavlink
 
@@ -94,11 +94,12 @@ def test_montecarlo_subcommands_are_dispatched():
 @pytest.mark.parametrize("stop_signal", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_it_cleanly_and_the_npz_log_holds_the_flight(sitl_factory, mav_client, stop_signal):
     speedup = 4.0
-    s = sitl_factory("--speedup", str(speedup), log="truth.npz")
+    s = sitl_factory(*FAST, "--speedup", str(speedup), log="truth.npz")
     c = mav_client(s.port)
+    wait_position(c)
     assert set_mode(c, GUIDED_NOGPS) == 0
     assert arm(c) == 0
-    fly(c, [1, 0, 0, 0], 0.8, 4.0, speedup)
+    fly(c, [1, 0, 0, 0], 0.8, 5.0, speedup)  # 2.5 s of arming delay and spool-up, then climbing
     attitude(c, [1, 0, 0, 0], 0.5, mask=7 | ML.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)  # one rejected
     time.sleep(0.3)
     s.proc.send_signal(stop_signal)
@@ -131,11 +132,13 @@ def test_csv_log_and_obstacle_reports(sitl_factory, mav_client, tmp_path):
         "obstacles:\n  - name: cube\n    box: {min_ned: [-1.0, -1.0, -3.0], max_ned: [1.0, 1.0, -1.0]}\n"
     )
     speedup = 4.0
-    s = sitl_factory("--speedup", str(speedup), "--obstacles", str(obstacles), log="truth.csv")
+    s = sitl_factory(*FAST, "--speedup", str(speedup), "--obstacles", str(obstacles), log="truth.csv")
     c = mav_client(s.port)
+    wait_position(c)
     assert set_mode(c, GUIDED_NOGPS) == 0
     assert arm(c) == 0
-    fly(c, [1, 0, 0, 0], 0.8, 5.0, speedup)  # 1.5 m/s for ~4 s: up to ~6 m, through the cube
+    # 2.5 s of arming delay and spool-up, then 1.5 m/s for ~4 s: up to ~6 m, through the cube
+    fly(c, [1, 0, 0, 0], 0.8, 7.0, speedup)
     seen = texts(c)
     if not any("left" in x for x in seen):
         seen.append(recv(c, "STATUSTEXT", 5, lambda m: "OBSTACLE" in m.text and "left" in m.text).text)

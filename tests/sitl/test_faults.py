@@ -20,6 +20,9 @@ import pytest
 from sitl.cli import add_arguments, fault_config
 from sitl.faults import DOWN, UP, DatagramFilter, DirectionFaults, FaultConfig, PositionJump, Window
 
+#: boot timeline in 1.5 s and the old default streams (the tests below read the streams)
+FAST = ("--quick-boot", "--stream-defaults")
+
 
 def binomial_ok(k: int, n: int, p: float, sigmas: float = 5.0) -> bool:
     return abs(k - n * p) <= sigmas * math.sqrt(n * p * (1.0 - p))
@@ -231,7 +234,7 @@ def times(msgs: list[tuple[float, Any]], kind: str) -> list[float]:
 
 @pytest.mark.e2e
 def test_frozen_position_stops_local_position_only(sitl_factory: Any, mav_client: Any) -> None:
-    s = sitl_factory("--speedup", "4", freeze_position=[(2, 3)])
+    s = sitl_factory(*FAST, "--speedup", "4", freeze_position=[(2, 3)])
     msgs = collect(mav_client(s.port), 7000)
     lpn = times(msgs, "LOCAL_POSITION_NED")
     hb = times(msgs, "HEARTBEAT")
@@ -246,18 +249,20 @@ def test_frozen_position_stops_local_position_only(sitl_factory: Any, mav_client
 
 @pytest.mark.e2e
 def test_position_jump_offsets_the_reported_position(sitl_factory: Any, mav_client: Any) -> None:
-    s = sitl_factory("--speedup", "4", position_jump=[(2, 4.0, -3.0, -2.0)])
+    s = sitl_factory(*FAST, "--speedup", "4", position_jump=[(2, 4.0, -3.0, -2.0)])
     msgs = collect(mav_client(s.port), 4000)
     before = [m for t, m in msgs if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms < 1900]
     after = [m for t, m in msgs if m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= 2100]
     gpi_b = [m for t, m in msgs if m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms < 1900]
     gpi_a = [m for t, m in msgs if m.get_type() == "GLOBAL_POSITION_INT" and m.time_boot_ms >= 2100]
     assert before and after and gpi_b and gpi_a
-    # the vehicle sits on the ground at the origin: reported (0, 0, 0) before, the offset after
+    # the vehicle sits on the ground (at home, which is not the EKF origin): the same position
+    # before, moved by the jump after
+    g = before[0]
     for m in before:
-        assert abs(m.x) < 0.01 and abs(m.y) < 0.01 and abs(m.z) < 0.01
+        assert abs(m.x - g.x) < 0.01 and abs(m.y - g.y) < 0.01 and abs(m.z - g.z) < 0.01
     for m in after:
-        assert abs(m.x - 4.0) < 0.01 and abs(m.y + 3.0) < 0.01 and abs(m.z + 2.0) < 0.01
+        assert abs(m.x - g.x - 4.0) < 0.01 and abs(m.y - g.y + 3.0) < 0.01 and abs(m.z - g.z + 2.0) < 0.01
         assert abs(m.vx) < 0.01 and abs(m.vy) < 0.01  # a jump, not a motion
     # the same jump in GLOBAL_POSITION_INT: 4 m north is 4 / 6.36e6 rad of latitude (about 3.6e-5 deg)
     dlat_deg = (gpi_a[-1].lat - gpi_b[-1].lat) * 1e-7
@@ -279,8 +284,11 @@ def test_autopilot_restart_in_flight(sitl_factory: Any, mav_client: Any) -> None
     from pymavlink import mavutil
 
     ml = mavutil.mavlink
-    s = sitl_factory("--speedup", "5", restart_at=[8])
+    # the position estimate at once after boot (--ekf-delay 0), also after the reboot: the fall takes
+    # about 1 s, less than even the quick boot timeline
+    s = sitl_factory("--ekf-delay", "0", "--stream-defaults", "--speedup", "5", restart_at=[8])
     c = mav_client(s.port)
+    assert c.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=10) is not None  # GUIDED needs it
     assert command(c, ml.MAV_CMD_DO_SET_MODE, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4) == 0
     assert command(c, ml.MAV_CMD_COMPONENT_ARM_DISARM, 1) == 0
     assert command(c, ml.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 5.0) == 0
@@ -310,14 +318,15 @@ def test_autopilot_restart_in_flight(sitl_factory: Any, mav_client: Any) -> None
     assert hb_after and all(h.custom_mode == 0 for h in hb_after)
     assert all(not h.base_mode & ml.MAV_MODE_FLAG_SAFETY_ARMED for h in hb_after)
     assert any("origin set" in t for t in texts)
-    # motors stopped: it falls from ~5 m and ends on the ground (z = 0, D down)
+    # motors stopped: it falls from ~5 m and ends on the ground (z >= -0.05: home is at most 0.15 m
+    # below the EKF origin, never above it)
     assert z_after and z_after[-1] > -0.05 and min(z_after) < -1.0
     assert "autopilot restart" in s.output()
 
 
 @pytest.mark.e2e
 def test_process_restart_on_the_same_port(sitl_factory: Any, mav_client: Any) -> None:
-    s = sitl_factory("--speedup", "4")
+    s = sitl_factory(*FAST, "--speedup", "4")
     c = mav_client(s.port)
     first = collect(c, 3000)
     port = s.port
@@ -330,7 +339,7 @@ def test_process_restart_on_the_same_port(sitl_factory: Any, mav_client: Any) ->
 
 @pytest.mark.e2e
 def test_blackout_and_loss_over_udp(sitl_factory: Any, mav_client: Any) -> None:
-    s = sitl_factory("--speedup", "4", blackout=[(3, 2)], loss_down=50, fault_seed=2)
+    s = sitl_factory(*FAST, "--speedup", "4", blackout=[(3, 2)], loss_down=50, fault_seed=2)
     c = mav_client(s.port, timeout_s=20.0)
     msgs = collect(c, 9000)
     att = [t for t in times(msgs, "ATTITUDE") if t >= 1000]

@@ -82,7 +82,8 @@ def test_mavproxy_connects_shows_mode_lists_params_arms_and_changes_mode(sitl_fa
     exe = _mavproxy()
     if exe is None:
         pytest.skip("mavproxy.py is not installed (pip install -e '.[test]' installs MAVProxy)")
-    s = sitl_factory("--speedup", "2")
+    # the real stream behaviour (MAVProxy asks for its streams itself); origin and position at boot
+    s = sitl_factory("--speedup", "2", "--ekf-delay", "0")
     mp = MavProxy(exe, s.port, tmp_path)
     try:
         mp.until(r"online system 1")
@@ -101,7 +102,8 @@ def test_mavproxy_connects_shows_mode_lists_params_arms_and_changes_mode(sitl_fa
         parm = dict(
             line.split()[:2] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()
         )
-        assert float(parm["MOT_THST_HOVER"]) == pytest.approx(0.4), parm
+        # the vehicle hovers at 0.4; MOT_THST_HOVER reads 0.39 / 0.367 of that, as on real SITL
+        assert float(parm["MOT_THST_HOVER"]) == pytest.approx(0.4 * 0.39 / 0.367, rel=0.01), parm
         mp.send("arm throttle")
         mp.until(r"\bARMED")
         mp.send("mode LOITER")

@@ -3,6 +3,12 @@
 Expected values come from ArduCopter's documented behaviour (mode numbers, MAV_RESULT codes, the
 climb-rate reading of thrust) and from physics (a 0.8 climb-rate thrust climbs at
 (0.8 - 0.5) * 2 * WPNAV_SPEED_UP = 1.5 m/s), not from the SITL's code.
+
+The SITL runs with its real behaviour (arming delay, spool-up, EKF origin away from home, heading,
+yaw reset, other ground stations' heartbeats) except for two options that only save time:
+:data:`FAST` (the boot timeline in 1.5 s, the old default streams). Positions are compared with the
+vehicle's own position on the ground (:func:`wait_position`), never with (0, 0, 0): LOCAL_POSITION_NED
+is relative to the EKF origin, not to home.
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ ML = mavutil.mavlink
 pytestmark = pytest.mark.e2e
 
 GUIDED, LOITER, RTL, LAND, BRAKE, GUIDED_NOGPS, STABILIZE = 4, 5, 6, 9, 17, 20, 0
+#: SITL options that only make the tests faster: boot timeline in 1.5 s, the old default streams
+FAST = ("--quick-boot", "--stream-defaults")
 
 
 # --- helpers ----------------------------------------------------------------------------------------
@@ -102,22 +110,32 @@ def latest(c: Any, kind: str, timeout: float = 5.0) -> Any:
         m = n
 
 
+def wait_position(c: Any, timeout: float = 20.0) -> Any:
+    """The first LOCAL_POSITION_NED (the position estimate exists, so the pre-arm checks passed too);
+    kept as ``c.ground`` (the vehicle on the ground, in EKF-origin NED)."""
+    m = recv(c, "LOCAL_POSITION_NED", timeout)
+    c.ground = m
+    return m
+
+
 def takeoff_nogps(c: Any, speedup: float, height_m: float = 3.0) -> Any:
-    """GUIDED_NOGPS, arm, climb at thrust 0.8 until ``height_m``; returns LOCAL_POSITION_NED."""
+    """GUIDED_NOGPS, arm, climb at thrust 0.8 until ``height_m`` above the ground position; returns
+    LOCAL_POSITION_NED."""
+    g = wait_position(c)
     assert set_mode(c, GUIDED_NOGPS) == ML.MAV_RESULT_ACCEPTED
     assert arm(c) == ML.MAV_RESULT_ACCEPTED
     deadline = time.monotonic() + 30.0
     while time.monotonic() < deadline:
         attitude(c, [1, 0, 0, 0], 0.8)
         m = c.recv_match(type="LOCAL_POSITION_NED", blocking=True, timeout=0.05)
-        if m is not None and m.z < -height_m:
+        if m is not None and m.z < g.z - height_m:
             return m
     pytest.fail("did not climb")
 
 
 # --- heartbeat, modes, arming -------------------------------------------------------------------------
 def test_heartbeat_identifies_an_arducopter_quad_in_stabilize(sitl_factory, mav_client):
-    s = sitl_factory("--speedup", "4")
+    s = sitl_factory(*FAST, "--speedup", "4")
     c = mav_client(s.port)
     hb = heartbeat_with(c, lambda m: True)
     assert hb.type == ML.MAV_TYPE_QUADROTOR
@@ -130,8 +148,9 @@ def test_heartbeat_identifies_an_arducopter_quad_in_stabilize(sitl_factory, mav_
 
 
 def test_every_mode_change_is_acked_and_shown_in_the_heartbeat(sitl_factory, mav_client):
-    s = sitl_factory("--speedup", "4")
+    s = sitl_factory(*FAST, "--speedup", "4")
     c = mav_client(s.port)
+    wait_position(c)  # GUIDED, LOITER, RTL, BRAKE need it
     for mode in (GUIDED, LOITER, RTL, LAND, BRAKE, GUIDED_NOGPS, STABILIZE):
         assert set_mode(c, mode) == ML.MAV_RESULT_ACCEPTED, mode
         heartbeat_with(c, lambda m, mode=mode: m.custom_mode == mode)
@@ -145,7 +164,7 @@ def test_every_mode_change_is_acked_and_shown_in_the_heartbeat(sitl_factory, mav
 
 
 def test_arming_is_refused_until_the_position_estimate_exists(sitl_factory, mav_client):
-    s = sitl_factory("--ekf-delay", "4", "--speedup", "2")
+    s = sitl_factory("--ekf-delay", "4", "--speedup", "2", "--stream-defaults")
     c = mav_client(s.port)
     assert arm(c) == ML.MAV_RESULT_FAILED
     text = recv(c, "STATUSTEXT", cond=lambda m: "PreArm" in m.text)
@@ -156,7 +175,7 @@ def test_arming_is_refused_until_the_position_estimate_exists(sitl_factory, mav_
     assert c.recv_match(type="LOCAL_POSITION_NED", blocking=False) is None
     # once the origin is set, LOCAL_POSITION_NED flows and arming works
     origin = recv(c, "GPS_GLOBAL_ORIGIN", timeout=10)
-    assert origin.latitude == round(-35.363261e7)
+    assert origin.latitude == pytest.approx(-35.363261e7, abs=100)  # within 1.1 m of home
     m = recv(c, "LOCAL_POSITION_NED", timeout=5)
     assert m.time_boot_ms >= 4000
     assert arm(c) == ML.MAV_RESULT_ACCEPTED
@@ -164,8 +183,9 @@ def test_arming_is_refused_until_the_position_estimate_exists(sitl_factory, mav_
 
 
 def test_arming_refused_in_land_and_forced_arming(sitl_factory, mav_client):
-    s = sitl_factory("--speedup", "4")
+    s = sitl_factory(*FAST, "--speedup", "4")
     c = mav_client(s.port)
+    wait_position(c)
     assert set_mode(c, LAND) == ML.MAV_RESULT_ACCEPTED
     assert arm(c) == ML.MAV_RESULT_FAILED
     recv(c, "STATUSTEXT", cond=lambda m: "armable" in m.text)
@@ -177,7 +197,7 @@ def test_arming_refused_in_land_and_forced_arming(sitl_factory, mav_client):
 # --- SET_ATTITUDE_TARGET ----------------------------------------------------------------------------
 def test_climb_rate_thrust_takes_off_and_holds_altitude(sitl_factory, mav_client):
     speedup = 4.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 2.0)
     fly(c, [1, 0, 0, 0], 0.8, 2.0, speedup)
@@ -195,7 +215,7 @@ def test_climb_rate_thrust_takes_off_and_holds_altitude(sitl_factory, mav_client
 
 def test_pitch_forward_accelerates_north(sitl_factory, mav_client):
     speedup = 4.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 2.0)
     fly(c, q_pitch(-10.0), 0.5, 2.0, speedup)
@@ -217,7 +237,7 @@ def test_pitch_forward_accelerates_north(sitl_factory, mav_client):
 )
 def test_invalid_attitude_targets_are_rejected_and_the_vehicle_levels(sitl_factory, mav_client, mask, q, why):
     speedup = 4.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 2.0)
     fly(c, q_pitch(-10.0), 0.5, 1.5, speedup)
@@ -232,7 +252,7 @@ def test_invalid_attitude_targets_are_rejected_and_the_vehicle_levels(sitl_facto
 
 def test_attitude_target_ignored_outside_guided(sitl_factory, mav_client):
     speedup = 4.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 2.0)
     assert set_mode(c, LOITER) == ML.MAV_RESULT_ACCEPTED
@@ -246,7 +266,7 @@ def test_attitude_target_ignored_outside_guided(sitl_factory, mav_client):
 def test_guid_timeout_levels_and_holds_altitude(sitl_factory, mav_client):
     # speedup-aware: every time below is simulated time read from time_boot_ms
     speedup = 3.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 1.5)
     fly(c, q_pitch(-8.0), 0.5, 1.5, speedup)
@@ -264,15 +284,17 @@ def test_guid_timeout_levels_and_holds_altitude(sitl_factory, mav_client):
 
 def test_thrust_as_throttle_with_guid_options_8(sitl_factory, mav_client):
     speedup = 4.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     c.mav.param_set_send(c.target_system, c.target_component, b"GUID_OPTIONS", 8, ML.MAV_PARAM_TYPE_INT32)
     assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "GUID_OPTIONS").param_value == 8
+    g = wait_position(c)
     assert set_mode(c, GUIDED_NOGPS) == ML.MAV_RESULT_ACCEPTED
     assert arm(c) == ML.MAV_RESULT_ACCEPTED
-    # throttle 0.3 < true hover 0.4 of the nominal vehicle: stays on the ground
-    fly(c, [1, 0, 0, 0], 0.3, 1.0, speedup)
-    assert latest(c, "LOCAL_POSITION_NED").z > -0.01
+    # throttle 0.3 < true hover 0.4 of the nominal vehicle (thrust-to-weight 2.5): stays on the
+    # ground, also after the arming delay (2 s) and the spool-up (0.5 s) have passed
+    fly(c, [1, 0, 0, 0], 0.3, 3.0, speedup)
+    assert latest(c, "LOCAL_POSITION_NED").z > g.z - 0.01
     # throttle 0.6: net upward force (0.6 / 0.4 - 1) m g = 0.5 g; after 1 s about 4.9 m/s less drag
     fly(c, [1, 0, 0, 0], 0.6, 1.0, speedup)
     m = latest(c, "LOCAL_POSITION_NED")
@@ -281,11 +303,13 @@ def test_thrust_as_throttle_with_guid_options_8(sitl_factory, mav_client):
 
 # --- parameters, streams, clients -------------------------------------------------------------------
 def test_params_read_list_set(sitl_factory, mav_client):
-    s = sitl_factory("--speedup", "4")
+    s = sitl_factory(*FAST, "--speedup", "4")
     c = mav_client(s.port)
     c.mav.param_request_read_send(c.target_system, c.target_component, b"MOT_THST_HOVER", -1)
+    # the vehicle hovers at 0.4 (thrust-to-weight 2.5); real SITL reads 0.39 and hovers at 0.367
+    # (ArduPilot notes 8): MOT_THST_HOVER reads 0.39 / 0.367 times the true hover throttle
     assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MOT_THST_HOVER").param_value == pytest.approx(
-        0.4
+        0.4 * 0.39 / 0.367, rel=0.01
     )
     c.mav.param_request_list_send(c.target_system, c.target_component)
     first = recv(c, "PARAM_VALUE")
@@ -299,6 +323,7 @@ def test_params_read_list_set(sitl_factory, mav_client):
         "WPNAV_SPEED_UP": 250,
         "WPNAV_SPEED_DN": 150,
         "SYSID_THISMAV": 1,
+        "MOT_SPOOL_TIME": 0.5,  # ArduCopter's default
     }.items():
         assert got[name] == pytest.approx(value), name
     c.mav.param_set_send(c.target_system, c.target_component, b"GUID_TIMEOUT", 1.5, ML.MAV_PARAM_TYPE_REAL32)
@@ -338,7 +363,7 @@ def none_for(c: Any, kind: str, seconds_sim: float) -> bool:
 
 
 def test_message_interval_and_request_data_stream(sitl_factory, mav_client):
-    s = sitl_factory("--speedup", "3")
+    s = sitl_factory(*FAST, "--speedup", "3")
     c = mav_client(s.port)
     assert sim_rate(c, "LOCAL_POSITION_NED", 2.0) == pytest.approx(10, abs=1)
     assert command(c, ML.MAV_CMD_SET_MESSAGE_INTERVAL, ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED, 20000) == 0
@@ -367,11 +392,10 @@ def test_message_interval_and_request_data_stream(sitl_factory, mav_client):
     assert recv(c, "AUTOPILOT_VERSION").capabilities & ML.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
     assert command(c, ML.MAV_CMD_GET_HOME_POSITION) == ML.MAV_RESULT_ACCEPTED
     home = recv(c, "HOME_POSITION")
-    assert (home.latitude, home.longitude, home.altitude) == (
-        round(-35.363261e7),
-        round(149.165230e7),
-        584000,
-    )
+    # home is the start location (--home's default), to the centimetre
+    assert home.latitude == pytest.approx(-35.363261e7, abs=1)
+    assert home.longitude == pytest.approx(149.165230e7, abs=1)
+    assert home.altitude == pytest.approx(584000, abs=10)
 
 
 def test_two_clients_at_once_and_an_out_listener(sitl_factory, mav_client):
@@ -382,9 +406,12 @@ def test_two_clients_at_once_and_an_out_listener(sitl_factory, mav_client):
     listener.settimeout(0.2)
     out_port = listener.getsockname()[1]
     try:
-        s = sitl_factory("--speedup", "1", "--out", f"udp:127.0.0.1:{out_port}")
+        # no forwarded heartbeats of another ground station: client b (system 254) would take the
+        # first one it hears (system 255) for the vehicle
+        s = sitl_factory(*FAST, "--speedup", "1", "--no-gcs-heartbeats", "--out", f"udp:127.0.0.1:{out_port}")
         a = mav_client(s.port)
         b = mav_client(s.port, source_system=254)
+        wait_position(a)
         assert set_mode(a, GUIDED_NOGPS) == 0
         heartbeat_with(b, lambda m: m.custom_mode == GUIDED_NOGPS)
         assert arm(b) == 0
@@ -427,37 +454,43 @@ def _out_port_of(listener: Any, parser: Any) -> int:
 
 def test_land_descends_and_disarms(sitl_factory, mav_client):
     speedup = 5.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 2.0)
     assert set_mode(c, LAND) == 0
     recv(c, "EXTENDED_SYS_STATE", cond=lambda m: m.landed_state == ML.MAV_LANDED_STATE_LANDING)
     heartbeat_with(c, lambda m: not m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30)
     m = latest(c, "LOCAL_POSITION_NED")
-    assert m.z > -0.05
+    assert m.z > c.ground.z - 0.05
 
 
 def test_rtl_returns_home_and_lands_and_global_position_matches_local(sitl_factory, mav_client):
     speedup = 5.0
-    s = sitl_factory("--speedup", str(speedup), "--param", "RTL_ALT=500")
+    s = sitl_factory(*FAST, "--speedup", str(speedup), "--param", "RTL_ALT=500")
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 2.0)
     fly(c, q_pitch(-10.0), 0.5, 2.5, speedup)
     fly(c, [1, 0, 0, 0], 0.5, 1.5, speedup)
     lp, gp = same_time(c, "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT")
-    assert lp.x > 2.0
+    g = c.ground
+    assert lp.x - g.x > 2.0
+    # LOCAL_POSITION_NED is NED around the EKF origin (GPS_GLOBAL_ORIGIN), not around home
+    origin = recv(c, "GPS_GLOBAL_ORIGIN")
+    home = latest(c, "HOME_POSITION")
     # independent check of the geodesy: 1 deg of latitude is 110.947 km at -35.36 deg (WGS84 meridian radius)
-    north_m = (gp.lat * 1e-7 - (-35.363261)) * 110_947.0
+    north_m = (gp.lat - origin.latitude) * 1e-7 * 110_947.0
     assert north_m == pytest.approx(lp.x, abs=0.2)
-    assert gp.relative_alt / 1000.0 == pytest.approx(-lp.z, abs=0.2)
-    assert gp.alt / 1000.0 == pytest.approx(584.0 - lp.z, abs=0.2)
+    assert gp.alt / 1000.0 == pytest.approx(origin.altitude / 1000.0 - lp.z, abs=0.2)
+    # relative_alt is above home; the vehicle started on the ground at home
+    assert gp.relative_alt / 1000.0 == pytest.approx(g.z - lp.z, abs=0.2)
+    assert (home.x, home.y, home.z) == pytest.approx((g.x, g.y, g.z), abs=0.05)
     assert set_mode(c, RTL) == 0
     # climbs to RTL_ALT = 5 m above home, then comes back over home
-    recv(c, "LOCAL_POSITION_NED", 20, lambda m: m.z < -4.7)
-    recv(c, "LOCAL_POSITION_NED", 20, lambda m: math.hypot(m.x, m.y) < 1.0 and m.z < -3.0)
+    recv(c, "LOCAL_POSITION_NED", 20, lambda m: m.z < g.z - 4.7)
+    recv(c, "LOCAL_POSITION_NED", 20, lambda m: math.hypot(m.x - g.x, m.y - g.y) < 1.0 and m.z < g.z - 3.0)
     heartbeat_with(c, lambda m: not m.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED, timeout=30)
     m = latest(c, "LOCAL_POSITION_NED")
-    assert m.z > -0.05 and math.hypot(m.x, m.y) < 1.0
+    assert m.z > g.z - 0.05 and math.hypot(m.x - g.x, m.y - g.y) < 1.0
 
 
 def same_time(c: Any, kind_a: str, kind_b: str) -> tuple[Any, Any]:
@@ -476,7 +509,7 @@ def same_time(c: Any, kind_a: str, kind_b: str) -> tuple[Any, Any]:
 
 def test_brake_stops_and_holds(sitl_factory, mav_client):
     speedup = 5.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
     takeoff_nogps(c, speedup, 2.0)
     fly(c, q_pitch(-15.0), 0.5, 2.0, speedup)
@@ -490,14 +523,15 @@ def test_brake_stops_and_holds(sitl_factory, mav_client):
 
 def test_guided_takeoff_command_climbs_to_the_altitude(sitl_factory, mav_client):
     speedup = 5.0
-    s = sitl_factory("--speedup", str(speedup))
+    s = sitl_factory(*FAST, "--speedup", str(speedup))
     c = mav_client(s.port)
+    g = wait_position(c)
     assert set_mode(c, GUIDED) == 0
     assert arm(c) == 0
     assert command(c, ML.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, 0, 0, 0, 3.0) == 0
-    recv(c, "LOCAL_POSITION_NED", 20, lambda m: m.z < -2.9)
+    recv(c, "LOCAL_POSITION_NED", 20, lambda m: m.z < g.z - 2.9)
     m = sim_wait(c, 3.0, "LOCAL_POSITION_NED")
-    assert m.z == pytest.approx(-3.0, abs=0.2) and math.hypot(m.x, m.y) < 0.3
+    assert m.z - g.z == pytest.approx(-3.0, abs=0.2) and math.hypot(m.x - g.x, m.y - g.y) < 0.3
     # flying: a normal disarm is refused
     assert arm(c, 0.0) == ML.MAV_RESULT_FAILED
 
@@ -567,7 +601,7 @@ def test_autopilot_rules_on_simulated_time():
 def test_garbage_and_foreign_targets_are_ignored_and_sysid_is_configurable(sitl_factory, mav_client):
     import socket
 
-    s = sitl_factory("--speedup", "4", "--param", "SYSID_THISMAV=7")
+    s = sitl_factory(*FAST, "--speedup", "4", "--param", "SYSID_THISMAV=7")
     c = mav_client(s.port)
     assert c.target_system == 7
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
@@ -589,9 +623,13 @@ def test_thrust_mode_timeout_falls_back_to_altitude_hold_and_idle_disarms():
     ap.update(_state(0.0))
     assert ap.set_mode(Mode.GUIDED_NOGPS) == 0 and ap.arm(True) == 0
     assert ap.attitude_target(7, [1, 0, 0, 0], [0, 0, 0], 0.9)
-    assert ap.update(_state(1.0)).throttle == pytest.approx(0.9)  # level: no boost
+    assert ap.update(_state(1.0)).throttle == 0.0  # ArduCopter's 2 s arming delay: motors at zero
+    assert ap.attitude_target(7, [1, 0, 0, 0], [0, 0, 0], 0.9)
+    ap.update(_state(2.0))
+    assert ap.update(_state(2.25)).throttle == pytest.approx(0.5)  # half-way up the 0.5 s spool-up
+    assert ap.update(_state(2.6)).throttle == pytest.approx(0.9)  # level: no boost
     # after GUID_TIMEOUT the autopilot's own altitude loop: hover throttle (MOT_THST_HOVER 0.4) at rest
-    assert ap.update(_state(4.5)).throttle == pytest.approx(0.4, abs=0.02)
+    assert ap.update(_state(5.7)).throttle == pytest.approx(0.4, abs=0.02)
     # idling on the ground: auto-disarm after DISARM_DELAY = 10 s
     ground = Autopilot()
     ground.update(_state(0.0, landed=True, d=0.0))

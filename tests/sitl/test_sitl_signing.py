@@ -18,6 +18,11 @@ from pymavlink import mavutil
 
 from sitl.link import SigningKeyError, load_signing_key
 
+#: origin and position at boot (the tests switch to GUIDED at once), the old default streams, and no
+#: forwarded ground-station heartbeats: the clients here use systems 252-254 and would take the
+#: first heartbeat they hear, system 255's, for the vehicle's
+OLD_BOOT = ("--ekf-delay", "0", "--stream-defaults", "--no-gcs-heartbeats")
+
 ML = mavutil.mavlink
 GUIDED, LAND = 4, 9
 
@@ -119,7 +124,7 @@ def param(c: Any, name: str) -> float:
 
 @pytest.mark.e2e
 def test_only_signed_commands_are_obeyed(sitl_factory: Any, mav_client: Any, signing_key: Any) -> None:
-    s = sitl_factory("--speedup", "2", signing_key=signing_key.path)
+    s = sitl_factory(*OLD_BOOT, "--speedup", "2", signing_key=signing_key.path)
     assert "signing on" in s.output()
     # telemetry flows to an unsigned peer (connect_mav needs the vehicle's HEARTBEAT), and it is signed
     bad = mav_client(s.port, source_system=254)
@@ -162,7 +167,7 @@ def test_only_signed_commands_are_obeyed(sitl_factory: Any, mav_client: Any, sig
 def test_a_forged_future_timestamp_does_not_block_the_signed_client(
     sitl_factory: Any, mav_client: Any, signing_key: Any
 ) -> None:
-    s = sitl_factory("--speedup", "2", signing_key=signing_key.path)
+    s = sitl_factory(*OLD_BOOT, "--speedup", "2", signing_key=signing_key.path)
     good = mav_client(s.port, source_system=252, signing_key=signing_key.key)
     sg = good.mav.signing
     # the same stream (link id, system, component) as the good client, a wrong key and a timestamp
@@ -184,7 +189,7 @@ def test_a_forged_future_timestamp_does_not_block_the_signed_client(
 @pytest.mark.e2e
 def test_unsigned_sitl_obeys_unsigned_clients(sitl_factory: Any, mav_client: Any) -> None:
     # the control case: without --signing-key the same unsigned commands work and nothing is signed
-    s = sitl_factory("--speedup", "2")
+    s = sitl_factory(*OLD_BOOT, "--speedup", "2")
     c = mav_client(s.port)
     assert ack(c, ML.MAV_CMD_DO_SET_MODE, ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, GUIDED) == 0
     hb = heartbeat(c)
