@@ -1,0 +1,92 @@
+"""The service's flight plan on a real ArduCopter's geometry (ardupilot-notes.md section 8): the EKF
+origin set at GPS lock 0.67 m east, 0.12 m south and 0.09 m above home; obstacles placed in their
+declared frame, the ground a constraint, the vehicle's ANGLE_MAX a limit, a far home row refused."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from mavguide.service.config import ServiceConfig
+from mavguide.service.plan import Refused, limit_tilt, prepare_flight
+
+ROOT = Path(__file__).resolve().parents[2]
+HOME = (-35.363261, 149.165230, 584.0)          # the bundled mission's home row = the vehicle's home
+R_EARTH = 6378137.0
+# the origin 0.67 m east, 0.12 m south and 0.09 m above home (small offsets: a sphere is enough here)
+ORIGIN = (HOME[0] - 0.12 / R_EARTH * 180 / math.pi,
+          HOME[1] + 0.67 / (R_EARTH * math.cos(math.radians(HOME[0]))) * 180 / math.pi, HOME[2] + 0.09)
+HOME_IN_ORIGIN_NED = np.array([0.12, -0.67, 0.09])   # home, seen from that origin (z down)
+
+
+def paper_cfg(**mission: object) -> ServiceConfig:
+    return ServiceConfig(mission={"file": str(ROOT / "missions/paper.waypoints"),
+                                  "obstacles": str(ROOT / "missions/paper-obstacles.yaml"), **mission})
+
+
+def test_obstacles_move_with_the_waypoints_when_the_origin_is_not_home() -> None:
+    at_home = prepare_flight(paper_cfg(), origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39)
+    offset = prepare_flight(paper_cfg(), origin=ORIGIN, home=HOME, start_ned=HOME_IN_ORIGIN_NED,
+                            hover_throttle=0.39, landed=True)
+    # waypoints: the same points on the ground, so shifted by home's position in the origin frame
+    np.testing.assert_allclose(offset.waypoints_ned - at_home.waypoints_ned,
+                               np.tile(HOME_IN_ORIGIN_NED, (4, 1)), atol=0.01)
+    # obstacles (declared in the mission's home frame) shift the same way: b' = b + A d
+    for a, b in zip(at_home.obstacles, offset.obstacles, strict=True):
+        np.testing.assert_allclose(np.asarray(b.A), np.asarray(a.A), atol=1e-12)
+        np.testing.assert_allclose(np.asarray(b.b), np.asarray(a.b) + np.asarray(a.A) @ HOME_IN_ORIGIN_NED,
+                                   atol=0.01)
+    # so leg 1 stays the designed 1.0 m from wall_leg1 (the real flight ran 0.33 m from it)
+    i = offset.obstacle_names.index("wall_leg1")
+    wall = offset.obstacles[i]
+    w1, w2 = offset.waypoints_ned[0], offset.waypoints_ned[1]
+    mid = 0.5 * (w1 + w2) + np.array([3.0, 0.0, 0.0])      # beside the wall (N = 9.75)
+    gap = max(float(np.asarray(wall.A)[k] @ mid - np.asarray(wall.b)[k]) for k in range(len(wall.b)))
+    assert gap == pytest.approx(1.0, abs=0.02)
+    assert any("EKF origin" in line for line in offset.info)
+
+
+def test_the_box_bottom_is_above_the_ground_not_below_it() -> None:
+    s = prepare_flight(paper_cfg(), origin=ORIGIN, home=HOME, start_ned=HOME_IN_ORIGIN_NED,
+                       hover_throttle=0.39, landed=True)
+    assert s.ground_d_m == pytest.approx(0.09, abs=1e-9)                  # landed: where it stands
+    assert s.guidance_config.r_max_ned[2] == pytest.approx(0.09 - 0.5, abs=1e-9)   # 0.5 m above it
+    # not landed (or never said): the vehicle's home is the ground
+    s2 = prepare_flight(paper_cfg(), origin=ORIGIN, home=HOME, start_ned=np.array([0.0, 0.0, -3.0]),
+                        hover_throttle=0.39, landed=False)
+    assert s2.ground_d_m == pytest.approx(0.09, abs=0.005)
+
+
+def test_a_waypoint_below_the_minimum_height_is_refused() -> None:
+    with pytest.raises(Refused, match=r"lower than mission.min_height_m = 1.5 m .*#1 \(1.00 m\)"):
+        prepare_flight(paper_cfg(min_height_m=1.5), origin=HOME, home=HOME, start_ned=np.zeros(3),
+                       hover_throttle=0.39, landed=True)
+
+
+def test_a_home_row_far_from_the_vehicle_is_refused() -> None:
+    far_home = (HOME[0] + 0.01, HOME[1], HOME[2])                         # 1.1 km north
+    with pytest.raises(Refused, match="max_home_distance_m = 100 m"):
+        prepare_flight(paper_cfg(), origin=far_home, home=far_home, start_ned=np.zeros(3),
+                       hover_throttle=0.39, landed=True)
+
+
+def test_angle_max_limits_the_tilt_and_says_so() -> None:
+    s = prepare_flight(paper_cfg(), origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39,
+                       angle_max_deg=30.0, landed=True)
+    assert s.guidance_config.tilt_max_deg == 30.0
+    said = [w for w in s.warnings if "lean-angle limit" in w]
+    # the paper's box allows atan(sqrt(2) / 2) = 35.26 deg
+    assert len(said) == 1 and "35.3 deg" in said[0] and "30 deg" in said[0]
+    wide = prepare_flight(paper_cfg(), origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39,
+                          angle_max_deg=45.0, landed=True)
+    assert wide.guidance_config.tilt_max_deg is None and not [w for w in wide.warnings if "lean" in w]
+
+
+def test_limit_tilt_keeps_a_tighter_configured_tilt() -> None:
+    from mavguide.config import GuidanceConfig
+
+    cfg, warnings = limit_tilt(GuidanceConfig(tilt_max_deg=20.0), 30.0)
+    assert cfg.tilt_max_deg == 20.0 and warnings == []
