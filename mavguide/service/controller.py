@@ -338,7 +338,7 @@ class Service:
         lo, hi = (tuple(round(x, 1) for x in b) for b in (g.r_min_ned, g.r_max_ned))
         self.out(f"position box NED {lo}..{hi}")
         if setup.ground_d_m is not None:
-            above = setup.ground_d_m - hi[2]
+            above = setup.ground_d_m - float(g.r_max_ned[2])
             self.out(f"ground D {setup.ground_d_m:.2f} m; the box's bottom is {above:.2f} m above it "
                      "(only the take-off flies lower)")
 
