@@ -494,6 +494,7 @@ def fly_manoeuvres(c: Client, speedup: float, *, list_params: bool = True) -> di
     c.wait(lambda: bool(trace) and trace[-1].t_s - t_step >= 3.0, wall(10), "3 s of the throttle step",
            every=step)
     res["step_climb_mps"] = -trace[-1].vd
+    res["step_climb_curve"] = _curve(trace, t_step, lambda s: -s.vd)
     res["step_climb_m"] = -trace[-1].d - up0
     t05 = next((s.t_s for s in trace if -s.vd > 0.5), math.nan)
     res["step_to_0p5_mps_s"] = t05 - t_step
@@ -523,6 +524,7 @@ def fly_manoeuvres(c: Client, speedup: float, *, list_params: bool = True) -> di
            every=pitch)
     s = trace[-1]
     res["pitch_speed_mps"] = math.hypot(s.vn, s.ve)
+    res["pitch_speed_curve"] = _curve(trace, t_step, lambda s: math.hypot(s.vn, s.ve))
     res["pitch_speed_before_mps"] = vh0
     res["pitch_climb_mps"] = -s.vd
     res["pitch_reached_deg"] = math.degrees(c.pitch)
@@ -538,6 +540,15 @@ def fly_manoeuvres(c: Client, speedup: float, *, list_params: bool = True) -> di
     res["extended_sys_state_streams"] = "EXTENDED_SYS_STATE" in c.types
     res["origin"], res["home"] = c.origin, c.home
     return res
+
+
+def _curve(trace: list[Sample], t0: float, f: Callable[[Sample], float]) -> list[tuple[float, float]]:
+    """(t - t0, f) every 0.25 s of vehicle time along a trace (the first sample at or after each)."""
+    out: list[tuple[float, float]] = []
+    for s in trace:
+        if s.t_s - t0 >= 0.25 * len(out):
+            out.append((round(s.t_s - t0, 3), round(f(s), 3)))
+    return out
 
 
 def _imu_dead_time(imu: list[tuple[float, float]], t_cmd: float) -> float | None:
@@ -604,30 +615,70 @@ def fly_real(binary: Path, defaults: Path, speedup: float, workdir: Path,
     return res
 
 
+def arm_time(d: dict[str, list[dict[str, Any]]]) -> float | None:
+    """When the vehicle armed, from a dataflash log read with MSG, EV and ARM (the log itself starts
+    at arming, so the ARMED event is often not in it; the "Arming motors" text is)."""
+    for r in d.get("ARM", []):
+        if r.get("ArmState") == 1:
+            return float(r["TimeUS"]) / 1e6
+    for r in d.get("EV", []):
+        if r.get("Id") == 10:
+            return float(r["TimeUS"]) / 1e6
+    for r in d.get("MSG", []):
+        if "Arming motors" in str(r.get("Message")):
+            return float(r["TimeUS"]) / 1e6
+    return None
+
+
 def dataflash_figures(path: Path) -> dict[str, Any]:
-    """From the real SITL's own log: motors-at-zero time after arming, spool-up, first lift."""
-    d = read_dataflash(path, ("EV", "CTUN", "RCOU", "SIM", "ARM"))
+    """From the real SITL's own log: motors at zero after arming, throttle out, landed flag, lift-off
+    (SIM2, the simulated vehicle at 400 Hz), and the dead time of a thrust step (GUIA: the attitude
+    target it received; SIM2: its true vertical acceleration)."""
+    d = read_dataflash(path, ("EV", "CTUN", "RCOU", "SIM2", "ARM", "MSG", "GUIA", "ATT"))
     out: dict[str, Any] = {}
-    arm = [r["TimeUS"] / 1e6 for r in d["ARM"] if r.get("ArmState") == 1]
-    if not arm:
-        arm = [r["TimeUS"] / 1e6 for r in d["EV"] if r.get("Id") == 10]
-    if not arm:
+    t_arm = arm_time(d)
+    if t_arm is None:
         return out
-    t_arm = arm[0]
-    rc = [(r["TimeUS"] / 1e6, r["C1"]) for r in d["RCOU"] if r["TimeUS"] / 1e6 >= t_arm]
-    first_motor = next((t for t, c1 in rc if c1 > 1010), None)
+    out["t_arm_s"] = t_arm
+    ts = lambda r: float(r["TimeUS"]) / 1e6  # noqa: E731
+    first_motor = next((ts(r) for r in d["RCOU"] if ts(r) >= t_arm and r["C1"] > 1000), None)
     if first_motor is not None:
         out["motors_zero_after_arm_s"] = first_motor - t_arm
-    sim = [(r["TimeUS"] / 1e6, r["Alt"]) for r in d["SIM"]]
+    tho = next((ts(r) for r in d["CTUN"] if ts(r) >= t_arm and r["ThO"] > 0.0), None)
+    if tho is not None:
+        out["throttle_out_after_arm_s"] = tho - t_arm
+    not_landed = next((ts(r) for r in d["EV"] if r["Id"] == 28 and ts(r) >= t_arm), None)
+    if not_landed is not None:
+        out["not_landed_after_arm_s"] = not_landed - t_arm
+    sim = [(ts(r), float(r["PD"]), float(r["VD"])) for r in d["SIM2"]]
     if sim:
-        ground = next(a for t, a in sim if t >= t_arm)
-        lift = next((t for t, a in sim if t >= t_arm and a - ground > 0.1), None)
+        pd0 = next(pd for t, pd, _ in sim if t >= t_arm)
+        lift = next((t for t, pd, _ in sim if t >= t_arm and pd0 - pd > 0.1), None)
         if lift is not None:
             out["liftoff_after_arm_s"] = lift - t_arm
-    thi = [(r["TimeUS"] / 1e6, r["ThI"], r["ThO"]) for r in d["CTUN"] if r["TimeUS"] / 1e6 >= t_arm]
-    nz = next((t for t, _, tho in thi if tho > 0.01), None)
-    if nz is not None:
-        out["throttle_out_after_arm_s"] = nz - t_arm
+        moved = next((t for t, pd, _ in sim if t >= t_arm and pd0 - pd > 0.005), None)
+        if moved is not None:
+            out["first_motion_after_arm_s"] = moved - t_arm
+    # the throttle step: the first attitude target of 0.7 after a hover
+    guia = [(ts(r), float(r["Thrust"])) for r in d["GUIA"]]
+    t_step = next((t for (t, th), (_, th0) in zip(guia[1:], guia[:-1], strict=False)
+                   if th >= 0.695 and th0 < 0.6 and t - t_arm > 5.0), None)
+    if t_step is not None and len(sim) > 10:
+        out["step_t_s"] = t_step
+        acc = [((t0 + t1) / 2, -(v1 - v0) / (t1 - t0)) for (t0, _, v0), (t1, _, v1)
+               in zip(sim[:-1], sim[1:], strict=False) if t1 > t0]
+        base = [a for t, a in acc if t_step - 0.3 <= t < t_step]
+        if base:
+            b = sum(base) / len(base)
+            for thr in (0.5, 2.0):
+                t_a = next((t for t, a in acc if t >= t_step and a - b > thr), None)
+                if t_a is not None:
+                    out[f"step_dead_time_{thr:g}_mps2_s"] = t_a - t_step
+            a_end = [a for t, a in acc if t_step + 0.5 <= t < t_step + 0.7]
+            if a_end:
+                out["step_accel_at_0p5_s_mps2"] = sum(a_end) / len(a_end) - b
+    yaw = next((float(r["Yaw"]) for r in d["ATT"] if ts(r) >= t_arm), None)
+    out["heading_at_arm_deg"] = yaw
     params = {r["Name"]: r["Value"] for r in d["PARM"]}
     out["ANGLE_MAX"] = params.get("ANGLE_MAX")
     return out
