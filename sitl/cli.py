@@ -242,14 +242,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=Path,
         default=None,
         metavar="FILE",
-        help="obstacle YAML: report (STATUSTEXT, stdout, log) when the true position enters one",
+        help="obstacle YAML: report (STATUSTEXT, stdout, log) when the true position enters one; local "
+        "NED coordinates in it are taken around home (--home), not around the EKF origin",
     )
     p.add_argument(
         "--log",
         type=Path,
         default=None,
         metavar="FILE",
-        help="ground-truth log: FILE.npz (numpy) or any other name for CSV",
+        help="ground-truth log: FILE.npz (numpy) or any other name for CSV; positions are NED around home "
+        "(ground at D = 0), LOCAL_POSITION_NED = that - the EKF origin offset (in the log's meta)",
     )
     p.add_argument(
         "--speedup",

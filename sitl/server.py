@@ -31,14 +31,15 @@ Like the real one (ArduPilot notes 7, 8), by default; each has an option to swit
   GPS_GLOBAL_ORIGIN is the origin, HOME_POSITION the start location.
 * Boot timeline (``sitl.autopilot.REAL_TIMELINE``: origin 18.5 s, pre-arm 22 s, position 40 s;
   ``quick_boot``: ``QUICK_TIMELINE``, all within 1.5 s; ``ekf_delay_s`` puts all three at one time).
-* Heading ``heading_deg`` (-4.7 deg) at start. Until the EKF's in-flight yaw alignment, 3.5 s after
-  the first arming, the reported attitude's yaw is off by a seeded 1-3 deg (either sign) and the
+* Heading ``heading_deg`` (-4.7 deg) reported at start. Until the EKF's in-flight yaw alignment,
+  3.5 s after the first arming, the reported yaw is off the true one by a seeded 1-3 deg (either
+  sign; the true heading at start is ``heading_deg`` minus that error) and the
   attitude targets are flown in that estimated frame; at the alignment the reported yaw steps to the
   true one ("EKF3 IMU0 MAG0 in-flight yaw alignment complete"), the autopilot shifts its own yaw
   target with it and nothing else moves (no position jump). ``yaw_reset=False``: no error, no step.
-* Ground strike: every touchdown of a descending vehicle, at most one per simulated second, prints
-  "SIM Hit ground at X m/s" (X = the downward speed, ArduPilot's SIM_Aircraft rule and text) on
-  stdout and sends it as a STATUSTEXT.
+* Ground strike: every touchdown faster than 0.1 m/s, at most one per simulated second, prints
+  "SIM Hit ground at X m/s" (X = the downward speed; ArduPilot's SIM_Aircraft text and rule, which
+  reports any touchdown, also LAND's at 0.5 m/s) on stdout and sends it as a STATUSTEXT.
 * MOT_THST_HOVER is the vehicle's true hover throttle / 0.94 (``hover_param_exact``: equal), the
   horizontal drag ``drag_n_per_mps`` is the fitted 0.35 N s/m (``sitl.params``), the motors wait
   2 s after arming and spool up (``sitl.autopilot``), the link streams nothing but HEARTBEAT until
@@ -105,6 +106,9 @@ DEFAULT_HEADING_DEG = -4.7
 YAW_ALIGN_AFTER_ARM_S = 3.5
 #: ArduPilot SIM_Aircraft: at most one "Hit ground" report per second
 HIT_GROUND_REPORT_S = 1.0
+#: touches slower than this are not reported: the hops of a lift-off (a yaw correction as the vehicle
+#: leaves the ground can set it down again at 0.1 mm/s), not impacts; a LAND touchdown is 0.5 m/s
+HIT_GROUND_MIN_MPS = 0.1
 _STREAM_EKF = 0xE7F0  # seed stream of the origin offset and the yaw error (independent of the vehicle)
 
 
@@ -200,14 +204,15 @@ class Sitl:
         self.vehicle: VehicleParams = params_for_seed(cfg.seed, base) if cfg.uncertainty else base
         self.dt_s = DEFAULT_DT_S
         self.decim = max(1, round(1.0 / (AUTOPILOT_RATE_HZ * self.dt_s)))
+        #: the EKF origin's NED position relative to home, and the origin itself
+        self.origin_offset_ned, self._yaw_err = origin_offset_and_yaw_error(cfg)
+        # the heading is what the vehicle REPORTS at boot: the true one is off by the EKF's yaw error
         self.quad = QuadBatch(
             [self.vehicle],
             GAINS[cfg.gains],
             self.dt_s,
-            q0_frd2ned=quat_from_euler(0.0, 0.0, np.radians(cfg.heading_deg)),
+            q0_frd2ned=quat_from_euler(0.0, 0.0, np.radians(cfg.heading_deg) - self._yaw_err),
         )
-        #: the EKF origin's NED position relative to home, and the origin itself
-        self.origin_offset_ned, self._yaw_err = origin_offset_and_yaw_error(cfg)
         self.yaw_error_at_start_rad = self._yaw_err
         lat, lon, alt = ned_to_lla(self.origin_offset_ned, cfg.home)
         self.ekf_origin = GeoOrigin(lat, lon, alt)
@@ -447,7 +452,7 @@ class Sitl:
         was_on_ground = bool(qb.landed[0]) or qb.p_ned[0, 2] >= 0.0
         vd_before = float(qb.v_ned[0, 2])
         qb.step(self._q_t, self._thr, self.force(qb.t_s))
-        if not was_on_ground and vd_before > 0.0 and qb.p_ned[0, 2] >= 0.0:
+        if not was_on_ground and vd_before > HIT_GROUND_MIN_MPS and qb.p_ned[0, 2] >= 0.0:
             self._hit_ground(vd_before)
         if self.log is not None:
             self.log.state(

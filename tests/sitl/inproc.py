@@ -49,6 +49,8 @@ class Sim:
         self.sitl = Sitl(SitlConfig(**cfg), out=self.out)
         self._target: tuple[list[float], float] | None = None
         self._target_every = 5  # re-send the attitude target every autopilot tick (100 Hz)
+        #: simulated time of the arming (set by the tests)
+        self.t_arm = math.nan
 
     # --- time ---------------------------------------------------------------------------------------
     @property

@@ -71,6 +71,46 @@ def test_negative_values_work_with_a_space():
     assert "SITL ready: udp 127.0.0.1:" in r.stdout
 
 
+def test_help_and_the_start_line_describe_the_real_behaviour_and_its_options():
+    r = run_sitl("--help")
+    assert r.returncode == 0
+    for option in (
+        "--quick-boot",
+        "--ekf-delay",
+        "--origin-offset",
+        "--stream-defaults",
+        "--no-gcs-heartbeats",
+        "--hover-param-exact",
+        "--heading",
+        "--no-yaw-reset",
+        "--arming-delay",
+        "--drag",
+    ):
+        assert option in r.stdout, option
+    r = run_sitl("--udp", "127.0.0.1:0", "--duration", "0.1", "--origin-offset", "-0.12,0.67,-0.09")
+    assert r.returncode == 0, r.stderr
+    line = next(x for x in r.stdout.splitlines() if x.startswith("SITL vehicle:"))
+    assert "EKF origin -0.12,+0.67,-0.09 m NED from home" in line
+    assert "origin/pre-arm/position at 18.5/22/40 s" in line and "arming delay 2 s" in line
+    assert "HEARTBEAT only until asked" in line and "heading -4.7 deg" in line
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--origin-offset", "1,2"], "expected 3 comma-separated numbers"),
+        (["--origin-offset", "5000,0,0"], "at most 1000 m"),
+        (["--heading", "400"], "within -360..360"),
+        (["--drag", "-1"], "within 0..10"),
+        (["--arming-delay", "-2"], "must be a number >= 0"),
+        (["--param", "MOT_SPOOL_TIME=3"], "must be within 0..2"),
+    ],
+)
+def test_bad_realism_options_exit_2(args, message):
+    r = run_sitl("--udp", "127.0.0.1:0", *args)
+    assert r.returncode == 2 and message in r.stderr, r.stderr
+
+
 def test_a_port_in_use_is_a_clear_error():
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
