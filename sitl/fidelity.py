@@ -41,6 +41,8 @@ from typing import IO, Any
 
 os.environ.setdefault("MAVLINK20", "1")
 
+import numpy as np  # noqa: E402
+import yaml  # noqa: E402
 from pymavlink import mavutil  # noqa: E402
 
 ml = mavutil.mavlink
@@ -684,6 +686,421 @@ def dataflash_figures(path: Path) -> dict[str, Any]:
     return out
 
 
+# ---------------------------------------------------------------- the service on a mission: truth, frames
+
+
+def env_speedup() -> float:
+    """The real SITL's --speedup and the service's time_scale in tests/ardupilot (ARDUPILOT_SPEEDUP, 5)."""
+    return float(os.environ.get("ARDUPILOT_SPEEDUP", "5"))
+
+
+# WGS84
+_A, _F = 6378137.0, 1 / 298.257223563
+_E2 = _F * (2 - _F)
+
+
+@dataclass(frozen=True)
+class Geo:
+    lat: float
+    lon: float
+    alt: float
+
+    def ned(self, lat: np.ndarray, lon: np.ndarray, alt: np.ndarray) -> np.ndarray:
+        """Points (degrees, degrees, m AMSL) in this point's local NED (WGS84 radii of curvature)."""
+        phi = math.radians(self.lat)
+        s = 1 - _E2 * math.sin(phi) ** 2
+        r_m = _A * (1 - _E2) / s ** 1.5
+        r_n = _A / math.sqrt(s)
+        n = np.radians(np.asarray(lat) - self.lat) * r_m
+        e = np.radians(np.asarray(lon) - self.lon) * r_n * math.cos(phi)
+        return np.column_stack([n, e, -(np.asarray(alt) - self.alt)])
+
+
+@dataclass(frozen=True)
+class Mission:
+    home: Geo | None
+    waypoints: list[tuple[int, Geo, int]]      # (command, point with alt as written, frame)
+
+    def ned(self, ground_alt: float) -> np.ndarray:
+        """Waypoints in the home row's NED, heights of frame 3 (relative) above ``ground_alt``."""
+        assert self.home is not None
+        ref = Geo(self.home.lat, self.home.lon, ground_alt)
+        out = []
+        for _cmd, p, frame in self.waypoints:
+            alt = p.alt + ground_alt if frame in (3, 6, 10) else p.alt
+            out.append(ref.ned(np.array([p.lat]), np.array([p.lon]), np.array([alt]))[0])
+        return np.array(out)
+
+
+def read_mission(path: Path) -> Mission:
+    """A QGC WPL 110 file (Mission Planner): the home row and the NAV commands."""
+    home = None
+    wps: list[tuple[int, Geo, int]] = []
+    for line in path.read_text().splitlines()[1:]:
+        f = line.split()
+        if len(f) < 12:
+            continue
+        seq, frame, cmd = int(f[0]), int(f[2]), int(f[3])
+        p = Geo(float(f[8]), float(f[9]), float(f[10]))
+        if seq == 0:
+            home = p
+        elif cmd in (16, 21, 22):
+            wps.append((cmd, p, frame))
+    return Mission(home, wps)
+
+
+def write_config(tmp: Path, mission: Path, speedup: float, obstacles: Path | None = None,
+                 extra: str = "", connection: str = "tcp:127.0.0.1:5760") -> Path:
+    """A service config on its defaults (GUIDED_NOGPS, arm: auto, set_guid_options) for a SITL."""
+    cfg = tmp / "config.yaml"
+    ob = f", obstacles: '{obstacles}'" if obstacles else ""
+    cfg.write_text(
+        f"link: {{connection: '{connection}', time_scale: {speedup:g}}}\n"
+        f"mission: {{file: '{mission}'{ob}}}\n"
+        "behaviour: {mode: GUIDED_NOGPS, arm: auto, set_guid_options: true" + extra + "}\n"
+        "log: {directory: logs}\n")
+    return cfg
+
+
+def run_service(tmp: Path, cfg: Path, timeout_s: float) -> tuple[int, str]:
+    """``python -m mavguide run --config cfg`` until it exits (at most timeout_s wall seconds)."""
+    out = tmp / "service.out"
+    with open(out, "w", encoding="utf-8") as f:
+        p = subprocess.Popen([sys.executable, "-m", "mavguide", "run", "--config", str(cfg)], cwd=tmp,
+                             stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        try:
+            code = p.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            stop_process(p, 20.0)
+            code = -999
+    return code, out.read_text(encoding="utf-8", errors="replace")
+
+
+class Watcher:
+    """A silent second MAVLink peer on SERIAL1 (tcp 5762): heartbeats and status texts; it sends
+    nothing until asked (so nothing of it is forwarded to the service's link)."""
+
+    def __init__(self) -> None:
+        self.ml = mavutil.mavlink
+        self.c = mavutil.mavlink_connection("tcp:127.0.0.1:5762", source_system=254, source_component=190)
+        self.armed: bool | None = None
+        self.mode = -1
+        self.texts: list[str] = []
+
+    def pump(self, timeout_s: float = 0.1) -> None:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            m = self.c.recv_match(blocking=True, timeout=0.05)
+            if m is None or m.get_srcSystem() != 1 or m.get_srcComponent() != 1:
+                continue
+            if m.get_type() == "HEARTBEAT":
+                self.armed = bool(m.base_mode & self.ml.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.mode = int(m.custom_mode)
+            elif m.get_type() == "STATUSTEXT":
+                self.texts.append(m.text)
+
+    def set_mode(self, mode: int) -> None:
+        self.c.mav.command_long_send(1, 1, self.ml.MAV_CMD_DO_SET_MODE, 0,
+                                     self.ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, mode, 0, 0, 0, 0, 0)
+
+    def wait_disarmed(self, timeout_s: float) -> bool:
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            self.pump(0.2)
+            if self.armed is False:
+                return True
+        return False
+
+    def close(self) -> None:
+        self.c.close()
+
+
+@dataclass
+class Truth:
+    """The dataflash log of one flight, from arming on (vehicle seconds since boot)."""
+
+    t_arm: float
+    t: np.ndarray            # SIM: the simulated vehicle
+    lat: np.ndarray
+    lon: np.ndarray
+    alt: np.ndarray
+    ground_alt: float        # SIM altitude at arming (on the ground)
+    att_t: np.ndarray        # ATT: the autopilot's attitude
+    tilt_deg: np.ndarray
+    sim_tilt_deg: np.ndarray
+    texts: list[tuple[float, str]]
+    modes: list[tuple[float, int]]
+    arm_events: list[tuple[float, int]]
+    params: dict[str, float]
+
+    @property
+    def height(self) -> np.ndarray:
+        return self.alt - self.ground_alt
+
+    def liftoff(self, dz: float = 0.1) -> float:
+        i = np.flatnonzero((self.t >= self.t_arm) & (self.height > dz))
+        return float(self.t[i[0]]) if len(i) else math.inf
+
+    def ned(self, ref: Geo) -> np.ndarray:
+        return ref.ned(self.lat, self.lon, self.alt)
+
+    def hits(self, t0: float, t1: float) -> list[tuple[float, str]]:
+        return [(t, s) for t, s in self.texts if "Hit ground" in s and t0 <= t <= t1]
+
+    def angle_max_deg(self) -> tuple[str, float]:
+        for name, scale in (("ANGLE_MAX", 0.01), ("ATC_ANGLE_MAX", 1.0)):
+            if name in self.params:
+                return name, self.params[name] * scale
+        raise AssertionError("no ANGLE_MAX (or ATC_ANGLE_MAX) in the dataflash log's parameters")
+
+
+def _tilt(roll_deg: np.ndarray, pitch_deg: np.ndarray) -> np.ndarray:
+    c = np.cos(np.radians(roll_deg)) * np.cos(np.radians(pitch_deg))
+    return np.degrees(np.arccos(np.clip(c, -1, 1)))
+
+
+def read_truth(path: Path) -> Truth:
+    d = read_dataflash(path, ("SIM", "ATT", "MSG", "MODE", "ARM", "EV"))
+    t_arm = arm_time(d)
+    assert t_arm is not None, "no arming in the dataflash log"
+    arms = [(r["TimeUS"] / 1e6, int(r["ArmState"])) for r in d["ARM"]]
+    arms += [(r["TimeUS"] / 1e6, 1 if r["Id"] == 10 else 0) for r in d["EV"] if r["Id"] in (10, 11)]
+    arms += [(r["TimeUS"] / 1e6, 0 if "Disarm" in str(r["Message"]) else 1) for r in d["MSG"]
+             if "arming motors" in str(r["Message"]).lower()]
+    arms.sort()
+    sim = d["SIM"]
+    t = np.array([r["TimeUS"] / 1e6 for r in sim])
+    alt = np.array([r["Alt"] for r in sim])
+    i0 = int(np.searchsorted(t, t_arm))
+    att = d["ATT"]
+    return Truth(
+        t_arm=t_arm, t=t, lat=np.array([r["Lat"] for r in sim]), lon=np.array([r["Lng"] for r in sim]),
+        alt=alt, ground_alt=float(alt[min(i0, len(alt) - 1)]),
+        att_t=np.array([r["TimeUS"] / 1e6 for r in att]),
+        tilt_deg=_tilt(np.array([r["Roll"] for r in att]), np.array([r["Pitch"] for r in att])),
+        sim_tilt_deg=_tilt(np.array([r["Roll"] for r in sim]), np.array([r["Pitch"] for r in sim])),
+        texts=[(r["TimeUS"] / 1e6, str(r["Message"])) for r in d["MSG"]],
+        modes=[(r["TimeUS"] / 1e6, int(r["Mode"])) for r in d["MODE"]],
+        arm_events=arms,
+        params={str(r["Name"]): float(r["Value"]) for r in d["PARM"]},
+    )
+
+
+def tlog_points(tlog: Path) -> dict[str, Geo]:
+    """GPS_GLOBAL_ORIGIN and HOME_POSITION as the vehicle sent them (the service's raw tlog)."""
+    out: dict[str, Geo] = {}
+    m = mavutil.mavlink_connection(str(tlog))
+    while True:
+        msg = m.recv_match(type=["GPS_GLOBAL_ORIGIN", "HOME_POSITION"])
+        if msg is None:
+            break
+        key = "ekf_origin" if msg.get_type() == "GPS_GLOBAL_ORIGIN" else "vehicle_home"
+        out[key] = Geo(msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1e3)
+    m.close()
+    return out
+
+
+def load_obstacles_in_frame(path: Path, points: dict[str, Geo]) -> tuple[str, Geo, list[Any]]:
+    """The obstacle file's shapes in its declared frame's NED: (frame, its point, obstacles).
+
+    ``frame`` (mission_home when absent, as the file format says for a mission with a home row),
+    vehicle_home, ekf_origin or {lat, lon, alt}; ``points`` has the first three."""
+    from mavguide.files.geodesy import GeoPoint
+    from mavguide.files.obstacles import parse_obstacles
+
+    data = yaml.safe_load(path.read_text())
+    frame = data.pop("frame", None) or "mission_home"
+    if isinstance(frame, dict):
+        ref, name = Geo(float(frame["lat"]), float(frame["lon"]), float(frame["alt"])), "given point"
+    else:
+        ref, name = points[str(frame)], str(frame)
+    obs = parse_obstacles(yaml.safe_dump(data), path, origin=GeoPoint(ref.lat, ref.lon, ref.alt))
+    return name, ref, obs
+
+
+def clearance(obstacles: list[Any], p: np.ndarray) -> dict[str, tuple[float, float]]:
+    """Per obstacle: (closest approach in m, deepest penetration in m; > 0 means inside)."""
+    from mavguide.guidance.obstacles import distance
+
+    out = {}
+    for ob in obstacles:
+        poly = ob.raw()
+        A, b = np.asarray(poly.A), np.asarray(poly.b)
+        depth = float(np.max(np.min(b[None, :] - p @ A.T, axis=1)))
+        # exact distance only where the face bound says it may be small
+        lower = np.max(p @ A.T - b[None, :], axis=1)
+        idx = np.flatnonzero(lower < 3.0)
+        dmin = min((float(distance(poly, p[i])) for i in idx), default=float(lower.min()))
+        out[ob.name] = (dmin, depth)
+    return out
+
+
+@dataclass
+class MissionRun:
+    """One flight of the service, as the truth saw it: positions in the mission home row's NED (D = 0
+    at the home row's altitude), height above the ground, tilt, over [t_arm, t_end] (vehicle s)."""
+
+    code: int
+    out: str
+    t: np.ndarray
+    p_home: np.ndarray
+    height: np.ndarray
+    tilt_t: np.ndarray
+    tilt_deg: np.ndarray
+    t_arm: float
+    t_end: float
+    hits: list[tuple[float, str]]
+    angle_max: tuple[str, float] | None
+    points: dict[str, Geo]
+    waypoint_index: np.ndarray
+    folder: Path | None = None
+    truth: Truth | None = None      # the real SITL's dataflash log
+
+
+def _service_log(tmp: Path) -> tuple[Path | None, np.ndarray, float]:
+    from mavguide.service.flightlog import read_flight_csv
+
+    folders = sorted((tmp / "logs").glob("flight-*"))
+    if not folders or not (folders[-1] / "flight.csv").is_file():
+        return None, np.zeros(0), math.inf
+    log = read_flight_csv(folders[-1] / "flight.csv")
+    t = log["time_boot_s"]
+    return folders[-1], np.asarray(log["waypoint_index"]), float(t[-1]) if len(t) else math.inf
+
+
+def fly_mission_real(binary: Path, defaults: Path, speedup: float, workdir: Path, mission: Path,
+                     obstacles: Path | None, home: str, extra: str = "", timeout_vehicle_s: float = 300.0,
+                     land: bool = True) -> MissionRun:
+    """``mavguide run`` on a mission against the real SITL (inside a private network namespace);
+    afterwards LAND through SERIAL1 (when still armed) and wait for the disarm, so the log is closed."""
+    sitl = RealSitl(binary, defaults, workdir / "ardupilot", home=home, speedup=speedup)
+    sitl.start()
+    try:
+        sitl.wait_port(5760, 60)
+        w = Watcher()
+        try:
+            cfg = write_config(workdir, mission, speedup, obstacles, extra)
+            code, out = run_service(workdir, cfg, timeout_vehicle_s / speedup + 60)
+            w.pump(0.5)
+            if land and w.armed:
+                w.set_mode(LAND)
+            w.wait_disarmed(120 / speedup + 30)
+        finally:
+            w.close()
+    finally:
+        sitl.stop()
+    folder, wi, t_end = _service_log(workdir)
+    df = sitl.dataflash()
+    if df is None:
+        raise FidelityError(f"the real SITL wrote no dataflash log; service output:\n{out[-2000:]}")
+    z = read_truth(df)
+    m = read_mission(mission)
+    assert m.home is not None
+    points = {"mission_home": m.home, **(tlog_points(folder / "mavlink.tlog") if folder else {})}
+    sel = (z.t >= z.t_arm) & (z.t <= t_end)
+    asel = (z.att_t >= z.t_arm) & (z.att_t <= t_end)
+    try:
+        amax: tuple[str, float] | None = z.angle_max_deg()
+    except AssertionError:
+        amax = None
+    return MissionRun(code, out, z.t[sel], z.ned(m.home)[sel], z.height[sel], z.att_t[asel], z.tilt_deg[asel],
+                      z.t_arm, t_end, z.hits(z.liftoff(), t_end), amax, points, wi, folder, z)
+
+
+def fly_mission_ours(speedup: float, workdir: Path, mission: Path, obstacles: Path | None,
+                     extra: str = "", timeout_vehicle_s: float = 300.0) -> MissionRun:
+    """``mavguide run`` on a mission against our SITL (its defaults; home = the mission's home row)."""
+    m = read_mission(mission)
+    assert m.home is not None
+    workdir.mkdir(parents=True, exist_ok=True)
+    out_path = workdir / "ours.out"
+    truth = workdir / "truth.npz"
+    with open(out_path, "w", encoding="utf-8") as f:
+        args = [sys.executable, "-m", "sitl", "--udp", "127.0.0.1:0", "--speedup", f"{speedup:g}",
+                "--home", f"{m.home.lat},{m.home.lon},{m.home.alt}", "--log", str(truth)]
+        p = subprocess.Popen(args, stdout=f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
+        try:
+            port = _ready_port(p, out_path)
+            cfg = write_config(workdir, mission, speedup, obstacles, extra,
+                               connection=f"udpout:127.0.0.1:{port}")
+            code, out = run_service(workdir, cfg, timeout_vehicle_s / speedup + 60)
+        finally:
+            stop_process(p)
+    folder, wi, t_end = _service_log(workdir)
+    with np.load(truth, allow_pickle=False) as zf:
+        t, p_ned, q, armed = zf["t_s"], zf["p_ned"], zf["q_frd2ned"], zf["armed"]
+        events = [(float(a), str(b)) for a, b in zip(zf["event_t_s"], zf["event_text"], strict=False)]
+    i_arm = np.flatnonzero(armed > 0.5)
+    t_arm = float(t[i_arm[0]]) if len(i_arm) else math.inf
+    sel = (t >= t_arm) & (t <= t_end)
+    c = 1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2)
+    tilt = np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+    h = -p_ned[:, 2]
+    lift = t[sel][h[sel] > 0.1]
+    t_lift = float(lift[0]) if len(lift) else math.inf
+    texts = events + [(math.nan, ln) for ln in out_path.read_text(encoding="utf-8").splitlines()]
+    hits = [(tt, s) for tt, s in texts if "Hit ground" in s and not tt < t_lift and not tt > t_end]
+    points = {"mission_home": m.home, **(tlog_points(folder / "mavlink.tlog") if folder else {})}
+    return MissionRun(code, out, t[sel], p_ned[sel], h[sel], t[sel], tilt[sel], t_arm, t_end, hits,
+                      ("ANGLE_MAX", 30.0), points, wi, folder)
+
+
+def _ready_port(p: subprocess.Popen[Any], out: Path, timeout_s: float = 30.0) -> int:
+    t0 = time.monotonic()
+    while True:
+        m = re.search(r"SITL ready: udp [0-9.]+:(\d+)", out.read_text(encoding="utf-8"))
+        if m:
+            return int(m.group(1))
+        if p.poll() is not None or time.monotonic() - t0 > timeout_s:
+            raise FidelityError(f"our SITL did not start:\n{out.read_text(encoding='utf-8')[-2000:]}")
+        time.sleep(0.05)
+
+
+def mission_figures(run: MissionRun, mission: Path, obstacles: Path | None,
+                    radius_m: float = 0.5) -> dict[str, Any]:
+    """What issue 9 asserts, measured: heights after the climb, tilt, clearances, waypoints, the end."""
+    m = read_mission(mission)
+    assert m.home is not None
+    # frame-3 heights are above the vehicle's home; truth D = 0 at the home row's altitude
+    ground = run.points.get("vehicle_home", m.home).alt
+    wps = m.ned(ground)
+    wps[:, 2] -= ground - m.home.alt
+    p, h = run.p_home, run.height
+    out: dict[str, Any] = {"exit_code": run.code, "hits": run.hits}
+    if len(p) == 0:
+        return out
+    out["max_height_m"] = float(h.max())
+    climb = np.flatnonzero(h >= 0.6 * float(-wps[:, 2].max()) if len(wps) else h >= 0.6)
+    if len(climb):
+        out["max_height_after_climb_m"] = float(h[climb[0]:].max())
+        out["min_height_after_climb_m"] = float(h[climb[0]:].min())
+    out["tilt_max_deg"] = float(run.tilt_deg.max()) if len(run.tilt_deg) else None
+    out["angle_max"] = run.angle_max
+    hit: list[int] = []
+    for wp in wps:
+        d = np.linalg.norm(p - wp, axis=1)
+        start = hit[-1] if hit else 0
+        i = np.flatnonzero(d[start:] < radius_m + 0.05)
+        if not len(i):
+            break
+        hit.append(start + int(i[0]))
+    out["waypoints_reached"] = len(hit)
+    out["waypoints"] = len(wps)
+    wi = run.waypoint_index[run.waypoint_index >= 0].astype(int)
+    out["index_in_order"] = bool(len(wi) and wi[0] == 0 and set(np.diff(wi).tolist()) <= {0, 1}
+                                 and wi[-1] == len(wps) - 1)
+    out["end_error_m"] = float(np.linalg.norm(p[-1] - wps[-1]))
+    if obstacles is not None:
+        frame, ref, obs = load_obstacles_in_frame(obstacles, run.points)
+        off = m.home.ned(np.array([ref.lat]), np.array([ref.lon]), np.array([ref.alt]))[0]
+        cl = clearance(obs, p - off)
+        out["frame"] = frame
+        out["clearance_m"] = {k: round(d, 3) for k, (d, _) in cl.items()}
+        out["inside_depth_m"] = {k: round(dep, 3) for k, (_, dep) in cl.items()}
+        out["min_clearance_m"] = min(d for d, _ in cl.values())
+    return out
+
+
 # ---------------------------------------------------------------- the table
 
 
@@ -705,6 +1122,11 @@ ROWS = (
     Row("step_dead_time_imu_s", "(b) thrust step -> IMU 1 m/s^2 (dead time)", "s", None),
     Row("pitch_speed_mps", "(c) pitch -15 deg, hover/cos15: speed after 2 s", "m/s"),
     Row("pitch_climb_mps", "(c) ... climb rate after 2 s", "m/s", None),
+    Row("mission_max_height_after_climb_m", "(e) paper mission: max height after the climb", "m"),
+    Row("mission_min_height_after_climb_m", "(e) ... min height after the climb", "m"),
+    Row("mission_tilt_max_deg", "(e) ... max tilt", "deg"),
+    Row("mission_min_clearance_m", "(e) ... closest approach to an obstacle", "m"),
+    Row("mission_end_error_m", "(e) ... distance from w4 at the end", "m", None),
 )
 
 
@@ -737,6 +1159,21 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     return "\n".join(lines)
 
 
+_MISSIONS = Path(__file__).resolve().parents[1] / "missions"
+PAPER_MISSION = _MISSIONS / "paper.waypoints"
+PAPER_OBSTACLES = _MISSIONS / "paper-obstacles.yaml"
+HOVER_EXIT = ", exit_when_hovering_s: 2"    # behaviour settings added to the service's config
+
+
+def _mission_rows(run: MissionRun, say: Callable[[str], None], who: str) -> dict[str, Any]:
+    f = mission_figures(run, PAPER_MISSION, PAPER_OBSTACLES)
+    g = lambda k: f.get(k) if isinstance(f.get(k), float) else math.nan  # noqa: E731
+    say(f"{who}: (e) exit {run.code}, height {g('min_height_after_climb_m'):.2f}.."
+        f"{g('max_height_after_climb_m'):.2f} m after the climb, tilt {g('tilt_max_deg'):.1f} deg, "
+        f"closest {g('min_clearance_m'):.2f} m, ground strikes {len(f['hits'])}")
+    return {f"mission_{k}": v for k, v in f.items()}
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ardupilot", type=Path, default=None, metavar="PATH",
                    help=f"the real ArduCopter SITL binary (default: ${ENV_BINARY}); absent: ours only")
@@ -744,6 +1181,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help=f"its defaults file (default: ${ENV_DEFAULTS}, or copter.parm of its source tree)")
     p.add_argument("--speedup", type=float, default=5.0, help="both SITLs' speed-up (default 5)")
     p.add_argument("--only", choices=("ours", "real", "both"), default="both", help="which SITLs to fly")
+    p.add_argument("--no-mission", dest="mission", action="store_false",
+                   help="skip (e), the paper mission under mavguide run")
     p.add_argument("--json", action="store_true", help="print the table (and the raw figures) as JSON")
     p.add_argument("--workdir", type=Path, default=None,
                    help="keep the SITLs' files here (default: a tmp dir)")
@@ -781,8 +1220,18 @@ def main(args: argparse.Namespace) -> int:
         try:
             if args.only != "real":
                 ours = fly_ours(args.speedup, work, say)
+                if args.mission:
+                    say("ours: (e) the paper mission under mavguide run")
+                    run = fly_mission_ours(args.speedup, work / "mission-ours", PAPER_MISSION,
+                                           PAPER_OBSTACLES, HOVER_EXIT)
+                    ours.update(_mission_rows(run, say, "ours"))
             if real_spec is not None:
                 real = fly_real(real_spec[0], real_spec[1], args.speedup, work / "ardupilot", say)
+                if args.mission:
+                    say("real: (e) the paper mission under mavguide run")
+                    run = fly_mission_real(real_spec[0], real_spec[1], args.speedup, work / "mission-real",
+                                           PAPER_MISSION, PAPER_OBSTACLES, PAPER_HOME, HOVER_EXIT)
+                    real.update(_mission_rows(run, say, "real"))
         except FidelityError as e:
             print(f"mavguide-sitl fidelity: error: {e}", file=sys.stderr)
             return 1

@@ -10,17 +10,17 @@ How to build the binary and run the suite: docs/ardupilot-sitl.md.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from ardupilot_helpers import speedup
 
-from sitl.fidelity import RealSitl, ardupilot_from_env, private_netns
+from sitl.fidelity import ardupilot_from_env, private_netns
 
 
 @pytest.fixture
 def ardupilot() -> tuple[Path, Path]:
+    """(binary, defaults) of the real SITL, or skip."""
     spec = ardupilot_from_env()
     if isinstance(spec, str):
         pytest.skip(spec)
@@ -28,31 +28,14 @@ def ardupilot() -> tuple[Path, Path]:
 
 
 @pytest.fixture
-def netns(ardupilot: tuple[Path, Path]) -> Iterator[None]:
-    """The test's thread (and what it starts) in a private network namespace."""
+def netns(ardupilot: tuple[Path, Path]) -> Iterator[tuple[Path, Path]]:
+    """The test's thread (and what it starts) in a private network namespace; yields (binary, defaults)."""
+    cm = private_netns()
     try:
-        cm = private_netns()
         cm.__enter__()
     except OSError as e:
         pytest.skip(f"no private network namespace: {e}")
     try:
-        yield
+        yield ardupilot
     finally:
         cm.__exit__(None, None, None)
-
-
-@pytest.fixture
-def real_sitl(ardupilot: tuple[Path, Path], netns: None, tmp_path: Path) -> Iterator[Callable[..., RealSitl]]:
-    """``real_sitl(home)`` starts the real SITL in tmp_path/ardupilot (stopped at teardown)."""
-    started: list[RealSitl] = []
-
-    def start(home: str) -> RealSitl:
-        s = RealSitl(ardupilot[0], ardupilot[1], tmp_path / "ardupilot", home=home, speedup=speedup())
-        started.append(s)
-        s.start()
-        s.wait_port(5760, 60)
-        return s
-
-    yield start
-    for s in started:
-        s.stop()
