@@ -599,6 +599,8 @@ def _montecarlo(argv: list[str]) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["fidelity"]:  # sitl.fidelity: our SITL beside the real ArduCopter SITL
+        return int(importlib.import_module("sitl.fidelity").cli(argv[1:]))
     if argv and argv[0] in MONTECARLO_SUBCOMMANDS:
         return _montecarlo(argv)
     doc = __doc__ or ""
