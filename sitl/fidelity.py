@@ -1246,11 +1246,12 @@ def main(args: argparse.Namespace) -> int:
     return 0 if all(r["pass"] is not False for r in rows) else 1
 
 
-SUBCOMMANDS = {"fidelity": (add_arguments, main, "the same scripted manoeuvres on our SITL and the real one")}
+SUBCOMMANDS = {"fidelity": (add_arguments, main, "the same scripted manoeuvres on our SITL and on the real "
+                             "ArduCopter SITL, side by side (see docs/ardupilot-sitl.md)")}
 
 
 def cli(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="mavguide-sitl fidelity", description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(prog="mavguide-sitl fidelity", description=SUBCOMMANDS["fidelity"][2])
     add_arguments(p)
     return main(p.parse_args(argv))
 
