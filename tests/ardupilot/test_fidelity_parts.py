@@ -90,4 +90,5 @@ def test_read_mission_paper_square() -> None:
     m = read_mission(REPO / "missions" / "paper.waypoints")
     assert m.home == Geo(-35.363261, 149.165230, 584.0)
     wps = m.ned(584.0)
-    assert np.allclose(wps, np.array([[1, 1, -1], [12.5, 1, -1], [12.5, 13, -1], [1, 13, -1]], float), atol=0.02)
+    square = np.array([[1, 1, -1], [12.5, 1, -1], [12.5, 13, -1], [1, 13, -1]], dtype=float)
+    assert np.allclose(wps, square, atol=0.02)
