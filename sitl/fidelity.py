@@ -7,7 +7,9 @@ thrust), with SET_ATTITUDE_TARGET sent on every LOCAL_POSITION_NED sample (vehic
 (d) climb to 5 m and hold it with a PI-D throttle loop: the hover throttle actually needed, beside
     MOT_THST_HOVER;
 (b) throttle step from hover: thrust 0.7 for 3 s -> climb rate after 3 s (and the time to 0.5 m/s);
-(c) attitude step from hover: pitch -15 deg with thrust hover / cos 15 deg for 2 s -> ground speed.
+(c) attitude step from hover: pitch -15 deg with thrust hover / cos 15 deg for 2 s -> ground speed;
+(e) the paper mission under ``mavguide run`` (its defaults; ``--no-mission`` skips it): heights after
+    the climb, tilt, closest approach to an obstacle placed in the frame its file declares.
 
 One table: manoeuvre, ours, real, ratio, pass/fail against the tolerance (20 % unless stated);
 ``--json`` prints it as JSON. The real SITL comes from ``--ardupilot PATH`` or ``ARDUPILOT_SITL``
