@@ -75,10 +75,11 @@ behaviour:
   resume: false           # resume commanding when the pilot selects guided mode again
   # exit_when_hovering_s: 2 # exit 0 after hovering this long at the last waypoint (demo, tests)
 
-takeoff:                  # from the ground: a bounded climb (level, thrust from the climb rate only, no
-                          # memory that could wind up during the arming delay and spool-up), then the MPC
-  climb_mps: 0.5          # climb rate asked
-  # handover_height_m: 0.5  # the MPC takes over this high above the take-off ground; default min_height_m
+takeoff:                  # from the ground: a bounded climb straight up to the first waypoint's height
+                          # (or NAV_TAKEOFF's), level, thrust from the climb rate only (no memory that
+                          # could wind up during the arming delay and spool-up), then the MPC
+  climb_mps: 1.0          # climb rate asked; it slows down (1 m/s^2) before the target height
+  # handover_height_m: 0.9  # the MPC takes over this high; default 0.1 m below the target height
   timeout_s: 15           # not airborne this many vehicle seconds after the start -> failsafe
 
 failsafe:

@@ -8,16 +8,20 @@ wound up to 0.795 within 1.2 s, the vehicle left the ground at 3.2 m/s, overshot
 level to 2.57 m and fell back onto the ground (ardupilot-notes.md section 8).
 
 So the take-off is a state-free law: level attitude at the held yaw and a thrust from the climb
-rate alone,
+rate alone, towards a climb rate that slows down before the target height h_t (the mission's
+NAV_TAKEOFF altitude, or the first waypoint's height) as a stop at a_dec would,
 
-    a_up = clip(k (v_climb - v_up), -a_max, a_max),    thrust = t_hover (1 + a_up / g),
+    v_ref = min(v_climb, sqrt(2 a_dec max(0, h_t - h))),
+    a_up = clip(k (v_ref - v_up), -a_max, a_max),        thrust = t_hover (1 + a_up / g),
 
 which has no integrator and no memory, so nothing winds up however long the vehicle cannot respond:
 on the ground (v_up = 0) it asks a constant t_hover (1 + min(k v_climb, a_max) / g), e.g.
-0.39 x 1.2 = 0.47 with the defaults, which lifts a vehicle whose true hover throttle is anything
+0.39 x 1.26 = 0.49 with the defaults, which lifts a vehicle whose true hover throttle is anything
 below that (the real one's is ~6 % under MOT_THST_HOVER) and then climbs at about v_climb.
 ``airborne`` turns true once the vehicle is ``handover_height_m`` above the ground it took off
-from; then the MPC starts with its increment and u_{k-1} afresh (``Guidance.resume``).
+from (a little below h_t, where the climb has nearly stopped); then the MPC starts with its
+increment and u_{k-1} afresh (``Guidance.resume``). Without the slow-down the MPC took over still
+climbing and overshot a 10 m take-off by 1.3-1.5 m on the real ArduCopter SITL.
 """
 
 from __future__ import annotations
@@ -37,19 +41,33 @@ FloatArray = npt.NDArray[np.float64]
 @dataclass(frozen=True)
 class TakeoffSettings:
     """climb_mps: the climb rate asked (m/s, up); gain_per_s: k, m/s^2 of acceleration per m/s of
-    climb-rate error; max_accel_mps2: the bound on |a_up|; handover_height_m: height above the
-    take-off ground at which the MPC takes over."""
+    climb-rate error; max_accel_mps2: the bound on |a_up|; target_height_m: h_t, the height above
+    the take-off ground to climb to; decel_mps2: a_dec of the slow-down before it;
+    handover_height_m: height above the take-off ground at which the MPC takes over (at most h_t)."""
 
-    climb_mps: float = 0.5
+    climb_mps: float = 1.0
     gain_per_s: float = 4.0
     max_accel_mps2: float = 2.5
-    handover_height_m: float = 0.5
+    target_height_m: float = 1.0
+    decel_mps2: float = 1.0
+    handover_height_m: float = 0.9
 
     def __post_init__(self) -> None:
-        for name in ("climb_mps", "gain_per_s", "max_accel_mps2", "handover_height_m"):
+        for name in ("climb_mps", "gain_per_s", "max_accel_mps2", "target_height_m", "decel_mps2",
+                     "handover_height_m"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"take-off {name} must be a positive number, got {v}")
+        if self.handover_height_m > self.target_height_m:
+            raise ValueError(f"take-off handover_height_m ({self.handover_height_m}) must not be above "
+                             f"target_height_m ({self.target_height_m})")
+
+    @staticmethod
+    def handover_for(target_height_m: float, min_height_m: float) -> float:
+        """Where the MPC takes over on the way to ``target_height_m``: 0.1 m below it, not below the
+        position box's bottom ``min_height_m`` (unless the target itself is that low: then 2 cm
+        below the target, so that a slow last centimetre never stalls the hand-over)."""
+        return max(target_height_m - 0.1, min(min_height_m, target_height_m - 0.02), 0.01)
 
 
 class Takeoff:
@@ -84,7 +102,9 @@ class Takeoff:
             self.height_m = self.height_above_ground(p)
             if self.height_m >= s.handover_height_m:
                 self.airborne = True        # latched: the MPC flies from here on
-        a_up = min(max(s.gain_per_s * (s.climb_mps - v_up), -s.max_accel_mps2), s.max_accel_mps2)
+        to_go = max(0.0, s.target_height_m - self.height_m)
+        v_ref = min(s.climb_mps, math.sqrt(2.0 * s.decel_mps2 * to_go))
+        a_up = min(max(s.gain_per_s * (v_ref - v_up), -s.max_accel_mps2), s.max_accel_mps2)
         a_up = max(a_up, -0.9 * self.g)     # never ask for less than a tenth of the weight
         thrust = min(1.0, max(0.0, self.hover_throttle * (1.0 + a_up / self.g)))
         force = np.array([0.0, 0.0, -self.mass_kg * (self.g + a_up)])

@@ -134,10 +134,11 @@ class BehaviourConfig(_Section):
 class TakeoffConfig(_Section):
     """The bounded take-off from the ground (mavguide.guidance.takeoff) before the MPC flies."""
 
-    climb_mps: float = Field(0.5, gt=0.0, le=5.0, description="climb rate asked during the take-off, m/s")
+    climb_mps: float = Field(1.0, gt=0.0, le=5.0, description="climb rate asked during the take-off, m/s; "
+                             "it slows down before the first waypoint's height (or NAV_TAKEOFF's)")
     handover_height_m: float | None = Field(
-        None, gt=0.0, le=100.0, description="height above the take-off ground where the MPC takes over; "
-        "None: mission.min_height_m (at least 0.2 m)")
+        None, gt=0.0, le=1000.0, description="height above the take-off ground where the MPC takes over; "
+        "None: 0.1 m below the first waypoint's height")
     timeout_s: float = Field(15.0, gt=0.0, le=600.0, description="vehicle seconds from the start of the "
                              "take-off (arming delay and spool-up included) to airborne, else failsafe")
 
@@ -173,11 +174,6 @@ class ServiceConfig(_Section):
     @property
     def guided_mode(self) -> int:
         return COPTER_MODES[self.behaviour.mode]
-
-    @property
-    def handover_height_m(self) -> float:
-        h = self.takeoff.handover_height_m
-        return float(h) if h is not None else max(0.2, float(self.mission.min_height_m))
 
     @property
     def failsafe_mode(self) -> int:

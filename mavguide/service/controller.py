@@ -265,7 +265,9 @@ class Service:
         self._request_streams()
         t0 = time.monotonic()
         while self.tracker.state.p_ned is None:
-            await self._sleep_progress(t0, "waiting for LOCAL_POSITION_NED", resend=self._request_streams)
+            await self._sleep_progress(t0, "waiting for LOCAL_POSITION_NED (ArduCopter sends it once its "
+                                       "EKF has a position: ~40 s after boot with GPS)",
+                                       resend=self._request_streams)
         guid = await self.link.read_param("GUID_OPTIONS", retries=LINK_RETRIES)
         hover_param = await self.link.read_param("MOT_THST_HOVER", retries=LINK_RETRIES)
         if guid is None:
@@ -400,7 +402,7 @@ class Service:
         if not finished and self._on_the_ground():
             self.takeoff = self._new_takeoff()
             self.phase = Phase.TAKEOFF
-            why += f": taking off to {self.takeoff.settings.handover_height_m:.2f} m first"
+            why += f": taking off to {self.takeoff.settings.target_height_m:.2f} m first"
         else:
             self.phase = Phase.HOVERING if finished else Phase.FLYING
         self.out(why)
@@ -426,17 +428,25 @@ class Service:
             return landed
         if s.p_ned is None:
             return True
-        return self._ground_d() - float(s.p_ned[2]) < self.cfg.handover_height_m
+        return self._ground_d() - float(s.p_ned[2]) < self.cfg.mission.min_height_m
 
     def _new_takeoff(self) -> Takeoff:
+        """Up to the height of the waypoint being flown to (the mission's NAV_TAKEOFF point, or the
+        first waypoint), straight above the start; the MPC takes over just below it."""
         assert self.setup is not None
         g = self.setup.guidance_config
-        settings = TakeoffSettings(climb_mps=self.cfg.takeoff.climb_mps,
-                                   handover_height_m=self.cfg.handover_height_m)
+        ground = self._ground_d()
+        j = int(getattr(self.guidance, "waypoint_index", 0))
+        target = max(ground - float(self.setup.waypoints_ned[j][2]), 0.05)
+        tc = self.cfg.takeoff
+        handover = (min(tc.handover_height_m, target) if tc.handover_height_m is not None
+                    else TakeoffSettings.handover_for(target, self.cfg.mission.min_height_m))
+        settings = TakeoffSettings(climb_mps=tc.climb_mps, target_height_m=target,
+                                   handover_height_m=handover)
         self._takeoff_start_ms = self.tracker.state.time_boot_ms
-        return Takeoff(settings, ground_d_m=self._ground_d(), hover_throttle=g.hover_throttle,
+        return Takeoff(settings, ground_d_m=ground, hover_throttle=g.hover_throttle,
                        mass_kg=g.mass_kg, gravity_mps2=g.gravity_mps2, yaw_rad=math.radians(g.yaw_deg),
-                       waypoint_index=int(getattr(self.guidance, "waypoint_index", 0)))
+                       waypoint_index=j)
 
     async def _wait_state(self, pred: Callable[[Any], bool], timeout_s: float,
                           resend: Callable[[], None] | None = None) -> bool:

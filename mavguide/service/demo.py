@@ -166,7 +166,9 @@ async def fly(make_cfg: Callable[[int], ServiceConfig], sitl_args: list[str], ou
         assert sitl.port is not None
         printer(f"SITL started on udp 127.0.0.1:{sitl.port} (log: {sitl.log_path})")
         cfg = make_cfg(sitl.port)
-        service = Service(cfg, out=printer, startup_timeout_s=30.0)
+        # the vehicle's own boot counts too: a real ArduCopter (and the SITL by default) sends its
+        # position only once its EKF uses GPS, ~40 vehicle seconds after boot
+        service = Service(cfg, out=printer, startup_timeout_s=30.0 + 60.0 / cfg.link.time_scale)
         task = asyncio.create_task(run_service(service))
         if stop_after_steps is not None:
             asyncio.create_task(_stop_after(service, task, stop_after_steps))

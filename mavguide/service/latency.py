@@ -46,7 +46,7 @@ def measure(steps: int, speedup: float = 1.0, quiet: bool = True) -> dict[str, f
 
     with tempfile.TemporaryDirectory(prefix="mavguide-latency-") as tmp:
         out = Path(tmp)
-        sitl_args = ["--speedup", f"{speedup:g}"]
+        sitl_args = ["--speedup", f"{speedup:g}", "--quick-boot"]   # the boot is not what is measured
         def make_cfg(port: int) -> ServiceConfig:
             return demo_config(port, out, speedup, mission, obstacles_or_none)
 

@@ -33,9 +33,13 @@ class SdNotify:
         try:
             if self._sock is None:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+                # never block the event loop (and with it the control loop): a reader that does not
+                # keep up fills the datagram queue (net.unix.max_dgram_qlen, often 10), and a
+                # blocking send would then stall the service; a dropped notification is harmless
+                self._sock.setblocking(False)
             self._sock.sendto(state.encode(), self._addr)
             return True
-        except OSError:
+        except OSError:       # BlockingIOError included: dropped
             return False
 
     def ready(self, status: str = "") -> bool:

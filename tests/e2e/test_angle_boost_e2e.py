@@ -21,7 +21,7 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 def fly(tmp_path: Path, sitl_factory: Any, boost: str) -> tuple[dict[str, Any], dict[str, Any], str]:
     run = tmp_path / boost
-    sitl = sitl_factory("--speedup", "4", log=f"truth-{boost}.npz")
+    sitl = sitl_factory("--quick-boot", "--speedup", "4", log=f"truth-{boost}.npz")
     # larger horizontal forces than the paper's 1 N, so that the legs are flown tilted (~15 deg)
     out = fly_until(run, sitl.port, "waypoint 3/4 reached", time_scale=4.0,
                     extra=f"vehicle: {{angle_boost: {boost}}}\n"

@@ -89,7 +89,7 @@ class Sprayer:
 
 def test_junk_on_the_service_port_is_survived_counted_unanswered(tmp_path: Path, sitl_factory: Any) -> None:
     port = free_udp_port()
-    sitl = sitl_factory("--speedup", "3", "--out", f"udp:127.0.0.1:{port}", log="truth.npz")
+    sitl = sitl_factory("--quick-boot", "--speedup", "3", "--out", f"udp:127.0.0.1:{port}", log="truth.npz")
     cfg = tmp_path / "config.yaml"
     cfg.write_text(f"link: {{connection: 'udpin:127.0.0.1:{port}', time_scale: 3}}\n"
                    f"mission: {{file: '{DATA / 'square.waypoints'}'}}\n"

@@ -13,6 +13,8 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -63,7 +65,9 @@ def test_paper_mission_demo_flies_to_the_end(tmp_path: Path) -> None:
         gcs.close()
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "Traceback" not in r.stdout + r.stderr
-    assert {"HEARTBEAT", "LOCAL_POSITION_NED", "ATTITUDE"} <= seen     # telemetry reached the GCS
+    # the GCS port got the vehicle's heartbeat and text; like a real ArduCopter, no streams it did not
+    # ask for (ardupilot-notes.md section 7: only HEARTBEAT, STATUSTEXT, PARAM_VALUE until requested)
+    assert {"HEARTBEAT", "STATUSTEXT"} <= seen and "LOCAL_POSITION_NED" not in seen
     from mavguide.files.geodesy import GeoPoint
     from mavguide.files.obstacles import load_obstacles
     from mavguide.service.flightlog import read_flight_csv
@@ -128,7 +132,7 @@ class _csv_truth:
 def test_real_mission_file_global_frame_land_at_the_end(tmp_path: Path, sitl_factory: Any) -> None:
     """4belito's file (Zurich, frame 3): TAKEOFF to 10 m, one waypoint 5 m north, LAND."""
     mission = DATA / "4belito_uav-cyber-sim_mission.waypoints"
-    sitl = sitl_factory("--speedup", "5", "--home", "47.397742,8.545594,488", log="truth.npz")
+    sitl = sitl_factory("--quick-boot", "--speedup", "5", "--home", "47.397742,8.545594,488", log="truth.npz")
     svc = None
     try:
         cfg = write_config(tmp_path, sitl.port, mission, time_scale=5.0,
@@ -159,7 +163,7 @@ def test_real_mission_file_global_frame_land_at_the_end(tmp_path: Path, sitl_fac
 
 def _fly_square(tmp_path: Path, sitl_factory: Any, speedup: float,
                 env: dict[str, str] | None = None) -> tuple[Any, Proc, Gcs]:
-    sitl = sitl_factory("--speedup", f"{speedup:g}", log="truth.npz")
+    sitl = sitl_factory("--quick-boot", "--speedup", f"{speedup:g}", log="truth.npz")
     cfg = write_config(tmp_path, sitl.port, SQUARE, time_scale=speedup,
                        extra="behaviour: {set_guid_options: true}")
     svc = start_service(tmp_path, cfg, env)
@@ -243,6 +247,17 @@ def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path, sitl_fac
     notify = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
     notify.bind(str(notify_path))
     env = {"NOTIFY_SOCKET": str(notify_path), "WATCHDOG_USEC": "1000000"}
+    states: list[bytes] = []
+    stop = threading.Event()
+
+    def read_notify() -> None:        # as systemd does: read them as they come
+        notify.settimeout(0.1)
+        while not stop.is_set():
+            with contextlib.suppress(TimeoutError, BlockingIOError):
+                states.append(notify.recv(4096))
+
+    reader = threading.Thread(target=read_notify, daemon=True)
+    reader.start()
     sitl, svc, gcs = _fly_square(tmp_path, sitl_factory, 2.0, env)
     try:
         svc.wait_for("waypoint 1/4 reached", 60)
@@ -250,12 +265,10 @@ def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path, sitl_fac
         assert svc.wait(10) == 0
         assert gcs.wait_mode(MODES["LAND"], 5)
         assert "SIGTERM" in svc.text()
-        notify.setblocking(False)
-        states: list[bytes] = []
-        with contextlib.suppress(BlockingIOError):
-            while True:
-                states.append(notify.recv(4096))
+        time.sleep(0.3)
     finally:
+        stop.set()
+        reader.join(2)
         notify.close()
         gcs.close()
         svc.stop()

@@ -21,7 +21,7 @@ SQUARE = DATA / "square.waypoints"
 
 def test_signed_service_flies_with_a_signing_sitl(tmp_path: Path, sitl_factory: Any,
                                                    signing_key: Any) -> None:
-    sitl = sitl_factory("--speedup", "4", signing_key=signing_key.path, log="truth.npz")
+    sitl = sitl_factory("--quick-boot", "--speedup", "4", signing_key=signing_key.path, log="truth.npz")
     out = fly_until(tmp_path, sitl.port, "waypoint 2/4 reached", time_scale=4.0,
                     link=f", signing_key_file: '{signing_key.path}'")
     assert "signs its messages" not in out
@@ -36,7 +36,7 @@ def test_signed_service_flies_with_a_signing_sitl(tmp_path: Path, sitl_factory: 
 
 def test_unsigned_service_is_refused_by_a_signing_sitl(tmp_path: Path, sitl_factory: Any,
                                                         signing_key: Any) -> None:
-    sitl = sitl_factory("--speedup", "4", signing_key=signing_key.path, log="truth.npz")
+    sitl = sitl_factory("--quick-boot", "--speedup", "4", signing_key=signing_key.path, log="truth.npz")
     cfg = write_config(tmp_path, sitl.port, SQUARE, time_scale=4.0,
                        extra="behaviour: {set_guid_options: true}")
     svc = start_service(tmp_path, cfg)

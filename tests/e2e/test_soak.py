@@ -60,7 +60,7 @@ def test_soak_repeated_laps_no_memory_growth_latency_drift_or_stuck_tasks(tmp_pa
     minutes = float(os.environ.get("MAVGUIDE_SOAK_MIN", "5"))
     laps = max(2, int(round(minutes * 60.0 / LAP_S)))
     mission = _laps_mission(tmp_path / "laps.waypoints", laps)
-    sitl = sitl_factory("--speedup", f"{SPEEDUP:g}")              # no ground-truth log: it would grow
+    sitl = sitl_factory("--quick-boot", "--speedup", f"{SPEEDUP:g}")   # no ground-truth log: it would grow
     cfg = write_config(tmp_path, sitl.port, mission, time_scale=SPEEDUP,
                        extra="behaviour: {set_guid_options: true, exit_when_hovering_s: 2}")
     svc = start_service(tmp_path, cfg)

@@ -92,7 +92,7 @@ def test_lossy_slow_link_paper_mission_completes_without_penetration(tmp_path: P
     cycle (+-0.3 m; the MPC models no delay), so the end is: 20 s after "hovering", the last 5 s
     inside w4's ball, then SIGTERM."""
     mission, obstacles = _bundled("paper.waypoints"), _bundled("paper-obstacles.yaml")
-    sitl = sitl_factory(log="truth.npz", loss=20, latency=50, jitter=20, fault_seed=3)
+    sitl = sitl_factory("--quick-boot", log="truth.npz", loss=20, latency=50, jitter=20, fault_seed=3)
     cfg = write_config(tmp_path, sitl.port, mission, obstacles=obstacles,
                        extra="behaviour: {set_guid_options: true}\nfailsafe: {stale_position_s: 1.0}")
     svc = start_service(tmp_path, cfg)
@@ -121,7 +121,7 @@ def test_lossy_slow_link_paper_mission_completes_without_penetration(tmp_path: P
 
 def _fly_square(tmp_path: Path, sitl_factory: Any, speedup: float, extra: str = "",
                 **faults: Any) -> tuple[Any, Any]:
-    sitl = sitl_factory("--speedup", f"{speedup:g}", log="truth.npz", **faults)
+    sitl = sitl_factory("--quick-boot", "--speedup", f"{speedup:g}", log="truth.npz", **faults)
     cfg = write_config(tmp_path, sitl.port, SQUARE, time_scale=speedup,
                        extra="behaviour: {set_guid_options: true" + extra + "}")
     return sitl, start_service(tmp_path, cfg)
@@ -174,7 +174,7 @@ def test_with_resume_configured_only_the_pilot_brings_the_mission_back(tmp_path:
     t0, dur = 14.0, 2.0
     high = tmp_path / "square5.waypoints"
     high.write_text(re.sub(r"\t1\.000\t1$", "\t5.000\t1", SQUARE.read_text(), flags=re.M))
-    sitl = sitl_factory("--speedup", "2", log="truth.npz", freeze_position=[(t0, dur)])
+    sitl = sitl_factory("--quick-boot", "--speedup", "2", log="truth.npz", freeze_position=[(t0, dur)])
     cfg = write_config(tmp_path, sitl.port, high, time_scale=2.0,
                        extra="behaviour: {set_guid_options: true, resume: true}")
     svc = start_service(tmp_path, cfg)
@@ -270,7 +270,7 @@ def test_sitl_restart_on_the_ground_is_a_fresh_start(tmp_path: Path, sitl_factor
     """`arm: pilot`: the service waits for the pilot; the SITL process restarts (same port); the
     service notices, reads everything again and waits again; the pilot arms and selects
     GUIDED_NOGPS and the mission is flown from its first waypoint."""
-    sitl = sitl_factory("--speedup", "2", log="truth.npz")
+    sitl = sitl_factory("--quick-boot", "--speedup", "2", log="truth.npz")
     cfg = write_config(tmp_path, sitl.port, SQUARE, time_scale=2.0,
                        extra="behaviour: {set_guid_options: true, arm: pilot}")
     svc = start_service(tmp_path, cfg)

@@ -20,8 +20,8 @@ def make(**kw: float) -> Takeoff:
 def test_on_the_ground_the_command_is_constant_however_long() -> None:
     t = make(yaw_rad=math.radians(-4.7))
     cmds = [t.step([0.1, -0.6, 0.2], [0.0, 0.0, 0.0]) for _ in range(200)]    # 20 s with no motion
-    # a_up = min(k v_climb, a_max) = min(4 x 0.5, 2.5) = 2 m/s^2 -> 0.39 (1 + 2 / 9.81)
-    expected = 0.39 * (1.0 + 2.0 / 9.81)
+    # v_ref = min(1, sqrt(2 x 1 x 1)) = 1; a_up = min(k v_ref, a_max) = min(4, 2.5) -> 0.39 (1 + 2.5 / 9.81)
+    expected = 0.39 * (1.0 + 2.5 / 9.81)
     assert all(c.thrust == pytest.approx(expected, abs=1e-12) for c in cmds)
     assert cmds[-1].solver_status == SolverStatus.TAKEOFF and not t.airborne
     w, x, y, z = cmds[-1].q_frd2ned                                # level, nose at -4.7 deg
@@ -47,11 +47,14 @@ def test_flies_a_vehicle_with_a_motor_delay_up_to_the_handover_height_gently() -
             d += vd * dt
             time_s += dt
         v_max_up = max(v_max_up, -vd)
-    assert t.airborne and t.height_m >= 0.5
-    assert 2.5 < time_s < 5.0                                      # lifts once the motors run
-    # climb-rate law without memory: at most v_climb + (1 - 0.94) g / k = 0.5 + 0.147 plus the
+    assert t.airborne and t.height_m >= 0.9
+    assert 2.5 < time_s < 6.0                                      # lifts once the motors run
+    # climb-rate law without memory: at most v_climb + (1 - 0.94) g / k = 1 + 0.147 plus the
     # first acceleration's overshoot of one sample (a_max T = 0.25 m/s)
-    assert 0.3 < v_max_up < 0.5 + 0.06 * G / 4.0 + 0.25
+    assert 0.5 < v_max_up < 1.0 + 0.06 * G / 4.0 + 0.25
+    # and it slows down before the target: at the hand-over, 0.1 m below 1 m, it climbs at most
+    # sqrt(2 a_dec 0.1) + the bias = 0.45 + 0.15 m/s (+ one sample's acceleration)
+    assert -vd < math.sqrt(2 * 1.0 * 0.1) + 0.06 * G / 4.0 + 0.25
 
 
 def test_climbing_too_fast_asks_for_less_thrust_and_never_nan() -> None:
@@ -63,7 +66,8 @@ def test_climbing_too_fast_asks_for_less_thrust_and_never_nan() -> None:
     assert all(math.isfinite(float(v)) for v in (*bad.q_frd2ned, bad.thrust, *bad.accel_ned))
 
 
-@pytest.mark.parametrize("field", ["climb_mps", "gain_per_s", "max_accel_mps2", "handover_height_m"])
+@pytest.mark.parametrize("field", ["climb_mps", "gain_per_s", "max_accel_mps2", "target_height_m",
+                                   "decel_mps2", "handover_height_m"])
 def test_settings_must_be_positive(field: str) -> None:
     with pytest.raises(ValueError, match=field):
         TakeoffSettings(**{field: 0.0})
@@ -72,5 +76,15 @@ def test_settings_must_be_positive(field: str) -> None:
 
 
 def test_the_thrust_is_hover_at_the_climb_rate() -> None:
-    t = make()
-    np.testing.assert_allclose(t.step([0, 0, 0], [0, 0, -0.5]).thrust, 0.39, atol=1e-12)
+    t = make()      # ground D 0.2: at D 0 it is 0.2 m up, 0.8 m below the target: v_ref = 1 m/s
+    np.testing.assert_allclose(t.step([0, 0, 0], [0, 0, -1.0]).thrust, 0.39, atol=1e-12)
+    # 0.08 m below the target: v_ref = sqrt(2 x 1 x 0.08) = 0.4 m/s
+    np.testing.assert_allclose(t.step([0, 0, -0.72], [0, 0, -0.4]).thrust, 0.39, atol=1e-12)
+
+
+def test_handover_heights() -> None:
+    assert TakeoffSettings.handover_for(10.0, 0.5) == pytest.approx(9.9)
+    assert TakeoffSettings.handover_for(1.0, 0.5) == pytest.approx(0.9)
+    assert TakeoffSettings.handover_for(0.5, 0.5) == pytest.approx(0.48)
+    with pytest.raises(ValueError, match="must not be above"):
+        TakeoffSettings(target_height_m=1.0, handover_height_m=1.5)

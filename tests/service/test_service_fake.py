@@ -390,9 +390,10 @@ def test_takeoff_waits_out_the_arming_delay_without_winding_up(tmp_path: Any, pa
     assert max(dead) - min(dead) < 1e-6                        # constant: nothing winds up
     assert hover < max(dead) <= hover * 1.3                    # enough to lift, bounded
     toy = svc.guidance
-    assert toy.first_p is not None and -toy.first_p[2] >= 0.5 - 1e-9   # the MPC's first sample: 0.5 m up
+    # straight up to the first waypoint's height (2 m), the MPC's first sample 0.1 m below it
+    assert toy.first_p is not None and -toy.first_p[2] >= 1.9 - 1e-9
     assert any("airborne at" in ln for ln in lines)
-    assert any("taking off to 0.50 m first" in ln for ln in lines)
+    assert any("taking off to 2.00 m first" in ln for ln in lines)
 
 
 def test_takeoff_that_never_lifts_is_a_failsafe(tmp_path: Any, patched_plan: Any) -> None:

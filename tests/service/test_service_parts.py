@@ -485,3 +485,33 @@ def test_a_link_that_cannot_be_opened_is_retried_then_reported(tmp_path: Path) -
     assert code == EXIT_REFUSED
     text = "\n".join(lines)
     assert text.count("retrying every 2 s") == 1 and "no-such-tty" in text
+
+
+def test_sd_notify_never_blocks_when_the_reader_does_not_keep_up(tmp_path: Path) -> None:
+    """A blocked $NOTIFY_SOCKET queue (nobody reading) must not stall the event loop: notifications
+    are dropped instead (a blocking send hung the service at exit once the queue was full)."""
+    import socket as _socket
+    import threading
+
+    from mavguide.service.sdnotify import SdNotify
+
+    path = tmp_path / "n.sock"
+    reader = _socket.socket(_socket.AF_UNIX, _socket.SOCK_DGRAM)
+    reader.bind(str(path))
+    try:
+        n = SdNotify({"NOTIFY_SOCKET": str(path), "WATCHDOG_USEC": "1000000"})
+        done = threading.Event()
+
+        def spam() -> None:
+            for _ in range(2000):          # far beyond any datagram queue
+                n.watchdog()
+            done.set()
+
+        t = threading.Thread(target=spam, daemon=True)
+        t.start()
+        t.join(20)
+        assert done.is_set()                # a blocking socket would hang here
+        assert reader.recv(64) == b"WATCHDOG=1"
+        n.close()
+    finally:
+        reader.close()
