@@ -193,7 +193,10 @@ def connect_mav(
     while time.monotonic() < deadline:
         conn.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         hb = conn.recv_match(type="HEARTBEAT", blocking=True, timeout=0.5)
-        if hb is not None and hb.get_srcSystem() != source_system:
+        # the vehicle's, not another ground station's that the autopilot forwards (ArduCopter does)
+        vehicle = hb is not None and hb.autopilot != mavutil.mavlink.MAV_AUTOPILOT_INVALID \
+            and hb.type != mavutil.mavlink.MAV_TYPE_GCS
+        if hb is not None and vehicle and hb.get_srcSystem() != source_system:
             conn.target_system = hb.get_srcSystem()
             conn.target_component = hb.get_srcComponent()
             return conn
