@@ -6,6 +6,7 @@ Paths in the file (mission, obstacles, fence, log directory) are relative to the
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Literal
 
@@ -180,11 +181,17 @@ class ServiceConfig(_Section):
         return COPTER_MODES[self.failsafe.mode]
 
 
-def load_service_config(path: str | Path) -> ServiceConfig:
+def load_service_config(
+    path: str | Path, overrides: Mapping[str, Mapping[str, object]] | None = None
+) -> ServiceConfig:
     """Read and validate a service YAML file; raises ConfigError (file, field, problem).
 
     Also refused here, so that ``--check-config`` sees it: numbers that are NaN or infinite, files
     that are not there, and a signing key file that is unusable or readable by others.
+
+    ``overrides`` (section -> settings, e.g. ``{"mission": {"file": "/abs/m.waypoints"}}``: the command
+    line's) replace the file's settings of the same name, or fill a section the file does not have;
+    relative paths in them would be relative to the config file's folder, so give them absolute.
     """
     from mavguide.config import load_yaml_file
     from mavguide.service.signing import SigningKeyError, load_signing_key
@@ -201,8 +208,14 @@ def load_service_config(path: str | Path) -> ServiceConfig:
         raise ConfigError("\n".join(f"{path}: {loc}: not a finite number" for loc in bad))
     if isinstance(raw, dict) and "base_dir" in raw:
         raise ConfigError(f"{path}: base_dir: not a setting (paths are relative to the config file)")
+    if raw is None and overrides:
+        raw = {}
     if isinstance(raw, dict):
         raw = {**raw, "base_dir": str(Path(path).resolve().parent)}
+        for section, settings in (overrides or {}).items():
+            old = raw.get(section)
+            if old is None or isinstance(old, dict):  # anything else: the file's error is reported
+                raw[section] = {**(old or {}), **settings}
     cfg = load_model(path, ServiceConfig, data=raw if raw is not None else {})
     for name in ("file", "obstacles", "fence"):
         p = getattr(cfg.mission, name)
