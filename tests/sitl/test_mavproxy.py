@@ -21,6 +21,11 @@ import pytest
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
+# MAVProxy is in the `gcs` extra, not in `test` (its GUI stack, vtk and opencv, is about 850 MB)
+pytest.importorskip(
+    "MAVProxy", reason="MAVProxy is not installed: pip install -e '.[gcs]' installs it (the `gcs` extra)"
+)
+
 
 def _mavproxy() -> str | None:
     here = Path(sys.executable).parent / "mavproxy.py"
@@ -81,7 +86,7 @@ class MavProxy:
 def test_mavproxy_connects_shows_mode_lists_params_arms_and_changes_mode(sitl_factory, tmp_path):
     exe = _mavproxy()
     if exe is None:
-        pytest.skip("mavproxy.py is not installed (pip install -e '.[test]' installs MAVProxy)")
+        pytest.skip("MAVProxy is importable but its mavproxy.py script is not on PATH nor next to python")
     # the real stream behaviour (MAVProxy asks for its streams itself); origin and position at boot
     s = sitl_factory("--speedup", "2", "--ekf-delay", "0")
     mp = MavProxy(exe, s.port, tmp_path)
@@ -102,8 +107,8 @@ def test_mavproxy_connects_shows_mode_lists_params_arms_and_changes_mode(sitl_fa
         parm = dict(
             line.split()[:2] for line in (tmp_path / "mav.parm").read_text().splitlines() if line.strip()
         )
-        # the vehicle hovers at 0.4; MOT_THST_HOVER reads 0.39 / 0.367 of that, as on real SITL
-        assert float(parm["MOT_THST_HOVER"]) == pytest.approx(0.4 * 0.39 / 0.367, rel=0.01), parm
+        # MOT_THST_HOVER reads 0.39, as on real SITL (which hovers at 0.369)
+        assert float(parm["MOT_THST_HOVER"]) == pytest.approx(0.39, rel=0.01), parm
         mp.send("arm throttle")
         mp.until(r"\bARMED")
         mp.send("mode LOITER")
