@@ -19,28 +19,46 @@ omega_max would allow a thrust-to-weight ratio of 9 to 18; full throttle here ne
 omega = sqrt(24.525 / 4 / 3.13e-5) = 442.6 rad/s = 4227 rpm, well under omega_max, which is kept
 as a hard clip on the rotor speed.
 
-Drag. A linear aerodynamic drag in NED axes (independent of attitude, so it never turns forward
-speed into a vertical force): ``drag_n_per_mps`` on the N and E velocity and
-``drag_vertical_n_per_mps`` on the D velocity. The vertical coefficient
-0.85 N s/m is fitted to real ArduCopter SITL (quad "+", GUID_OPTIONS = 8): 0.7 throttle climbs
-to about 8 m/s in 3 s. For the nominal vehicle that is a = (0.7 * 24.525 - 9.81) N / 1 kg =
-7.3575 m/s^2 of excess thrust, v(t) = (F / c)(1 - exp(-c t / m)), v(3 s) = 7.98 m/s with
-c = 0.85 (terminal 8.66 m/s; at full throttle 17.3 m/s). It stands mostly for the loss of rotor
-thrust with climb speed (inflow) that ArduPilot's SITL models. The horizontal coefficient of the
-PAPER vehicle (``nominal_params``, ``DRAG_N_PER_MPS``, what the Monte Carlo flies) is small,
-0.1 N s/m (0.3 N at the paper's 3 m/s reference speed, well inside the MPC's 1 N lateral
-authority), so the MPC's drag-free design model stays a fair model of the vehicle.
+Drag of the paper vehicle (``nominal_params``, what the Monte Carlo flies). A linear aerodynamic
+drag in NED axes (independent of attitude, so it never turns forward speed into a vertical force):
+``drag_n_per_mps`` = ``DRAG_N_PER_MPS`` = 0.1 N s/m on the N and E velocity (0.3 N at the paper's
+3 m/s reference speed, well inside the MPC's 1 N lateral authority, so the MPC's drag-free design
+model stays a fair model of the vehicle) and ``drag_vertical_n_per_mps`` = 0.85 N s/m on the D
+velocity (an earlier fit of the climb: v(3 s) = (F / c)(1 - exp(-c t / m)) = 7.98 m/s at throttle
+0.7). The three terms below are zero for it.
 
-The real-time SITL flies :func:`sitl_params` instead: the same vehicle with the horizontal drag
-fitted to real ArduCopter SITL, ``DRAG_SITL_N_PER_MPS`` = 0.35 N s/m (ArduPilot notes 7: pitch
--15 deg with thrust hover / cos 15 deg reaches 3.8 m/s north after 2 s; with 0.1 N s/m ours reached
-4.8 m/s). Its steady state a = T sin 15 / m = c v gives the scale: with 2.7 m/s^2 of horizontal
-acceleration, v(2 s) = (2.7 / 0.35)(1 - exp(-0.7)) = 3.9 m/s less the time the tilt takes.
+The real-time SITL's vehicle (:func:`sitl_params`) is fitted to real ArduCopter SITL (V4.7.0-dev,
+``--model +``, default parameters; the project's measurements, GUID_OPTIONS = 8) with the terms
+ArduPilot's own SITL uses (libraries/SITL/SIM_Motor.cpp, SIM_Frame.cpp), all off for the paper
+vehicle:
 
-MOT_THST_HOVER. Real ArduCopter SITL reports MOT_THST_HOVER 0.39 while it hovers at 0.363-0.370
-(notes 8): its true hover throttle is ``TRUE_HOVER_PER_MOT_THST_HOVER`` = 0.94 of the parameter.
-The SITL's MOT_THST_HOVER is therefore the nominal vehicle's true hover throttle divided by 0.94
-(0.4 / 0.94 = 0.426) unless asked to make them equal.
+* hover. Real SITL hovers at throttle 0.369 (MOT_THST_HOVER 0.39): ``SITL_HOVER_THROTTLE``. The
+  paper's frame with the same rotors and thrust curve but a mass of 0.369 / 0.4 kg = 0.9225 kg
+  (``SITL_MASS_KG``) does; the thrust margin of a throttle step is then the real one
+  (0.7 / 0.369 = 1.90 weights, 8.80 m/s^2 of excess acceleration at 0.7 from hover).
+* inflow ``inflow_loss_n_per_mps2``: a rotor climbing into its own inflow loses thrust,
+  T = T_static - k_in v_in^2 with v_in = max(0, climb speed along the thrust axis) (SIM_Motor's
+  0.5 rho A (v_out^2 - v_in^2); ArduPilot's thrust curve MOT_THST_EXPO 0.65 is exactly undone by
+  the autopilot's linearisation, as our ESC's sqrt undoes k_f omega^2, so the static thrust stays
+  linear in the throttle).
+* momentum drag ``momentum_drag_n_per_mps``: -c_m sqrt(T / m g) v on every NED axis (SIM_Motor:
+  per rotor proportional to v sqrt(thrust)); c_m is its value at hover thrust.
+* body drag ``drag_quadratic_n_per_mps2``: -k_q v_i |v_i| on each NED axis (SIM_Frame's areaCd).
+
+Fitted (per kg: c_m / m = 0.24 /s, k_q / m = 0.033 /m, k_in / m = 0.016 /m; the split of the
+quadratic part between body drag and inflow is ArduPilot's default frame's, 2 : 1, whose own
+figures are 0.245, 0.033 and 0.017) to two measured curves at once: from hover, throttle 0.7 for
+3 s climbs at 2.05 / 3.88 / 6.88 / 9.43 / 10.20 m/s after 0.25 / 0.5 / 1.05 / 2.05 / 3.05 s (a
+first-order-like approach to ~10.7 m/s: a(v) = 8.80 - 0.33 v - 0.049 v^2 m/s^2 at that thrust);
+pitch -15 deg with thrust hover / cos 15 deg (angle boost on) reaches 3.71 m/s after 2 s while
+climbing at 0.53 m/s. Ours (``tests/sitl/test_realism.py``): 1.95 / 3.81 / 6.85 / 9.47 / 10.25 m/s,
+3.65 m/s at 0.53 m/s. With the motors off only the body drag is left: a free fall's terminal speed
+is sqrt(g / 0.033 m^-1) = 17 m/s.
+
+MOT_THST_HOVER. Real ArduCopter SITL reports MOT_THST_HOVER 0.39 while it hovers at 0.369: its true
+hover throttle is ``TRUE_HOVER_PER_MOT_THST_HOVER`` = 0.369 / 0.39 = 0.946 of the parameter. The
+SITL's MOT_THST_HOVER is therefore the vehicle's true hover throttle divided by that (0.39 for
+:func:`sitl_params`, 0.423 for the paper vehicle) unless asked to make them equal.
 
 Uncertainty (``sample_params``). The six upper-triangle entries of J are drawn from
 U(J_min_ij, J_max_ij) in the order J11, J22, J33, J12, J13, J23, mirrored, and the whole draw of
@@ -77,10 +95,19 @@ KT_NOMINAL = 0.5 * (KT_RANGE[0] + KT_RANGE[1])
 THRUST_TO_WEIGHT = 2.5
 DRAG_N_PER_MPS = 0.1
 DRAG_VERTICAL_N_PER_MPS = 0.85
-#: horizontal drag of the real-time SITL's vehicle, fitted to real ArduCopter SITL (module docstring)
+#: the real-time SITL's vehicle (:func:`sitl_params`, module docstring), fitted to real ArduCopter SITL:
+#: its true hover throttle (measured 0.369), hence its mass, and its drag and inflow per kg
+SITL_HOVER_THROTTLE = 0.369
+SITL_MASS_KG = MASS_KG * SITL_HOVER_THROTTLE / (1.0 / THRUST_TO_WEIGHT)
+SITL_MOMENTUM_DRAG_PER_S = 0.24
+SITL_BODY_DRAG_PER_M = 0.033
+SITL_INFLOW_LOSS_PER_M = 0.016
+#: ``--drag``'s default: the horizontal linear drag that the fitted vehicle's drag amounts to at the
+#: speeds of the -15 deg pitch step (3.8 m/s after 2 s); any other value flies the paper vehicle with
+#: that horizontal linear drag (see :func:`sitl_params`)
 DRAG_SITL_N_PER_MPS = 0.35
-#: true hover throttle / MOT_THST_HOVER on real ArduCopter SITL: 0.367 / 0.39 (ArduPilot notes 8)
-TRUE_HOVER_PER_MOT_THST_HOVER = 0.94
+#: true hover throttle / MOT_THST_HOVER on real ArduCopter SITL: 0.369 / 0.39
+TRUE_HOVER_PER_MOT_THST_HOVER = 0.369 / 0.39
 
 # Order in which sample_params draws the upper triangle of J.
 _J_UPPER = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
@@ -101,6 +128,10 @@ class VehicleParams:
     torque = kt omega^2 (N m s^2/rad^2). arm_m: centre-to-rotor distance l. motor_tau_s: first-order
     lag of the rotor speed. omega_max_radps: hard limit of the rotor speed. drag_n_per_mps /
     drag_vertical_n_per_mps: linear drag on horizontal / vertical NED velocity (N per m/s).
+    momentum_drag_n_per_mps: rotor momentum drag at hover thrust, on every NED axis, scaled by
+    sqrt(thrust / weight) (N per m/s). drag_quadratic_n_per_mps2: body drag k v_i |v_i| on each NED
+    axis (N per (m/s)^2). inflow_loss_n_per_mps2: thrust lost climbing into the rotors' inflow, k v_in^2
+    (N per (m/s)^2). The last three are 0 for the paper vehicle (module docstring).
     full_throttle_thrust_n: total thrust the ESCs command at throttle 1 (computed with the nominal
     kf, so the true thrust is kf / KF_NOMINAL times it). gravity_mps2: g.
     """
@@ -114,6 +145,9 @@ class VehicleParams:
     omega_max_radps: float = OMEGA_MAX_RADPS
     drag_n_per_mps: float = DRAG_N_PER_MPS
     drag_vertical_n_per_mps: float = DRAG_VERTICAL_N_PER_MPS
+    momentum_drag_n_per_mps: float = 0.0
+    drag_quadratic_n_per_mps2: float = 0.0
+    inflow_loss_n_per_mps2: float = 0.0
     full_throttle_thrust_n: float = THRUST_TO_WEIGHT * MASS_KG * GRAVITY_MPS2
     gravity_mps2: float = GRAVITY_MPS2
 
@@ -124,7 +158,8 @@ class VehicleParams:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0.0):
                 raise ValueError(f"VehicleParams.{name} must be a positive finite number, got {value!r}")
-        for name in ("drag_n_per_mps", "drag_vertical_n_per_mps"):
+        for name in ("drag_n_per_mps", "drag_vertical_n_per_mps", "momentum_drag_n_per_mps",
+                     "drag_quadratic_n_per_mps2", "inflow_loss_n_per_mps2"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value >= 0.0):
                 raise ValueError(f"VehicleParams.{name} must be >= 0, got {value!r}")
@@ -195,9 +230,25 @@ def params_for_seed(seed: int, base: VehicleParams | None = None) -> VehiclePara
     return sample_params(np.random.default_rng(seed), base)
 
 
-def sitl_params(drag_n_per_mps: float = DRAG_SITL_N_PER_MPS) -> VehicleParams:
-    """The real-time SITL's nominal vehicle: :func:`nominal_params` with the fitted horizontal drag.
+def sitl_params(drag_n_per_mps: float | None = None) -> VehicleParams:
+    """The real-time SITL's vehicle, fitted to real ArduCopter SITL (module docstring).
 
-    The Monte Carlo keeps flying :func:`nominal_params` (the paper's scenario, drag 0.1 N s/m).
+    The paper's frame (J, k_f, k_t, arm, motors, full-throttle thrust) with mass ``SITL_MASS_KG`` (true
+    hover throttle 0.369), no linear drag, and the fitted momentum drag, body drag and inflow loss.
+    ``drag_n_per_mps`` None or ``DRAG_SITL_N_PER_MPS`` (0.35, what the fitted drag amounts to at the
+    -15 deg pitch step, ``--drag``'s default) gives this vehicle; any other value gives the paper
+    vehicle (:func:`nominal_params`, linear drag only) with that horizontal drag, e.g. 0.1 the Monte
+    Carlo's own. The Monte Carlo keeps flying :func:`nominal_params`.
     """
-    return replace(nominal_params(), drag_n_per_mps=float(drag_n_per_mps))
+    if drag_n_per_mps is not None and float(drag_n_per_mps) != DRAG_SITL_N_PER_MPS:
+        return replace(nominal_params(), drag_n_per_mps=float(drag_n_per_mps))
+    m = SITL_MASS_KG
+    return replace(
+        nominal_params(),
+        mass_kg=m,
+        drag_n_per_mps=0.0,
+        drag_vertical_n_per_mps=0.0,
+        momentum_drag_n_per_mps=SITL_MOMENTUM_DRAG_PER_S * m,
+        drag_quadratic_n_per_mps2=SITL_BODY_DRAG_PER_M * m,
+        inflow_loss_n_per_mps2=SITL_INFLOW_LOSS_PER_M * m,
+    )

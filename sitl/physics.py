@@ -29,7 +29,11 @@ One step of ``dt_s`` (default 1/500 s), inputs held over the step:
    target, rotor torque bounded), far inside the stability region.
 5. Translation, semi-implicit Euler: the paper's (1)-(2) in NED, m a = m g e3 + R(q) (0, 0, -T)
    + f_ext, plus a linear drag -(c_h v_N, c_h v_E, c_v v_D) in NED axes (see :mod:`sitl.params`);
-   v += dt a, p += dt v.
+   v += dt a, p += dt v. The fitted vehicle of the real-time SITL adds ArduPilot SITL's aerodynamics
+   (all zero for the paper vehicle, which then takes none of this arithmetic): the inflow loss
+   T <- max(0, T - k_in v_in^2), v_in = max(0, -b3 . v) the climb speed along the thrust axis b3
+   (body z in NED, the attitude at the start of the step); the momentum drag -c_m sqrt(T / m g) v
+   with that thrust; the body drag -k_q v_i |v_i| on each NED axis.
 6. Ground at D = 0, flat, with friction: a landed vehicle stays put (p, v = 0, w = 0, level at its
    yaw) until the upward force (thrust + external) exceeds its weight; then it takes off. An
    airborne vehicle that reaches D >= 0 is stopped there (no sinking, no bounce: the downward speed
@@ -64,6 +68,7 @@ BoolArray = npt.NDArray[np.bool_]
 DEFAULT_DT_S = 1.0 / 500.0
 _LEVEL = np.array([1.0, 0.0, 0.0, 0.0])
 _ONES4 = np.ones(4)
+_ONES3 = np.ones(3)
 _MIN = np.minimum.reduce  # faster than ndarray.min on small arrays
 _MAX = np.maximum.reduce
 # Rotor thrusts (front, right, back, left) -> (roll / l, pitch / l, yaw / (k_t / k_f), total).
@@ -119,6 +124,11 @@ class _ScalarConstants:
         self.J_inv = tuple(np.linalg.inv(J).ravel().tolist())
         self.drag_h = float(p.drag_n_per_mps)
         self.drag_v = float(p.drag_vertical_n_per_mps)
+        self.aero = bool(b._aero)
+        self.k_in = float(p.inflow_loss_n_per_mps2)
+        self.c_mom = float(p.momentum_drag_n_per_mps)
+        self.k_q = float(p.drag_quadratic_n_per_mps2)
+        self.inv_weight = 1.0 / (p.mass_kg * p.gravity_mps2)
         self.inv_mass = 1.0 / p.mass_kg
         self.g = float(p.gravity_mps2)
         self.weight = p.mass_kg * p.gravity_mps2
@@ -184,6 +194,12 @@ class QuadBatch:
         self._omega_clip = bool((np.sqrt(self._rotor_max_n / KF_NOMINAL) > self._omega_max).any())
         self._c_h = col("drag_n_per_mps")
         self._drag = np.stack([self._c_h, self._c_h, col("drag_vertical_n_per_mps")])  # (3, n)
+        # ArduPilot SITL's aerodynamics of the fitted vehicle (module docstring, step 5)
+        self._k_in = col("inflow_loss_n_per_mps2")
+        self._c_mom = col("momentum_drag_n_per_mps")
+        self._k_q = col("drag_quadratic_n_per_mps2")
+        self._inv_weight = 1.0 / (self._mass * self._g)
+        self._aero = bool(np.any(self._k_in) or np.any(self._c_mom) or np.any(self._k_q))
         # _WRENCH @ f_rotor times this gives (tau_x, tau_y, tau_z, thrust) (k_t omega^2 = k_t/k_f F)
         self._wrench_scale = np.stack([self._arm, self._arm, self._kt / self._kf, np.ones(n)])
         J = np.stack([p.J_kgm2 for p in params])
@@ -307,7 +323,14 @@ class QuadBatch:
         q_new *= 1.0 / np.sqrt(np.dot(_ONES4, q_new * q_new))
         # 5. translation: gravity, thrust along -body z, linear drag in NED axes, external force
         b3 = _B3 @ (q[_B3_I] * q[_B3_J])
-        force = b3 * -thrust - self._drag * v
+        if self._aero:
+            v_in = np.maximum(0.0, -np.dot(_ONES3, b3 * v))
+            thrust = np.maximum(0.0, thrust - self._k_in * (v_in * v_in))
+            wrench[3] = thrust
+            force = (b3 * -thrust - (self._drag + self._c_mom * np.sqrt(thrust * self._inv_weight)) * v
+                     - self._k_q * np.abs(v) * v)
+        else:
+            force = b3 * -thrust - self._drag * v
         if f_ext is not None:
             force += f_ext
         accel = force * self._inv_mass
@@ -417,7 +440,18 @@ class QuadBatch:
         bx = 2.0 * (qx * qz + qw * qy)
         by = 2.0 * (qy * qz - qw * qx)
         bz = qw * qw - qx * qx - qy * qy + qz * qz
-        fx, fy, fz = bx * -thrust - c.drag_h * vx, by * -thrust - c.drag_h * vy, bz * -thrust - c.drag_v * vz
+        if c.aero:
+            v_in = -(bx * vx + by * vy + bz * vz)
+            if v_in > 0.0:
+                thrust = max(0.0, thrust - c.k_in * v_in * v_in)
+            cm = c.c_mom * math.sqrt(thrust * c.inv_weight)
+            kq = c.k_q
+            fx = bx * -thrust - (c.drag_h + cm) * vx - kq * abs(vx) * vx
+            fy = by * -thrust - (c.drag_h + cm) * vy - kq * abs(vy) * vy
+            fz = bz * -thrust - (c.drag_v + cm) * vz - kq * abs(vz) * vz
+        else:
+            fx, fy = bx * -thrust - c.drag_h * vx, by * -thrust - c.drag_h * vy
+            fz = bz * -thrust - c.drag_v * vz
         if f_cf is not None:
             ex, ey, ez = f_cf[:, 0].tolist()
             fx, fy, fz = fx + ex, fy + ey, fz + ez

@@ -40,10 +40,13 @@ Like the real one (ArduPilot notes 7, 8), by default; each has an option to swit
 * Ground strike: every touchdown faster than 0.1 m/s, at most one per simulated second, prints
   "SIM Hit ground at X m/s" (X = the downward speed; ArduPilot's SIM_Aircraft text and rule, which
   reports any touchdown, also LAND's at 0.5 m/s) on stdout and sends it as a STATUSTEXT.
-* MOT_THST_HOVER is the vehicle's true hover throttle / 0.94 (``hover_param_exact``: equal), the
-  horizontal drag ``drag_n_per_mps`` is the fitted 0.35 N s/m (``sitl.params``), the motors wait
-  2 s after arming and spool up (``sitl.autopilot``), the link streams nothing but HEARTBEAT until
-  asked (``stream_defaults``) and forwards another ground station's heartbeats (``gcs_heartbeats``).
+* The vehicle is :func:`sitl.params.sitl_params`: real SITL's hover throttle 0.369 and ArduPilot
+  SITL's inflow loss, momentum drag and body drag, fitted to real SITL's throttle and pitch steps
+  (``drag_n_per_mps`` other than its default 0.35: the paper vehicle with that linear horizontal
+  drag instead). MOT_THST_HOVER is its true hover throttle / 0.946 = 0.39 (``hover_param_exact``:
+  equal), the motors wait 2 s after arming and spin up for MOT_SPOOL_TIME (``sitl.autopilot``), the
+  link streams nothing but HEARTBEAT until asked (``stream_defaults``) and forwards another ground
+  station's heartbeats (``gcs_heartbeats``).
 
 Order within one autopilot tick (every 5th physics step): read the sockets and handle the
 messages, run the autopilot on the true state, send STATUSTEXTs; then the physics steps with the
@@ -143,6 +146,8 @@ class SitlConfig:
     #: the EKF yaw error and its in-flight reset 3.5 s after arming
     yaw_reset: bool = True
     arming_delay_s: float = ARMING_DELAY_S
+    #: DRAG_SITL_N_PER_MPS (``--drag``'s default): the vehicle fitted to real SITL; another value: the
+    #: paper vehicle with this linear horizontal drag (N s/m; see :func:`sitl.params.sitl_params`)
     drag_n_per_mps: float = DRAG_SITL_N_PER_MPS
     params: dict[str, float] = field(default_factory=dict)
     faults: FaultConfig = field(default_factory=FaultConfig)
@@ -266,7 +271,7 @@ class Sitl:
 
     @property
     def mot_thst_hover(self) -> float:
-        """MOT_THST_HOVER at boot: the nominal vehicle's true hover throttle, / 0.94 by default."""
+        """MOT_THST_HOVER at boot: the nominal vehicle's true hover throttle, / 0.946 by default."""
         true_hover = sitl_params(self.cfg.drag_n_per_mps).hover_throttle
         return true_hover if self.cfg.hover_param_exact else true_hover / TRUE_HOVER_PER_MOT_THST_HOVER
 
@@ -299,6 +304,10 @@ class Sitl:
             "hover_throttle": v.hover_throttle,
             "mot_thst_hover": self.mot_thst_hover,
             "drag_n_per_mps": v.drag_n_per_mps,
+            "drag_vertical_n_per_mps": v.drag_vertical_n_per_mps,
+            "momentum_drag_n_per_mps": v.momentum_drag_n_per_mps,
+            "drag_quadratic_n_per_mps2": v.drag_quadratic_n_per_mps2,
+            "inflow_loss_n_per_mps2": v.inflow_loss_n_per_mps2,
             "origin_offset_ned": [float(x) for x in self.origin_offset_ned],
             "ekf_origin": [self.ekf_origin.lat_deg, self.ekf_origin.lon_deg, self.ekf_origin.alt_m],
             "frame": "p_ned: NED around home (ground D = 0); LOCAL_POSITION_NED = p_ned - origin_offset_ned",
@@ -569,6 +578,14 @@ class Sitl:
             self.log.close()
 
 
+def _drag_info(v: VehicleParams) -> str:
+    if v.momentum_drag_n_per_mps or v.drag_quadratic_n_per_mps2 or v.inflow_loss_n_per_mps2:
+        return (f"drag fitted to real SITL (momentum {v.momentum_drag_n_per_mps:.3g} N s/m at hover thrust, "
+                f"body {v.drag_quadratic_n_per_mps2:.3g} N s^2/m^2, inflow loss "
+                f"{v.inflow_loss_n_per_mps2:.3g} N s^2/m^2)")
+    return f"horizontal drag {v.drag_n_per_mps:g} N s/m, vertical {v.drag_vertical_n_per_mps:g} N s/m"
+
+
 def fmt_info(cfg: SitlConfig, vehicle: VehicleParams, sitl: Sitl) -> str:
     """One line that describes the simulated vehicle (printed at start)."""
     o = sitl.origin_offset_ned
@@ -579,7 +596,7 @@ def fmt_info(cfg: SitlConfig, vehicle: VehicleParams, sitl: Sitl) -> str:
         f"wind {tuple(cfg.wind_ned)} N, gusts {'on' if cfg.gusts else 'off'}, speedup {cfg.speedup:g}, "
         f"home {cfg.home.lat_deg:.6f},{cfg.home.lon_deg:.6f},{cfg.home.alt_m:g}, "
         f"MOT_THST_HOVER {round(sitl.mot_thst_hover, 4):g}, "
-        f"horizontal drag {vehicle.drag_n_per_mps:g} N s/m, "
+        f"{_drag_info(vehicle)}, "
         f"heading {cfg.heading_deg:g} deg, EKF origin {o[0]:+.2f},{o[1]:+.2f},{o[2]:+.2f} m NED from home, "
         f"origin/pre-arm/position at {tl.origin_s:g}/{tl.prearm_s:g}/{tl.position_s:g} s, "
         f"arming delay {cfg.arming_delay_s:g} s, "

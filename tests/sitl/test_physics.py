@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sitl.attitude_control import ARDUCOPTER_LIKE, PAPER, mix_plus, rpy_from_quat
-from sitl.params import VehicleParams, nominal_params, params_for_seed
+from sitl.params import VehicleParams, nominal_params, params_for_seed, sitl_params
 from sitl.physics import Quad, QuadBatch
 from sitl.world import Disturbance
 
@@ -335,6 +335,91 @@ def test_tilt_accelerates_the_way_ardupilot_does(
     assert quad.v_ned[moves] == pytest.approx(f / c_h * (1 - math.exp(-2.0 * c_h)), rel=1e-3)
     assert abs(quad.v_ned[1 - moves]) < 1e-9
     assert abs(quad.v_ned[2]) < 1e-9
+
+
+# -- the real-time SITL's aerodynamics (ArduPilot SITL's inflow, momentum drag and body drag) ----------
+
+def only(**terms: float) -> VehicleParams:
+    """The paper vehicle without its linear drag, with just the given aerodynamic terms."""
+    return dataclasses.replace(no_drag(), **terms)
+
+
+def test_inflow_loss_takes_k_v_squared_off_the_thrust_only_when_climbing(make_quad: QuadFactory) -> None:
+    p = only(inflow_loss_n_per_mps2=0.1)
+    up = make_quad(p, p0_ned=[0.0, 0.0, -50.0], v0_ned=[0.0, 0.0, -5.0], throttle0=0.5)
+    up.step(LEVEL, 0.5)
+    assert up.batch.thrust_n[0] == pytest.approx(0.5 * FULL_THRUST - 0.1 * 5.0**2, rel=1e-6)
+    down = make_quad(p, p0_ned=[0.0, 0.0, -50.0], v0_ned=[0.0, 0.0, 5.0], throttle0=0.5)
+    down.step(LEVEL, 0.5)
+    assert down.batch.thrust_n[0] == pytest.approx(0.5 * FULL_THRUST, rel=1e-6)  # no inflow descending
+
+
+def test_inflow_loss_alone_gives_a_terminal_climb_rate(make_quad: QuadFactory) -> None:
+    # 0.7 FULL - m g = k v^2: v = sqrt(7.3575 / 0.1) = 8.58 m/s (tanh approach, time constant 1.2 s)
+    quad = make_quad(only(inflow_loss_n_per_mps2=0.1), p0_ned=[0.0, 0.0, -1.0], throttle0=0.7)
+    quad.run(12.0, LEVEL, 0.7)
+    assert -quad.v_ned[2] == pytest.approx(math.sqrt((0.7 * FULL_THRUST - G) / 0.1), rel=1e-3)
+
+
+@pytest.mark.parametrize("throttle", [0.4, 0.8])
+def test_momentum_drag_scales_with_the_square_root_of_the_thrust(
+    throttle: float, make_quad: QuadFactory
+) -> None:
+    # a level glide: the horizontal speed decays as exp(-c sqrt(T / m g) t / m), T = throttle FULL
+    c = 0.3
+    quad = make_quad(only(momentum_drag_n_per_mps=c), p0_ned=[0.0, 0.0, -50.0], v0_ned=[4.0, 0.0, 0.0],
+                     throttle0=throttle)
+    quad.run(1.0, LEVEL, throttle)
+    rate = c * math.sqrt(throttle * FULL_THRUST / G)
+    assert quad.v_ned[0] == pytest.approx(4.0 * math.exp(-rate * 1.0), rel=1e-3)
+
+
+def test_body_drag_alone_gives_the_tanh_free_fall(make_quad: QuadFactory) -> None:
+    # motors off: m v' = m g - k v^2, v(t) = v_t tanh(g t / v_t), v_t = sqrt(m g / k)
+    k = 0.05
+    quad = make_quad(only(drag_quadratic_n_per_mps2=k), p0_ned=[0.0, 0.0, -500.0])
+    quad.run(3.0, LEVEL, 0.0)
+    v_t = math.sqrt(G / k)
+    assert quad.v_ned[2] == pytest.approx(v_t * math.tanh(G * 3.0 / v_t), rel=1e-3)
+
+
+def test_sitl_vehicle_hovers_at_0_369_and_climbs_like_real_sitl(make_quad: QuadFactory) -> None:
+    # real ArduCopter SITL: hover throttle 0.369; from hover, thrust 0.7: 3.88 / 6.88 / 9.43 / 10.20 m/s
+    # after 0.5 / 1.05 / 2.05 / 3.05 s (LOCAL_POSITION_NED, ~10 ms later than the true state)
+    p = sitl_params()
+    quad = make_quad(p, p0_ned=[0.0, 0.0, -20.0], throttle0=0.369)
+    quad.run(2.0, LEVEL, 0.369)
+    assert abs(quad.v_ned[2]) < 0.005
+    t = 0.0
+    for t_real, v_real in ((0.5, 3.88), (1.05, 6.88), (2.05, 9.43), (3.05, 10.20)):
+        quad.run(t_real - t, LEVEL, 0.7)
+        t = t_real
+        assert -quad.v_ned[2] == pytest.approx(v_real, rel=0.03), t_real
+
+
+def test_paper_vehicle_has_none_of_the_sitl_terms() -> None:
+    p = nominal_params()
+    assert (p.momentum_drag_n_per_mps, p.drag_quadratic_n_per_mps2, p.inflow_loss_n_per_mps2) == (0, 0, 0)
+    assert p.mass_kg == 1.0 and p.drag_n_per_mps == 0.1 and p.drag_vertical_n_per_mps == 0.85
+
+
+def test_scalar_and_numpy_paths_agree_for_the_sitl_vehicle() -> None:
+    p = sitl_params()
+    fast, slow = (Quad(p, p0_ned=[0.0, 0.0, -3.0], throttle0=0.37, scalar_path=s) for s in (True, False))
+    script = [(LEVEL, 0.9, 1.5),                          # climbs into the inflow
+              (q_axis(1, math.radians(-25)), 0.5, 1.5),   # tilted: forward and vertical drag
+              (q_axis(0, math.radians(20)), 0.2, 1.0),    # sinks
+              (LEVEL, 0.0, 6.0)]                          # falls, lands
+    for target, thr, duration in script:
+        for _ in range(round(duration / fast.dt_s)):
+            fast.step(target, thr, [0.05, -0.02, 0.01])
+            slow.step(target, thr, [0.05, -0.02, 0.01])
+            assert fast.landed == slow.landed
+        np.testing.assert_allclose(fast.p_ned, slow.p_ned, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.v_ned, slow.v_ned, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.q_frd2ned, slow.q_frd2ned, rtol=1e-9, atol=1e-9)
+        np.testing.assert_allclose(fast.batch.thrust_n, slow.batch.thrust_n, rtol=1e-9, atol=1e-9)
+    assert fast.landed
 
 
 # -- ground ---------------------------------------------------------------------------------------
