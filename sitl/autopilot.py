@@ -21,15 +21,25 @@ What it copies from ArduCopter (facts and sources in the project's ArduPilot not
   (21196). Home is set at GPS lock and again at arming. After a landing the vehicle disarms by
   itself: at once (1 s land detector) in LAND and RTL, after DISARM_DELAY (10 s) of idling on the
   ground in the other modes.
-* Motors after arming (ArduCopter motors.cpp, AP_MotorsMulticopter spool states): zero for
-  ``arming_delay_s`` (ARMING_DELAY_SEC, 2.0 s), then ground idle; whenever a throttle above ground
-  idle is wanted the achievable throttle ramps from 0 to 1 over MOT_SPOOL_TIME (0.5 s) and ramps
-  down again while the vehicle sits on the ground at idle, so a take-off from the ground always
-  waits for the ramp (the ~0.3 s dead time seen at a hand-over on the real vehicle).
-* EXTENDED_SYS_STATE.landed_state: ON_GROUND on the ground (disarmed, or idling), TAKEOFF while on
-  the ground with more than idle throttle wanted (arming delay, spool-up, thrust still below the
-  weight) and during a NAV_TAKEOFF climb, LANDING in the air in LAND or RTL's final descent, IN_AIR
-  otherwise.
+* Motors after arming (ArduCopter motors.cpp, AP_MotorsMulticopter::output_logic spool states):
+  SHUT_DOWN (zero) for ``arming_delay_s`` (ARMING_DELAY_SEC, 2.0 s); then GROUND_IDLE, where the
+  spin-up ratio (``spool``) moves at 1 / MOT_SPOOL_TIME per second towards ground idle
+  (MOT_SPIN_ARM / MOT_SPIN_MIN = 2/3) while nothing is asked, or towards 1 (MOT_SPIN_MIN) while a
+  throttle is wanted, the motors giving no more than ground idle (``IDLE_THROTTLE``, no lift); when
+  it reaches 1 the motors are THROTTLE_UNLIMITED (``unlimited``): from then on the throttle asked is
+  the throttle out. Every mode asks zero throttle while it is landed, so ArduCopter's SPOOLING_UP
+  ramp of the throttle limit ends at once (real SITL: RCOU 1000 until +2.09 s after arming, ThO
+  jumps to the thrust asked at +2.5 s). A take-off right after arming thus waits 2.5 s; after idling
+  on the ground it waits the 1/3 of MOT_SPOOL_TIME from ground idle to MOT_SPIN_MIN. Back on the
+  ground at idle (a mode idling) the motors return to GROUND_IDLE.
+* ``land_complete`` (ArduCopter's ap.land_complete): true from arming until the motors are
+  THROTTLE_UNLIMITED with a throttle wanted (the take-off: real SITL's NOT_LANDED at +2.5 s, whether
+  or not the vehicle has risen yet), true again after 1 s on the ground with no more than idle
+  throttle (the land detector).
+* EXTENDED_SYS_STATE.landed_state (GCS_MAVLINK_Copter::landed_state): ON_GROUND while
+  ``land_complete`` (also through the arming delay and the spool-up), LANDING in LAND or RTL's final
+  descent, TAKEOFF during a NAV_TAKEOFF climb in GUIDED (ArduCopter's is_taking_off), IN_AIR
+  otherwise: never TAKEOFF in GUIDED_NOGPS (as measured on real SITL).
 * SET_ATTITUDE_TARGET is used only in GUIDED and GUIDED_NOGPS: THROTTLE_IGNORE set, a quaternion
   whose norm is not 1 +- 1e-3, or a mix of the three body-rate bits -> rejected and the vehicle
   holds (GUIDED: position hold; GUIDED_NOGPS, which has no position controller: level attitude and
@@ -373,6 +383,8 @@ class Autopilot:
     """
 
     IDLE_THROTTLE = 0.1  # MOT_SPIN_ARM-like ground idle (well under any hover throttle)
+    #: the spin-up ratio at ground idle: MOT_SPIN_ARM / MOT_SPIN_MIN (ArduCopter defaults 0.10 / 0.15)
+    GROUND_IDLE_SPOOL = 0.10 / 0.15
     LAND_DETECT_S = 1.0
     LAND_SLOW_BELOW_M = 10.0  # LAND descends at WPNAV_SPEED_DN above this height, LAND_SPEED below
     RTL_NEAR_HOME_M = 1.0
@@ -403,9 +415,12 @@ class Autopilot:
         #: simulated time of the last arming (None: not armed since boot), how often armed since boot
         self.armed_at_s: float | None = None
         self.arm_count = 0
-        #: the motors' spool-up ramp 0..1 (achievable throttle) and whether the last demand was idle
+        #: the motors' spin-up ratio 0..1 (GROUND_IDLE), THROTTLE_UNLIMITED, whether the last demand
+        #: was ground idle, and ArduCopter's land_complete (module docstring)
         self.spool = 0.0
+        self.unlimited = False
         self._demand_idle = True
+        self.land_complete = True
         #: set True when the origin/home changed; the link sends GPS_GLOBAL_ORIGIN / HOME_POSITION and clears
         self.origin_changed = False
         self.home_changed = False
@@ -491,11 +506,7 @@ class Autopilot:
     def landed_state(self) -> int:
         """MAV_LANDED_STATE (see the module docstring)."""
         s = self._state
-        if s is None or not self.armed:
-            return MAV_LANDED_STATE_ON_GROUND
-        if s.landed:
-            if self._takeoff_d is not None or not self._demand_idle:
-                return MAV_LANDED_STATE_TAKEOFF
+        if s is None or not self.armed or self.land_complete:
             return MAV_LANDED_STATE_ON_GROUND
         if self.mode == Mode.LAND or (self.mode == Mode.RTL and self._rtl_phase == "land"):
             return MAV_LANDED_STATE_LANDING
@@ -559,6 +570,8 @@ class Autopilot:
             self.armed_at_s = s.t_s if s is not None else 0.0
             self.arm_count += 1
             self.spool = 0.0
+            self.unlimited = False
+            self.land_complete = True
             if s is not None:
                 self.home_ned = s.p_ned.copy()
                 self.home_set = True
@@ -728,6 +741,8 @@ class Autopilot:
             self._landed_since = None
             self._demand_idle = True
             self.spool = 0.0
+            self.unlimited = False
+            self.land_complete = True
             return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, 0.0)
 
         # land detector (1 s on the ground)
@@ -748,6 +763,8 @@ class Autopilot:
         self._demand_idle = False
         act = self._motors(s, dt_raw, self._run_mode(s, dt, yaw))
         idle = s.landed and act.throttle <= self.IDLE_THROTTLE + 1e-9
+        if landed_long and idle:
+            self.land_complete = True  # the land detector
         if idle:
             if self._idle_since is None:
                 self._idle_since = s.t_s
@@ -759,24 +776,31 @@ class Autopilot:
         return act
 
     def _motors(self, s: VehicleState, dt: float, act: Actuation) -> Actuation:
-        """The spool states after arming (module docstring): zero in the arming delay, then the ramp."""
+        """The spool states after arming (module docstring): zero in the arming delay, then the
+        spin-up of GROUND_IDLE, then THROTTLE_UNLIMITED."""
         if self.in_arming_delay:
             self.spool = 0.0
+            self.unlimited = False
             self.throttle_out = 0.0
             return Actuation(act.q_target_frd2ned, 0.0)
         spool_time = self.params["MOT_SPOOL_TIME"]
-        if self.armed_at_s is not None:  # the ramp starts when the arming delay ends
+        if self.armed_at_s is not None:  # the spin-up starts when the arming delay ends
             dt = min(dt, s.t_s - (self.armed_at_s + self.arming_delay_s))
         step = math.inf if spool_time <= 0.0 else max(0.0, dt) / spool_time
-        if s.landed and self._demand_idle:
-            self.spool = max(0.0, self.spool - step)  # spooling down to ground idle
+        if s.landed and self._demand_idle:  # GROUND_IDLE, nothing asked: to (or back to) ground idle
+            self.unlimited = False
+            self.spool += min(step, max(-step, self.GROUND_IDLE_SPOOL - self.spool))
             return act
-        self.spool = min(1.0, self.spool + step)
-        if act.throttle <= self.spool:
-            return act
-        self.throttle_out = max(self.IDLE_THROTTLE, self.spool) if s.landed else self.spool
-        return Actuation(act.q_target_frd2ned, self.throttle_out)
-
+        if not self.unlimited:  # GROUND_IDLE, a throttle wanted: spin up to MOT_SPIN_MIN
+            self.spool = min(1.0, self.spool + step)
+            if self.spool < 1.0:
+                self.throttle_out = min(act.throttle, self.IDLE_THROTTLE)
+                return Actuation(act.q_target_frd2ned, self.throttle_out)
+            self.unlimited = True  # SPOOLING_UP ends at once (the mode asked zero while landed)
+            self.land_complete = False
+        elif self.land_complete and act.throttle > self.IDLE_THROTTLE:
+            self.land_complete = False  # landed, motors unlimited, a throttle asked: taking off
+        return act
     def _out(self, q: FloatArray, throttle_in: float, throttle_out: float) -> Actuation:
         self.q_target = q
         self.throttle_in = throttle_in

@@ -291,14 +291,14 @@ def test_thrust_as_throttle_with_guid_options_8(sitl_factory, mav_client):
     g = wait_position(c)
     assert set_mode(c, GUIDED_NOGPS) == ML.MAV_RESULT_ACCEPTED
     assert arm(c) == ML.MAV_RESULT_ACCEPTED
-    # throttle 0.3 < true hover 0.4 of the nominal vehicle (thrust-to-weight 2.5): stays on the
+    # throttle 0.3 < true hover 0.369 (real SITL's; thrust-to-weight 2.71): stays on the
     # ground, also after the arming delay (2 s) and the spool-up (0.5 s) have passed
     fly(c, [1, 0, 0, 0], 0.3, 3.0, speedup)
     assert latest(c, "LOCAL_POSITION_NED").z > g.z - 0.01
-    # throttle 0.6: net upward force (0.6 / 0.4 - 1) m g = 0.5 g; after 1 s about 4.9 m/s less drag
+    # throttle 0.6: net upward force (0.6 / 0.369 - 1) m g = 0.63 g; after 1 s about 6.1 m/s less drag
     fly(c, [1, 0, 0, 0], 0.6, 1.0, speedup)
     m = latest(c, "LOCAL_POSITION_NED")
-    assert -5.0 < m.vz < -3.0
+    assert -6.2 < m.vz < -4.0
 
 
 # --- parameters, streams, clients -------------------------------------------------------------------
@@ -306,10 +306,9 @@ def test_params_read_list_set(sitl_factory, mav_client):
     s = sitl_factory(*FAST, "--speedup", "4")
     c = mav_client(s.port)
     c.mav.param_request_read_send(c.target_system, c.target_component, b"MOT_THST_HOVER", -1)
-    # the vehicle hovers at 0.4 (thrust-to-weight 2.5); real SITL reads 0.39 and hovers at 0.367
-    # (ArduPilot notes 8): MOT_THST_HOVER reads 0.39 / 0.367 times the true hover throttle
+    # real SITL reads MOT_THST_HOVER 0.39 and hovers at 0.369; so does ours
     assert recv(c, "PARAM_VALUE", cond=lambda m: m.param_id == "MOT_THST_HOVER").param_value == pytest.approx(
-        0.4 * 0.39 / 0.367, rel=0.01
+        0.39, rel=0.01
     )
     c.mav.param_request_list_send(c.target_system, c.target_component)
     first = recv(c, "PARAM_VALUE")
@@ -626,7 +625,8 @@ def test_thrust_mode_timeout_falls_back_to_altitude_hold_and_idle_disarms():
     assert ap.update(_state(1.0)).throttle == 0.0  # ArduCopter's 2 s arming delay: motors at zero
     assert ap.attitude_target(7, [1, 0, 0, 0], [0, 0, 0], 0.9)
     ap.update(_state(2.0))
-    assert ap.update(_state(2.25)).throttle == pytest.approx(0.5)  # half-way up the 0.5 s spool-up
+    # then 0.5 s (MOT_SPOOL_TIME) of spin-up with no thrust; real SITL: ThO 0 until +2.5 s
+    assert ap.update(_state(2.25)).throttle <= 0.1
     assert ap.update(_state(2.6)).throttle == pytest.approx(0.9)  # level: no boost
     # after GUID_TIMEOUT the autopilot's own altitude loop: hover throttle (MOT_THST_HOVER 0.4) at rest
     assert ap.update(_state(5.7)).throttle == pytest.approx(0.4, abs=0.02)

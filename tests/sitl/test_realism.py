@@ -1,13 +1,20 @@
 """Our SITL behaves like real ArduCopter SITL (issue 9, section 2), measured on the simulated vehicle.
 
-Every expected figure is a measurement of real ArduCopter SITL from the project's ArduPilot notes
-(sections 7 and 8; V4.7.0-dev, quad "+", default parameters), with its tolerance, or physics:
+Every expected figure is a measurement of real ArduCopter SITL (V4.7.0-dev, quad "+", default
+parameters) from the project's ArduPilot notes (sections 7 and 8) and the later measurements of
+``/work/ardupilot/measured.md`` (the ``mavguide-sitl fidelity`` manoeuvres and the dataflash log),
+with its tolerance, or physics:
 
-* arming delay 2 s with the motors at zero, spool-up MOT_SPOOL_TIME 0.5 s, "not landed" 2.5 s after
-  arming; a ~0.3 s spool dead time at a hand-over after the vehicle idled on the ground;
-* MOT_THST_HOVER reads 0.39 while the vehicle hovers at 0.363-0.370;
-* GUID_OPTIONS 8, throttle 0.7: 8 m/s climb after 3 s; pitch -15 deg with thrust hover / cos 15 deg:
-  3.8 m/s north after 2 s (hover = the MOT_THST_HOVER a program reads);
+* arming delay 2 s with the motors at zero (RCOU 1000 to +2.09 s), then 0.5 s (MOT_SPOOL_TIME) of
+  spin-up to MOT_SPIN_MIN with no thrust (CTUN ThO 0), then the thrust asked at once (ThO 0.5 at
+  +2.59 s, NOT_LANDED at +2.50 s); thrust 0.5 level: climb > 0.1 m 2.85 s after arming; a ~0.3 s
+  dead time at a hand-over after the vehicle idled on the ground;
+* EXTENDED_SYS_STATE.landed_state ON_GROUND through arming, the arming delay and the spool-up,
+  IN_AIR from +2.55 s (before the vehicle has risen), never TAKEOFF in GUIDED_NOGPS;
+* MOT_THST_HOVER reads 0.39 while the vehicle hovers at 0.369;
+* GUID_OPTIONS 8, from hover, thrust 0.7: 3.88 / 6.88 / 9.43 / 10.20 m/s climb after
+  0.5 / 1.05 / 2.05 / 3.05 s; pitch -15 deg with thrust hover / cos 15 deg (hover = the throttle it
+  really hovers at): 3.71 m/s after 2 s, climbing at 0.53 m/s;
 * initial heading -4.7 deg; EKF yaw reset ~3.5 s after arming, no position jump;
 * "SIM Hit ground at X m/s" on impact.
 
@@ -51,6 +58,12 @@ def lift_off_time(s: Sim, max_s: float = 10.0) -> float:
     return s.run_until(lambda s: not s.sitl.quad.landed[0], max_s, "lift-off")
 
 
+def climb_0_1_m_time(s: Sim, max_s: float = 10.0) -> float:
+    """When the reported position (LOCAL_POSITION_NED) has risen 0.1 m: the fidelity's lift-off."""
+    d0 = float(s.reported().p_ned[2])
+    return s.run_until(lambda s: float(s.reported().p_ned[2]) < d0 - 0.1, max_s, "climb of 0.1 m")
+
+
 def climb_to(s: Sim, height_m: float, thrust: float) -> None:
     """Thrust-mode climb until ``height_m`` above the ground (true position, home frame)."""
     s.fly(q_euler_deg(), thrust)
@@ -72,30 +85,33 @@ def hover_in_altitude_hold(s: Sim, seconds: float) -> list[float]:
 
 
 # --- 1. arming delay and spool-up ---------------------------------------------------------------------
-def test_motors_at_zero_for_2_s_after_arming_then_spool_up_and_lift_off_by_2_5_s():
+def test_motors_at_zero_for_2_s_then_spin_up_for_0_5_s_then_the_thrust_asked():
     with armed_sim(params={"GUID_OPTIONS": 8}) as s:
         t_arm = s.t_arm
-        s.fly(q_euler_deg(), 0.7)  # asked for at once, as mavguide did on the real vehicle
-        throttle: list[float] = []
-        while s.t < t_arm + 2.0 - 0.01:  # the steps that start before +2.0 s (100 Hz autopilot ticks)
+        s.fly(q_euler_deg(), 0.5)  # asked for at once, as the fidelity manoeuvre (a) does
+        throttle: list[tuple[float, float]] = []
+        while s.t < t_arm + 2.5 - 0.01:  # the steps that start before +2.5 s (100 Hz autopilot ticks)
             s.step()
-            throttle.append(float(s.sitl._thr[0]))
+            throttle.append((s.t - t_arm, float(s.sitl._thr[0])))
             assert s.sitl.quad.landed[0]
-        assert max(throttle) == 0.0  # ThO = 0, RCOU = 1000 until +2.0 s
-        t_lift = lift_off_time(s) - t_arm
-        # the achievable throttle ramps from 0 to 1 over MOT_SPOOL_TIME = 0.5 s: the weight (hover
-        # throttle 0.4, thrust-to-weight 2.5) is reached 0.2 s into it; real SITL: "not landed" at +2.5 s
-        assert 2.15 <= t_lift <= 2.5
+        assert max(t for dt, t in throttle if dt < 2.0 - 0.01) == 0.0  # RCOU 1000 until +2.09 s
+        assert max(t for _, t in throttle) <= 0.1  # spin-up to MOT_SPIN_MIN: ThO 0, no lift
+        s.run(0.02)
+        assert float(s.sitl._thr[0]) == pytest.approx(0.5)  # ThO = the thrust asked (0.5 at +2.59 s)
+        # real SITL: climb > 0.1 m (LOCAL_POSITION_NED) 2.85 s after arming (2.90 s at speed-up 5)
+        assert climb_0_1_m_time(s) - t_arm == pytest.approx(2.85, abs=0.15)
         assert "Hit ground" not in s.output()
 
 
-def test_spool_ramp_limits_the_throttle_over_mot_spool_time():
+def test_the_spin_up_takes_mot_spool_time():
     with armed_sim(params={"GUID_OPTIONS": 8, "MOT_SPOOL_TIME": 1.0}) as s:
         s.fly(q_euler_deg(), 1.0)
-        s.run_until(lambda s: s.t >= s.t_arm + 2.0 + 0.5, 5.0)
-        assert float(s.sitl._thr[0]) == pytest.approx(0.5, abs=0.02)  # half of a 1.0 s ramp
-        s.run(0.6)
+        s.run_until(lambda s: s.t >= s.t_arm + 2.0 + 0.95, 5.0)
+        assert float(s.sitl._thr[0]) <= 0.1 and s.sitl.quad.landed[0]  # still spinning up
+        assert s.landed_state == MAV_LANDED_STATE_ON_GROUND
+        s.run(0.07)
         assert float(s.sitl._thr[0]) == pytest.approx(1.0)
+        assert s.landed_state == MAV_LANDED_STATE_IN_AIR
 
 
 def test_hand_over_after_idling_on_the_ground_has_a_spool_dead_time():
@@ -105,28 +121,52 @@ def test_hand_over_after_idling_on_the_ground_has_a_spool_dead_time():
         assert s.sitl.quad.landed[0] and s.landed_state == MAV_LANDED_STATE_ON_GROUND
         t_hand = s.t
         s.fly(q_euler_deg(), 0.7)
-        dead = lift_off_time(s) - t_hand
+        dead = climb_0_1_m_time(s) - t_hand
         assert 0.15 <= dead <= 0.45
 
 
-def test_landed_state_on_ground_takeoff_in_air_landing():
+def test_landed_state_on_ground_through_the_spool_up_then_in_air_never_takeoff():
     with armed_sim(params={"GUID_OPTIONS": 8}) as s:
         assert s.landed_state == MAV_LANDED_STATE_ON_GROUND  # armed, nothing asked
         s.fly(q_euler_deg(), 0.6)
-        s.run(0.5)
-        assert s.sitl.quad.landed[0] and s.landed_state == MAV_LANDED_STATE_TAKEOFF  # arming delay
-        s.run_until(lambda s: s.t >= s.t_arm + 2.1, 3.0)
-        assert s.sitl.quad.landed[0] and s.landed_state == MAV_LANDED_STATE_TAKEOFF  # spooling up
-        lift_off_time(s)
-        s.run(0.1)
-        assert s.landed_state == MAV_LANDED_STATE_IN_AIR
+        seen: list[tuple[float, int]] = []
+        while s.t < s.t_arm + 2.45:  # arming delay and spool-up: ON_GROUND throughout
+            s.step()
+            seen.append((s.t - s.t_arm, s.landed_state))
+        assert {ls for _, ls in seen} == {MAV_LANDED_STATE_ON_GROUND}
+        # real SITL: IN_AIR at +2.55 s (NOT_LANDED +2.50 s), ~0.35 s before it has risen 0.1 m
+        t_air = s.run_until(lambda s: s.landed_state == MAV_LANDED_STATE_IN_AIR, 0.2) - s.t_arm
+        assert t_air == pytest.approx(2.55, abs=0.06)
+        assert -float(s.truth()[0][2]) < 0.02
         climb_to(s, 2.0, 0.6)
+        assert s.landed_state == MAV_LANDED_STATE_IN_AIR
         assert s.set_mode(LAND) == 0
         s.fly(None)
         s.run(0.2)
         assert s.landed_state == MAV_LANDED_STATE_LANDING
-        s.run_until(lambda s: not s.sitl.ap.armed, 30.0, "land and disarm")
+        states = set()
+        while s.sitl.ap.armed:
+            s.step()
+            states.add(s.landed_state)
+            assert s.t < s.t_arm + 40.0, "land and disarm"
+        assert MAV_LANDED_STATE_TAKEOFF not in states
         assert s.sitl.quad.landed[0] and s.landed_state == MAV_LANDED_STATE_ON_GROUND
+
+
+def test_landed_state_takeoff_during_a_nav_takeoff_climb_in_guided():
+    # ArduCopter reports TAKEOFF only while a user take-off runs (GCS_MAVLINK_Copter::landed_state,
+    # Mode::is_taking_off); GUIDED's NAV_TAKEOFF is one. Before it, ON_GROUND through the spool-up.
+    with Sim(quick_boot=True) as s:
+        s.run_until(lambda s: s.sitl.ap.ekf_ready, 3.0, "position estimate")
+        assert s.set_mode(4) == 0 and s.arm() == 0  # GUIDED
+        t_arm = s.t
+        assert s.sitl.ap.takeoff(3.0) == 0
+        while s.t < t_arm + 2.45:
+            s.step()
+            assert s.landed_state == MAV_LANDED_STATE_ON_GROUND  # arming delay, spool-up
+        s.run_until(lambda s: s.landed_state == MAV_LANDED_STATE_TAKEOFF, 3.0, "TAKEOFF")
+        s.run_until(lambda s: s.landed_state == MAV_LANDED_STATE_IN_AIR, 20.0, "IN_AIR")
+        assert -float(s.truth()[0][2]) > 2.0
 
 
 # --- 5. hover throttle ------------------------------------------------------------------------------------
@@ -136,8 +176,10 @@ def test_true_hover_throttle_is_6_percent_below_mot_thst_hover():
         thr = hover_in_altitude_hold(s, 12.0)
         hover = float(np.mean(thr))
         param = s.sitl.ap.params["MOT_THST_HOVER"]
-        # real SITL: MOT_THST_HOVER 0.39, hovering at 0.363-0.370
-        assert hover / param == pytest.approx(0.3665 / 0.39, abs=0.015)
+        # real SITL: MOT_THST_HOVER 0.39, hovering at 0.369
+        assert param == pytest.approx(0.39, abs=0.005)
+        assert hover == pytest.approx(0.369, abs=0.01)
+        assert hover / param == pytest.approx(0.369 / 0.39, abs=0.015)
         assert float(np.std(thr)) < 0.01  # a steady hover
 
 
@@ -149,30 +191,34 @@ def test_hover_param_exact_makes_them_equal():
 
 
 # --- 7. responses fitted to the real SITL -----------------------------------------------------------------
-def test_throttle_0_7_climbs_at_8_m_s_after_3_s():
+def test_throttle_0_7_from_hover_climbs_like_real_sitl():
+    real = {0.5: 3.88, 1.05: 6.88, 2.05: 9.43, 3.05: 10.20}  # climb rate (m/s) after t s
     with armed_sim(params={"GUID_OPTIONS": 8}) as s:
         climb_to(s, 2.0, 0.6)
         hover_in_altitude_hold(s, 6.0)
         assert abs(s.reported().v_ned[2]) < 0.1
         s.param("GUID_OPTIONS", 8)
         s.fly(q_euler_deg(), 0.7)
-        s.run(3.0)
-        assert -s.reported().v_ned[2] == pytest.approx(8.0, rel=0.1)
+        t0 = s.t
+        for t, v in real.items():
+            s.run_until(lambda s, t=t: s.t >= t0 + t, 4.0)
+            assert -s.reported().v_ned[2] == pytest.approx(v, rel=0.05), t
 
 
-def test_pitch_minus_15_deg_with_thrust_hover_over_cos_15_reaches_3_8_m_s_north_in_2_s():
+def test_pitch_minus_15_deg_with_thrust_hover_over_cos_15_like_real_sitl():
     with armed_sim(params={"GUID_OPTIONS": 8}) as s:
         climb_to(s, 3.0, 0.6)
-        hover_in_altitude_hold(s, 6.0)  # also past the yaw alignment (3.5 s after arming)
+        # the throttle it really hovers at (also past the yaw alignment, 3.5 s after arming)
+        hover = float(np.mean(hover_in_altitude_hold(s, 6.0)))
         v0 = s.reported().v_ned
         assert np.hypot(v0[0], v0[1]) < 0.05
         s.param("GUID_OPTIONS", 8)
-        hover = s.sitl.ap.params["MOT_THST_HOVER"]  # what a program reads as the hover throttle
         s.fly(q_euler_deg(pitch=-15.0), hover / math.cos(math.radians(15.0)))
         s.run(2.0)
         v = s.reported().v_ned
-        assert v[0] == pytest.approx(3.8, abs=0.3)
+        assert v[0] == pytest.approx(3.71, rel=0.05)  # real: 3.71 m/s (3.73 at speed-up 5)
         assert abs(v[1]) < 0.2
+        assert -v[2] == pytest.approx(0.53, abs=0.1)  # real: climbing at 0.53 m/s (angle boost)
 
 
 # --- 6. heading and the EKF yaw reset ---------------------------------------------------------------------

@@ -195,6 +195,7 @@ def test_take_off_seen_in_extended_sys_state_and_an_impact_in_statustext(sitl_fa
     assert set_mode(c, GUIDED_NOGPS) == 0 and arm(c) == 0
     hits: list[str] = []
     top = None
+    peak_z = g.z  # the highest point (most negative z) reached, also after the motors stop
     deadline = time.monotonic() + 60.0
     while time.monotonic() < deadline:
         climbing = top is None
@@ -206,14 +207,21 @@ def test_take_off_seen_in_extended_sys_state_and_an_impact_in_statustext(sitl_fa
         if m.get_type() == "EXTENDED_SYS_STATE":
             if not states or states[-1] != m.landed_state:
                 states.append(m.landed_state)
-        elif m.get_type() == "LOCAL_POSITION_NED" and climbing and m.z < g.z - 1.5:
-            top = m
+        elif m.get_type() == "LOCAL_POSITION_NED":
+            peak_z = min(peak_z, m.z)
+            if climbing and m.z < g.z - 1.5:
+                top = m
         elif m.get_type() == "STATUSTEXT" and "Hit ground" in m.text:
             hits.append(m.text)
             break
-    on, takeoff, air = ML.MAV_LANDED_STATE_ON_GROUND, ML.MAV_LANDED_STATE_TAKEOFF, ML.MAV_LANDED_STATE_IN_AIR
-    assert states[:3] == [on, takeoff, air], states
+    # real SITL (GUIDED_NOGPS): ON_GROUND through arming, the arming delay and the spool-up, then
+    # IN_AIR; never TAKEOFF
+    on, air = ML.MAV_LANDED_STATE_ON_GROUND, ML.MAV_LANDED_STATE_IN_AIR
+    assert states[:2] == [on, air], states
+    assert ML.MAV_LANDED_STATE_TAKEOFF not in states, states
     assert len(hits) == 1, hits
     speed = float(hits[0].split("at ")[1].split(" m/s")[0])
-    assert 0.6 * math.sqrt(2 * 9.81 * 1.5) < speed < math.sqrt(2 * 9.81 * 1.7)  # fell ~1.5 m
+    fall = g.z - peak_z  # it coasts up a little after the motors stop at 1.5 m
+    assert fall > 1.5
+    assert 0.6 * math.sqrt(2 * 9.81 * fall) < speed < 1.02 * math.sqrt(2 * 9.81 * fall)
     assert hits[0] in s.output()  # the SITL's own output says it too
