@@ -55,12 +55,21 @@ def parse_and_run(
         return 130
 
 
+def version() -> str:
+    """``mavguide X.Y.Z``: ``mavguide.__version__``, the one source of the package's version (pyproject.toml
+    reads it), so it is right in a checkout that was never installed too."""
+    from mavguide import __version__
+
+    return f"mavguide {__version__}"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = argparse.ArgumentParser(
         prog="mavguide",
         description="MPC waypoint guidance with polytopic obstacle avoidance, flown over MAVLink.",
     )
+    parser.add_argument("--version", action="version", version=version())
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     if argv and argv[0] in SUBCOMMANDS:
