@@ -45,7 +45,9 @@ EXTENDED_SYS_STATE_PERIOD_S = 0.2   # landed state: enough to see the take-off a
 GUID_OPTIONS_THRUST_AS_THRUST = 8
 
 LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a lossy radio loses some
-DISARM_CONFIRM_S = 0.3      # a disarm ends the run only if no restart shows up this soon after it
+DISARM_CONFIRM_S = 0.5      # a disarm ends the run only if no restart shows up this soon after it
+MSG_SYSTEM_TIME = 2
+STREAMS_RETRY_S = 1.0       # vehicle seconds without a position sample before the streams are asked again
 STATUS_EVERY_S = 30.0       # vehicle seconds between two "status:" lines while flying
 KEEP_LATENCIES = 6000       # latency samples kept for the summaries (10 min at 10 Hz): memory stays flat
 
@@ -261,6 +263,10 @@ class Service:
         self.link_up = True
         s = self.tracker.state
         self.out(f"vehicle found: mode {mode_name(s.custom_mode)}, {'armed' if s.armed else 'disarmed'}")
+        if self.link.vehicle_signs:
+            # ArduPilot obeys only signed commands on a link with a key: not even the streams would come
+            raise Refused("the vehicle signs its messages and obeys only signed commands: set "
+                          "link.signing_key_file to the vehicle's key")
         self.phase = Phase.PREFLIGHT
         self._request_streams()
         t0 = time.monotonic()
@@ -606,6 +612,10 @@ class Service:
         if self.phase in (Phase.PILOT, Phase.FAILSAFE) and not s.armed and self._finish_at is None \
                 and not rereading:
             self._finish_at = time.monotonic() + DISARM_CONFIRM_S
+            # a rebooted ArduPilot streams nothing but HEARTBEAT until asked: ask for its clock now,
+            # so that a restart shows up (time_boot_ms back) before the disarm is taken as the end
+            self.link.request_message(MSG_SYSTEM_TIME)
+            self._request_streams()
 
     def _finish_if_disarmed(self, now: float) -> None:
         """The run ends DISARM_CONFIRM_S after a disarm, unless the vehicle restarted meanwhile."""
@@ -785,6 +795,7 @@ class Service:
                         self.link.reopen()
                     except LinkError as e:
                         self.out(f"WARNING: {e}")
+            self._streams_watch(now)
             # re-send only while the vehicle still reports the guided mode: once it shows another
             # mode, ours was applied or the pilot chose one, and the service never fights the pilot
             resend = (self.phase == Phase.FAILSAFE and not self._failsafe_confirmed) or (
@@ -795,6 +806,28 @@ class Service:
                 assert mode is not None
                 self.link.set_mode(mode)
                 self._last_failsafe_send = now
+
+    def _streams_watch(self, now: float) -> None:
+        """Ask for the streams again when no position sample came for STREAMS_RETRY_S while the
+        vehicle's heartbeat does: an autopilot that restarted (ArduPilot forgets message intervals
+        at boot and sends only HEARTBEAT until asked), or another ground station that changed the
+        rates. Its clock (SYSTEM_TIME) is asked too: that is how a restart is recognised."""
+        s = self.tracker.state
+        if self.phase in (Phase.CONNECTING, Phase.DONE) or not self.tracker.has_heartbeat:
+            return
+        if now - s.heartbeat_wall_s > 2.0:
+            return
+        scale = self.cfg.link.time_scale
+        last = s.position_wall_s
+        if last >= 0 and (now - last) * scale < STREAMS_RETRY_S:
+            return
+        if (now - self._streams_asked_wall) * scale < STREAMS_RETRY_S:
+            return
+        self._streams_asked_wall = now
+        self._request_streams()
+        self.link.request_message(MSG_SYSTEM_TIME)
+
+    _streams_asked_wall = -1e9
 
     async def _heartbeat_task(self) -> None:
         while True:

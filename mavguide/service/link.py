@@ -93,6 +93,7 @@ class Link:
         self._reported: tuple[int, ...] = (0, 0, 0, 0)
         self._report_wall = -1e9
         self._warned_signed = False
+        self.vehicle_signs = False        # a signed heartbeat came while we have no key
 
     @property
     def dropped(self) -> int:
@@ -297,6 +298,7 @@ class Link:
     def _on_vehicle_heartbeat(self, msg: Any) -> None:
         if self.cfg.signing_key_file is None and _carries_signature(msg) and not self._warned_signed:
             self._warned_signed = True
+            self.vehicle_signs = True
             self.out("WARNING: the vehicle signs its messages (MAVLink 2 signing) and link.signing_key_file "
                      "is not set: it will ignore our commands and parameter requests")
         if self.angle_boost == "auto" and self.vehicle_angle_boost is None:
