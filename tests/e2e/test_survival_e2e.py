@@ -208,13 +208,14 @@ def test_with_resume_configured_only_the_pilot_brings_the_mission_back(tmp_path:
 
 def test_position_jump_is_no_violent_manoeuvre_and_the_mission_completes(tmp_path: Path,
                                                                         sitl_factory: Any) -> None:
-    """At 12 s the reported position jumps 1.5 m down (an EKF reset); the vehicle does not move.
-    Read as a 15 m/s descent by the incremental model (10), the MPC would answer with full thrust
-    (throttle 0.4 * 20 / 9.81 = 0.82). The guidance flies on from the new estimate, so the mission
-    ends with the vehicle 1.5 m above w4 (true position = estimate - offset)."""
-    t_jump, d_down = 12.0, 1.5
+    """At 12 s the reported position jumps 1.5 m east (an EKF reset); the vehicle does not move.
+    Read as a 15 m/s drift by the incremental model (10), the MPC would answer with its full tilt.
+    The guidance flies on from the new estimate, so the mission ends with the vehicle 1.5 m west of
+    w4 (true position = estimate - offset). (A jump down would put the estimate below the position
+    box's bottom, min_height_m above the ground, and the box rightly makes the vehicle climb.)"""
+    t_jump, d_east = 12.0, 1.5
     sitl, svc = _fly_square(tmp_path, sitl_factory, 2.0, ", exit_when_hovering_s: 2",
-                            position_jump=[(t_jump, 0, 0, d_down)])
+                            position_jump=[(t_jump, 0, d_east, 0)])
     try:
         code = svc.wait(120)
     finally:
@@ -237,7 +238,7 @@ def test_position_jump_is_no_violent_manoeuvre_and_the_mission_completes(tmp_pat
     t = z["t_s"]
     win = (t >= t_jump) & (t < t_jump + 3.0)
     assert np.abs(z["v_ned"][win, 2]).max() < 1.0
-    w4_true = PAPER_W_NED[3] - np.array([0.0, 0.0, d_down])
+    w4_true = PAPER_W_NED[3] - np.array([0.0, d_east, 0.0])
     assert np.linalg.norm(z["p_ned"][-1] - w4_true) < 0.5
     assert len(commands_outside_guided(z)) == 0
 
