@@ -30,22 +30,24 @@ def fly(tmp_path: Path, sitl_factory: Any, boost: str) -> tuple[dict[str, Any], 
     return read_truth(sitl), log, out
 
 
-def applied_over_wanted(z: dict[str, Any], log: dict[str, Any]) -> tuple[np.ndarray, np.ndarray]:
-    """For each command the vehicle received while tilted more than 6 deg: the throttle it applied
-    (ground truth, 20 ms after the command) over the thrust the guidance wanted (flight log), and
-    the true tilt then."""
+def applied_over_wanted(z: dict[str, Any], log: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """For each command the vehicle received while tilted more than 12 deg: the throttle it applied
+    (ground truth, 20 ms after the command) over the thrust the guidance wanted (flight log), the
+    true tilt then, and the tilt the command asked for."""
     sent = log["sent"] > 0.5
     t_log, wanted = log["time_boot_s"][sent], log["thrust"][sent]
-    ratios, tilts = [], []
-    for tc in z["cmd_t_s"]:
+    ratios, tilts, asked = [], [], []
+    cmd_tilt = tilt_deg(np.asarray(z["cmd_q"]))
+    for n, tc in enumerate(z["cmd_t_s"]):
         i = int(np.searchsorted(t_log, tc + 1e-9)) - 1            # the step this command answers
         k = min(int(np.searchsorted(z["t_s"], tc + 0.02)), len(z["t_s"]) - 1)
         tilt = float(tilt_deg(z["q_frd2ned"][k])[0])
-        if i < 0 or tilt < 6.0 or wanted[i] < 0.1 or tc - t_log[i] > 0.05:
+        if i < 0 or tilt < 12.0 or wanted[i] < 0.1 or tc - t_log[i] > 0.05:
             continue
         ratios.append(z["throttle"][k] / wanted[i])
         tilts.append(tilt)
-    return np.asarray(ratios), np.asarray(tilts)
+        asked.append(float(cmd_tilt[n]))
+    return np.asarray(ratios), np.asarray(tilts), np.asarray(asked)
 
 
 def test_thrust_is_compensated_for_the_angle_boost(tmp_path: Path, sitl_factory: Any) -> None:
@@ -53,15 +55,19 @@ def test_thrust_is_compensated_for_the_angle_boost(tmp_path: Path, sitl_factory:
     z_off, log_off, out_off = fly(tmp_path, sitl_factory, "off")
     assert "ATC_ANGLE_BOOST = 1: thrust sent x cos(tilt)" in out_on
     assert "angle boost: off" in out_off
-    r_on, tilt_on = applied_over_wanted(z_on, log_on)
-    r_off, tilt_off = applied_over_wanted(z_off, log_off)
-    assert len(r_on) > 20 and len(r_off) > 20
-    boosted_on, boosted_off = 1.0 / np.cos(np.radians(tilt_on)), 1.0 / np.cos(np.radians(tilt_off))
-    # with compensation the vehicle applies what the guidance wanted (the tilt changes a little between
-    # the command and its application: a few per cent), and that fits better than 1/cos(tilt) more
-    assert np.median(np.abs(r_on - 1.0)) < 0.03
-    assert np.median(np.abs(r_on - 1.0)) < np.median(np.abs(r_on - boosted_on))
-    # without, the vehicle applies 1/cos(tilt) more, and that fits better than "as wanted"
-    assert np.median(np.abs(r_off / boosted_off - 1.0)) < 0.03
-    assert np.median(np.abs(r_off - boosted_off)) < np.median(np.abs(r_off - 1.0))
-    assert np.median(r_off) > 1.0 + 0.5 * (np.median(boosted_off) - 1.0)
+    r_on, tilt_on, asked_on = applied_over_wanted(z_on, log_on)
+    r_off, tilt_off, _ = applied_over_wanted(z_off, log_off)
+    assert len(r_on) > 20 and len(r_off) > 20     # at >= 12 deg, 1/cos >= 1.022: well apart from 1
+
+    def c(deg: np.ndarray) -> np.ndarray:
+        return np.cos(np.radians(deg))
+
+    # the vehicle divides by the cosine of its tilt when it applies the throttle (ArduCopter's
+    # set_throttle_out), the service multiplied by the cosine of the tilt it commanded: with
+    # compensation the vehicle applies wanted x cos(commanded) / cos(true), without wanted / cos(true)
+    model_on, model_off = c(asked_on) / c(tilt_on), 1.0 / c(tilt_off)
+    assert np.median(np.abs(r_on / model_on - 1.0)) < 0.01
+    assert np.median(np.abs(r_off / model_off - 1.0)) < 0.01
+    # and the two models are told apart: "as wanted x 1/cos" does not fit the compensated flight
+    assert np.median(np.abs(r_on - model_on)) < np.median(np.abs(r_on - 1.0 / c(tilt_on)))
+    assert np.median(r_off) > 1.0 + 0.5 * (np.median(model_off) - 1.0)
