@@ -185,6 +185,14 @@ class Guidance:
         """The QP inputs of the last step, None before the first step or after a non-finite sample."""
         return self._last_problem
 
+    def set_hover_throttle(self, hover_throttle: float) -> None:
+        """The normalized throttle that holds the vehicle's weight, as measured in flight (the
+        take-off's estimate): from the next step on the force (7) is scaled to throttle with it."""
+        h = float(hover_throttle)
+        if not (math.isfinite(h) and 0.0 < h < 1.0):
+            raise ValueError(f"hover_throttle must be in (0, 1), got {hover_throttle}")
+        self._config = self._config.model_copy(update={"hover_throttle": h})
+
     def resume(self) -> None:
         """After a pause in the sample stream (a failsafe, the pilot flying): the next step is taken
         as a first step, dx = 0 and u_{k-1} = 0 in (10), since the last sample before the pause is

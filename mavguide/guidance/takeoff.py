@@ -22,6 +22,13 @@ below that (the real one's is ~6 % under MOT_THST_HOVER) and then climbs at abou
 from (a little below h_t, where the climb has nearly stopped); then the MPC starts with its
 increment and u_{k-1} afresh (``Guidance.resume``). Without the slow-down the MPC took over still
 climbing and overshot a 10 m take-off by 1.3-1.5 m on the real ArduCopter SITL.
+
+The hover throttle, learnt on the way up. MOT_THST_HOVER is only the autopilot's estimate: the real
+ArduCopter SITL hovers at 0.369 while it reads 0.39 (ardupilot-notes.md section 7), and with 6 % too
+much thrust the MPC, started at u_{k-1} = 0 (hover by its model), climbs at 0.6 m/s^2 until its
+increments catch up. Once off the ground every sample gives t_hover = t / (1 + a_up / g) from the
+throttle t commanded over the last sample period and the climb acceleration a_up measured over it
+(velocity difference / T); ``hover_estimate`` is their mean (None before ``MIN_HOVER_SAMPLES``).
 """
 
 from __future__ import annotations
@@ -70,12 +77,16 @@ class TakeoffSettings:
         return max(target_height_m - 0.1, min(min_height_m, target_height_m - 0.02), 0.01)
 
 
+MIN_HOVER_SAMPLES = 5           # off-the-ground samples before the hover estimate is given
+HOVER_SAMPLE_MIN_HEIGHT_M = 0.15  # samples this far off the ground only (no ground reaction)
+
+
 class Takeoff:
     """The take-off law of the module docstring: ``step(p_ned, v_ned)`` -> a Command; ``airborne``."""
 
     def __init__(self, settings: TakeoffSettings, *, ground_d_m: float, hover_throttle: float,
                  mass_kg: float, gravity_mps2: float = 9.81, yaw_rad: float = 0.0,
-                 waypoint_index: int = 0) -> None:
+                 waypoint_index: int = 0, sample_time_s: float = 0.1) -> None:
         if not (0.0 < hover_throttle < 1.0):
             raise ValueError(f"hover_throttle must be in (0, 1), got {hover_throttle}")
         if not math.isfinite(ground_d_m):
@@ -89,6 +100,29 @@ class Takeoff:
         self.waypoint_index = int(waypoint_index)
         self.airborne = False
         self.height_m = 0.0
+        self.sample_time_s = float(sample_time_s)
+        self._last: tuple[float, float, float] | None = None   # (thrust, v_up, height) of the last step
+        self._hover_sum = 0.0
+        self._hover_n = 0
+
+    @property
+    def hover_estimate(self) -> float | None:
+        """The hover throttle measured in the climb (module docstring), None until enough samples."""
+        if self._hover_n < MIN_HOVER_SAMPLES:
+            return None
+        return self._hover_sum / self._hover_n
+
+    def _learn(self, v_up: float) -> None:
+        if self._last is None:
+            return
+        thrust, v_prev, h_prev = self._last
+        if h_prev < HOVER_SAMPLE_MIN_HEIGHT_M or self.height_m < HOVER_SAMPLE_MIN_HEIGHT_M or thrust <= 0.0:
+            return
+        a_up = (v_up - v_prev) / self.sample_time_s
+        if not math.isfinite(a_up) or abs(a_up) > 0.5 * self.g:
+            return                               # a bump, a jump of the estimate: not a thrust balance
+        self._hover_sum += thrust / (1.0 + a_up / self.g)
+        self._hover_n += 1
 
     def height_above_ground(self, p_ned: npt.ArrayLike) -> float:
         return self.ground_d_m - float(np.asarray(p_ned, dtype=float).reshape(3)[2])
@@ -97,16 +131,21 @@ class Takeoff:
         s = self.settings
         p = np.asarray(p_ned, dtype=float).reshape(3)
         v = np.asarray(v_ned, dtype=float).reshape(3)
-        v_up = -float(v[2]) if math.isfinite(float(v[2])) else 0.0
+        finite_v = math.isfinite(float(v[2]))
+        v_up = -float(v[2]) if finite_v else 0.0
         if math.isfinite(float(p[2])):
             self.height_m = self.height_above_ground(p)
             if self.height_m >= s.handover_height_m:
                 self.airborne = True        # latched: the MPC flies from here on
+            if finite_v:
+                self._learn(v_up)
         to_go = max(0.0, s.target_height_m - self.height_m)
         v_ref = min(s.climb_mps, math.sqrt(2.0 * s.decel_mps2 * to_go))
         a_up = min(max(s.gain_per_s * (v_ref - v_up), -s.max_accel_mps2), s.max_accel_mps2)
         a_up = max(a_up, -0.9 * self.g)     # never ask for less than a tenth of the weight
         thrust = min(1.0, max(0.0, self.hover_throttle * (1.0 + a_up / self.g)))
+        ok = finite_v and math.isfinite(float(p[2]))
+        self._last = (thrust, v_up, self.height_m) if ok else None
         force = np.array([0.0, 0.0, -self.mass_kg * (self.g + a_up)])
         accel = np.array([0.0, 0.0, -a_up])          # u = F/m + g (7)
         q = _quat_from_body_z(0.0, 0.0, 1.0, self.yaw_rad)

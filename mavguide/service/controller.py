@@ -452,7 +452,7 @@ class Service:
         self._takeoff_start_ms = self.tracker.state.time_boot_ms
         return Takeoff(settings, ground_d_m=ground, hover_throttle=g.hover_throttle,
                        mass_kg=g.mass_kg, gravity_mps2=g.gravity_mps2, yaw_rad=math.radians(g.yaw_deg),
-                       waypoint_index=j)
+                       waypoint_index=j, sample_time_s=self.T)
 
     async def _wait_state(self, pred: Callable[[Any], bool], timeout_s: float,
                           resend: Callable[[], None] | None = None) -> bool:
@@ -677,6 +677,7 @@ class Service:
         if self.takeoff.airborne and self._landed(s) is not True:
             if hasattr(self.guidance, "resume"):
                 self.guidance.resume()
+            self._use_learnt_hover(self.takeoff)
             self.phase = Phase.FLYING
             took = (s.time_boot_ms - self._takeoff_start_ms) / 1000.0
             self._say(f"airborne at {self.takeoff.height_m:.2f} m after {took:.1f} s: flying the mission")
@@ -686,6 +687,20 @@ class Service:
             self._trip(f"take-off: not airborne {self.cfg.takeoff.timeout_s:g} s after the start "
                        f"({self.takeoff.height_m:.2f} m up)")
         return cmd
+
+    def _use_learnt_hover(self, takeoff: Takeoff) -> None:
+        """The MPC flies with the hover throttle measured in the climb when it is plausible (within
+        25 % of the one it had) and the hover throttle was not given in the config."""
+        est, had = takeoff.hover_estimate, takeoff.hover_throttle
+        if est is None or self.cfg.vehicle.hover_throttle is not None or not hasattr(self.guidance,
+                                                                                      "set_hover_throttle"):
+            return
+        if abs(est / had - 1.0) > 0.25:
+            self.out(f"WARNING: the climb measured a hover throttle of {est:.3f}, implausibly far from "
+                     f"{had:.3f}: flying with {had:.3f}")
+            return
+        self.guidance.set_hover_throttle(est)
+        self.out(f"hover throttle measured in the climb: {est:.3f} (was {had:.3f}); flying with it")
 
     def _events(self, prev: Command | None, cmd: Command) -> None:
         assert self.setup is not None

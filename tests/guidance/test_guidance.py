@@ -279,3 +279,13 @@ def test_within_the_limits_u_prev_is_u_star() -> None:
     cmd = g.step(np.zeros(3), np.zeros(3))
     assert not cmd.clipped
     np.testing.assert_allclose(g.u_prev_ned, cmd.accel_ned, atol=0.0)
+
+
+def test_set_hover_throttle_scales_the_thrust_from_the_next_step() -> None:
+    w = np.array([[0.0, 0.0, -1.0]])
+    g = Guidance(CFG, w, [])
+    assert g.step(w[0], np.zeros(3)).thrust == pytest.approx(CFG.hover_throttle, abs=1e-6)
+    g.set_hover_throttle(0.369)
+    assert g.step(w[0], np.zeros(3)).thrust == pytest.approx(0.369, abs=1e-6)   # hover: t = t_hover
+    with pytest.raises(ValueError):
+        g.set_hover_throttle(1.5)

@@ -48,6 +48,8 @@ def test_flies_a_vehicle_with_a_motor_delay_up_to_the_handover_height_gently() -
             time_s += dt
         v_max_up = max(v_max_up, -vd)
     assert t.airborne and t.height_m >= 0.9
+    # the hover throttle measured on the way up is the true one, not the parameter's
+    assert t.hover_estimate == pytest.approx(true_hover, rel=0.005)
     assert 2.5 < time_s < 6.0                                      # lifts once the motors run
     # climb-rate law without memory: at most v_climb + (1 - 0.94) g / k = 1 + 0.147 plus the
     # first acceleration's overshoot of one sample (a_max T = 0.25 m/s)
@@ -88,3 +90,13 @@ def test_handover_heights() -> None:
     assert TakeoffSettings.handover_for(0.5, 0.5) == pytest.approx(0.48)
     with pytest.raises(ValueError, match="must not be above"):
         TakeoffSettings(target_height_m=1.0, handover_height_m=1.5)
+
+
+def test_no_hover_estimate_from_the_ground_or_from_too_few_samples() -> None:
+    t = make()
+    for _ in range(50):                                      # sitting on the ground: no samples
+        t.step([0.0, 0.0, 0.2], [0.0, 0.0, 0.0])
+    assert t.hover_estimate is None
+    for k in range(3):                                       # 3 samples in the air: still too few
+        t.step([0.0, 0.0, -0.2 - 0.05 * k], [0.0, 0.0, -0.5])
+    assert t.hover_estimate is None

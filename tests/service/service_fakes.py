@@ -48,6 +48,9 @@ class ToyGuidance:
         self.fail_from_step = fail_from_step
         self.first_p: np.ndarray | None = None
 
+    def set_hover_throttle(self, hover_throttle: float) -> None:
+        self.hover = float(hover_throttle)
+
     def step(self, p_ned: np.ndarray, v_ned: np.ndarray) -> Command:
         self.steps += 1
         if self.first_p is None:

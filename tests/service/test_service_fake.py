@@ -377,7 +377,9 @@ def test_takeoff_waits_out_the_arming_delay_without_winding_up(tmp_path: Any, pa
     command stays the same bounded one all that time, and the guidance starts only when airborne."""
     lines: list[str] = []
     hover = 0.4
-    with FakeVehicle(speedup=SPEEDUP, hover=hover, arming_delay_s=2.5) as v:
+    v = FakeVehicle(speedup=SPEEDUP, hover=hover, arming_delay_s=2.5)
+    v.params["MOT_THST_HOVER"] = 0.42            # the autopilot's estimate is 5 % off the truth
+    with v:
         cfg = make_cfg(v.port, tmp_path, exit_when_hovering_s=1.0)
         svc = Service(cfg, guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
         code = asyncio.run(run_with(svc, timeout_s=60))
@@ -388,12 +390,18 @@ def test_takeoff_waits_out_the_arming_delay_without_winding_up(tmp_path: Any, pa
     dead = [s.thrust for s in targets if s.armed and s.t < t_arm + 2.45]   # the motors start at +2.5 s
     assert len(dead) >= 10                                     # samples at 10 Hz while nothing moves
     assert max(dead) - min(dead) < 1e-6                        # constant: nothing winds up
-    assert hover < max(dead) <= hover * 1.3                    # enough to lift, bounded
+    assert 0.42 < max(dead) <= 0.42 * 1.3                      # enough to lift, bounded
     toy = svc.guidance
     # straight up to the first waypoint's height (2 m), the MPC's first sample 0.1 m below it
     assert toy.first_p is not None and -toy.first_p[2] >= 1.9 - 1e-9
     assert any("airborne at" in ln for ln in lines)
     assert any("taking off to 2.00 m first" in ln for ln in lines)
+    # the hover throttle measured in the climb, not MOT_THST_HOVER, is what the MPC flies with
+    said = [ln for ln in lines if "hover throttle measured in the climb" in ln]
+    assert len(said) == 1, lines
+    measured = float(said[0].split(": ")[1].split()[0])
+    assert measured == pytest.approx(hover, rel=0.02)
+    assert svc.guidance.hover == pytest.approx(measured, abs=1e-3)
 
 
 def test_takeoff_that_never_lifts_is_a_failsafe(tmp_path: Any, patched_plan: Any) -> None:
