@@ -312,8 +312,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument(
         "--hover-param-exact",
         action="store_true",
-        help="MOT_THST_HOVER equal to the true hover throttle (default: it reads 1/0.94 of it, 0.426 vs "
-        "0.4, as real SITL reads 0.39 and hovers at 0.367)",
+        help="MOT_THST_HOVER equal to the true hover throttle (default: it reads 0.39 while the vehicle "
+        "hovers at 0.369, as the real ArduCopter SITL does)",
     )
     r.add_argument(
         "--heading",
@@ -342,8 +342,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         type=_drag,
         default=0.35,
         metavar="N_S_PER_M",
-        help="horizontal linear drag of the vehicle (default 0.35, fitted to real SITL: -15 deg pitch "
-        "gives 3.8 m/s after 2 s; 0.1 is the Monte Carlo's paper vehicle)",
+        help="0.35 (default): the vehicle fitted to the real ArduCopter SITL (ArduPilot SITL's inflow "
+        "loss, momentum and body drag; docs/ardupilot-sitl.md); any other value: the Monte Carlo's "
+        "paper vehicle (1 kg, hover 0.4) with that horizontal linear drag (0.1: the paper's)",
     )
     p.add_argument(
         "--param",

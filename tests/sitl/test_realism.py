@@ -2,7 +2,7 @@
 
 Every expected figure is a measurement of real ArduCopter SITL (V4.7.0-dev, quad "+", default
 parameters) from the project's ArduPilot notes (sections 7 and 8) and the later measurements of
-``/work/ardupilot/measured.md`` (the ``mavguide-sitl fidelity`` manoeuvres and the dataflash log),
+docs/ardupilot-sitl.md, "Measured results" (the ``mavguide-sitl fidelity`` manoeuvres and the dataflash log),
 with its tolerance, or physics:
 
 * arming delay 2 s with the motors at zero (RCOU 1000 to +2.09 s), then 0.5 s (MOT_SPOOL_TIME) of
