@@ -12,14 +12,18 @@ rate alone, towards a climb rate that slows down before the target height h_t (t
 NAV_TAKEOFF altitude, or the first waypoint's height) as a stop at a_dec would,
 
     v_ref = min(v_climb, sqrt(2 a_dec max(0, h_t - h))),
-    a_up = clip(k (v_ref - v_up), -a_max, a_max),        thrust = t_hover (1 + a_up / g),
+    a_up = clip(a_ff + k (v_ref - v_up), -a_max, a_max),  thrust = t_hover (1 + a_up / g),
+
+with the feed-forward a_ff = -a_dec while v_ref slows down (else the climb-rate error would lag
+by a_dec / k and the vehicle arrive too fast), and t_hover the hover throttle measured in the
+climb (below) once there is one, MOT_THST_HOVER before;
 
 which has no integrator and no memory, so nothing winds up however long the vehicle cannot respond:
 on the ground (v_up = 0) it asks a constant t_hover (1 + min(k v_climb, a_max) / g), e.g.
 0.39 x 1.26 = 0.49 with the defaults, which lifts a vehicle whose true hover throttle is anything
 below that (the real one's is ~6 % under MOT_THST_HOVER) and then climbs at about v_climb.
 ``airborne`` turns true once the vehicle is ``handover_height_m`` above the ground it took off
-from (a little below h_t, where the climb has nearly stopped); then the MPC starts with its
+from (a little below h_t) and climbs no faster than ``handover_climb_mps``; then the MPC starts with its
 increment and u_{k-1} afresh (``Guidance.resume``). Without the slow-down the MPC took over still
 climbing and overshot a 10 m take-off by 1.3-1.5 m on the real ArduCopter SITL.
 
@@ -58,10 +62,11 @@ class TakeoffSettings:
     target_height_m: float = 1.0
     decel_mps2: float = 1.0
     handover_height_m: float = 0.9
+    handover_climb_mps: float = 0.3
 
     def __post_init__(self) -> None:
         for name in ("climb_mps", "gain_per_s", "max_accel_mps2", "target_height_m", "decel_mps2",
-                     "handover_height_m"):
+                     "handover_height_m", "handover_climb_mps"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"take-off {name} must be a positive number, got {v}")
@@ -135,15 +140,20 @@ class Takeoff:
         v_up = -float(v[2]) if finite_v else 0.0
         if math.isfinite(float(p[2])):
             self.height_m = self.height_above_ground(p)
-            if self.height_m >= s.handover_height_m:
+            if self.height_m >= s.handover_height_m and finite_v and v_up <= s.handover_climb_mps:
                 self.airborne = True        # latched: the MPC flies from here on
             if finite_v:
                 self._learn(v_up)
         to_go = max(0.0, s.target_height_m - self.height_m)
-        v_ref = min(s.climb_mps, math.sqrt(2.0 * s.decel_mps2 * to_go))
-        a_up = min(max(s.gain_per_s * (v_ref - v_up), -s.max_accel_mps2), s.max_accel_mps2)
+        v_stop = math.sqrt(2.0 * s.decel_mps2 * to_go)
+        v_ref = min(s.climb_mps, v_stop)
+        a_ff = -s.decel_mps2 if v_stop < s.climb_mps and to_go > 0.0 else 0.0
+        a_up = min(max(a_ff + s.gain_per_s * (v_ref - v_up), -s.max_accel_mps2), s.max_accel_mps2)
         a_up = max(a_up, -0.9 * self.g)     # never ask for less than a tenth of the weight
-        thrust = min(1.0, max(0.0, self.hover_throttle * (1.0 + a_up / self.g)))
+        est = self.hover_estimate
+        plausible = est is not None and abs(est / self.hover_throttle - 1.0) <= 0.25
+        hover = est if est is not None and plausible else self.hover_throttle
+        thrust = min(1.0, max(0.0, hover * (1.0 + a_up / self.g)))
         ok = finite_v and math.isfinite(float(p[2]))
         self._last = (thrust, v_up, self.height_m) if ok else None
         force = np.array([0.0, 0.0, -self.mass_kg * (self.g + a_up)])

@@ -309,7 +309,10 @@ def test_sigkill_in_flight_guid_timeout_levels_and_holds_altitude(tmp_path: Path
     to LAND first: tests/e2e/test_service_e2e.py::test_sigterm_hands_the_vehicle_to_land_then_exits_0.)"""
     sitl, svc = _fly_square(tmp_path, sitl_factory, 2.0)
     try:
-        svc.wait_for("waypoint 1/4 reached", 60)
+        # in level flight on leg 2: the vehicle keeps the last thrust until GUID_TIMEOUT, so a kill
+        # while it still settles onto the flight level after the climb (a descent of 0.3 m/s with a
+        # thrust just under hover, at 1 m) can reach the ground within those 3 s, real or simulated
+        svc.wait_for("waypoint 2/4 reached", 60)
         svc.signal(signal.SIGKILL)
         svc.wait(10)
         time.sleep(6.0)                                           # 12 s of vehicle time at speedup 2

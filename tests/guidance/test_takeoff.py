@@ -54,22 +54,24 @@ def test_flies_a_vehicle_with_a_motor_delay_up_to_the_handover_height_gently() -
     # climb-rate law without memory: at most v_climb + (1 - 0.94) g / k = 1 + 0.147 plus the
     # first acceleration's overshoot of one sample (a_max T = 0.25 m/s)
     assert 0.5 < v_max_up < 1.0 + 0.06 * G / 4.0 + 0.25
-    # and it slows down before the target: at the hand-over, 0.1 m below 1 m, it climbs at most
-    # sqrt(2 a_dec 0.1) + the bias = 0.45 + 0.15 m/s (+ one sample's acceleration)
-    assert -vd < math.sqrt(2 * 1.0 * 0.1) + 0.06 * G / 4.0 + 0.25
+    # and it slows down before the target: handed over at most 0.3 m/s (handover_climb_mps) plus
+    # one sample's change of speed (a_max T = 0.25 m/s)
+    assert -vd < 0.3 + 0.25
 
 
 def test_climbing_too_fast_asks_for_less_thrust_and_never_nan() -> None:
     t = make()
     fast = t.step([0.0, 0.0, -1.0], [0.0, 0.0, -3.0])
     assert fast.thrust < 0.39 and fast.thrust >= 0.39 * 0.1 - 1e-12
-    assert t.airborne                                               # 1.2 m above the ground
+    assert not t.airborne                                           # 1.2 m up, but climbing at 3 m/s
+    t.step([0.0, 0.0, -1.0], [0.0, 0.0, -0.2])
+    assert t.airborne                                               # ... and now slowly
     bad = t.step([math.nan, 0.0, math.nan], [0.0, 0.0, math.inf])
     assert all(math.isfinite(float(v)) for v in (*bad.q_frd2ned, bad.thrust, *bad.accel_ned))
 
 
 @pytest.mark.parametrize("field", ["climb_mps", "gain_per_s", "max_accel_mps2", "target_height_m",
-                                   "decel_mps2", "handover_height_m"])
+                                   "decel_mps2", "handover_height_m", "handover_climb_mps"])
 def test_settings_must_be_positive(field: str) -> None:
     with pytest.raises(ValueError, match=field):
         TakeoffSettings(**{field: 0.0})
@@ -80,8 +82,8 @@ def test_settings_must_be_positive(field: str) -> None:
 def test_the_thrust_is_hover_at_the_climb_rate() -> None:
     t = make()      # ground D 0.2: at D 0 it is 0.2 m up, 0.8 m below the target: v_ref = 1 m/s
     np.testing.assert_allclose(t.step([0, 0, 0], [0, 0, -1.0]).thrust, 0.39, atol=1e-12)
-    # 0.08 m below the target: v_ref = sqrt(2 x 1 x 0.08) = 0.4 m/s
-    np.testing.assert_allclose(t.step([0, 0, -0.72], [0, 0, -0.4]).thrust, 0.39, atol=1e-12)
+    # 0.08 m below the target: v_ref = sqrt(2 x 1 x 0.08) = 0.4 m/s, slowing down at a_dec = 1 m/s^2
+    np.testing.assert_allclose(t.step([0, 0, -0.72], [0, 0, -0.4]).thrust, 0.39 * (1 - 1 / 9.81), atol=1e-12)
 
 
 def test_handover_heights() -> None:
