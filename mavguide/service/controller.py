@@ -48,6 +48,7 @@ LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a 
 DISARM_CONFIRM_S = 0.5      # a disarm ends the run only if no restart shows up this soon after it
 MSG_SYSTEM_TIME = 2
 STREAMS_RETRY_S = 1.0       # vehicle seconds without a position sample before the streams are asked again
+HANDOVER_HOLD_MAX_S = 15.0  # vehicle s of holding the last waypoint before a LAND/RTL hand-over at most
 STATUS_EVERY_S = 30.0       # vehicle seconds between two "status:" lines while flying
 KEEP_LATENCIES = 6000       # latency samples kept for the summaries (10 min at 10 Hz): memory stays flat
 
@@ -129,6 +130,8 @@ class Service:
         self.vehicle_restarts = 0
         self.takeoff: Takeoff | None = None
         self._takeoff_start_ms = 0
+        self._handover_end: str | None = None      # LAND/RTL to hand over to once still at the end
+        self._handover_hold_since_ms = 0
 
     # -- public -------------------------------------------------------------------------------
     def request_stop(self) -> None:
@@ -213,6 +216,7 @@ class Service:
         self._last_step_ms = -1
         self._hover_since_ms = None
         self._handover_mode = None
+        self._handover_end = None
         self.takeoff = None
         self._last_jumps = 0
         self._status_ms = -1
@@ -712,17 +716,30 @@ class Service:
         if cmd.finished and (prev is None or not prev.finished):
             self._say(f"waypoint {n}/{n} reached: mission complete")
             end = self.setup.end_action
-            if end in ("land", "rtl"):
-                self._handover(end)
-                return
             self.phase = Phase.HOVERING
-            self._say("hovering at the last waypoint")
-        if self.phase == Phase.HOVERING and self.cfg.behaviour.exit_when_hovering_s is not None:
-            s = self.tracker.state
-            assert s.p_ned is not None and s.v_ned is not None
-            w = self.setup.waypoints_ned[-1]
-            still = float(np.linalg.norm(s.v_ned)) < 0.3 and float(np.linalg.norm(s.p_ned - w)) < max(
-                0.5, float(self.cfg.guidance.radius_m))
+            if end in ("land", "rtl"):
+                # the ball (24) is reached at speed: hold the last waypoint (22) until the vehicle is
+                # still there, then hand over, so that LAND lands at the waypoint, not where a
+                # braking from v-bar ends (0.6 m beyond the ball on the real ArduCopter SITL)
+                self._handover_end = end
+                self._handover_hold_since_ms = self.tracker.state.time_boot_ms
+                self._say(f"stopping at the last waypoint before {end.upper()}")
+            else:
+                self._say("hovering at the last waypoint")
+        if self.phase != Phase.HOVERING:
+            return
+        s = self.tracker.state
+        assert s.p_ned is not None and s.v_ned is not None
+        w = self.setup.waypoints_ned[-1]
+        still = float(np.linalg.norm(s.v_ned)) < 0.3 and float(np.linalg.norm(s.p_ned - w)) < max(
+            0.5, float(self.cfg.guidance.radius_m))
+        if self._handover_end is not None:
+            waited_s = (s.time_boot_ms - self._handover_hold_since_ms) / 1000.0
+            if still or waited_s >= HANDOVER_HOLD_MAX_S:
+                end, self._handover_end = self._handover_end, None
+                self._handover(end)
+            return
+        if self.cfg.behaviour.exit_when_hovering_s is not None:
             if not still:
                 self._hover_since_ms = None
             elif self._hover_since_ms is None:

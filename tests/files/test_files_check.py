@@ -270,13 +270,19 @@ def test_perceived_obstacle_without_a_separating_face_warns(
     assert len(hits) == 1 and hits[0]["line"] == 3 and "the start point to waypoint 1" in hits[0]["message"]
 
 
-def test_readme_obstacle_example_loads() -> None:
+def test_docs_obstacle_example_loads() -> None:
+    """The obstacle file example of docs/missions.md (it moved there from the README) loads; it declares
+    frame: mission_home, so it is placed with a mission home row (here all three points coincide)."""
+    from mavguide.files.frames import Frames
+    from mavguide.files.geodesy import GeoPoint
     from mavguide.files.obstacles import parse_obstacles
 
-    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text()
-    section = readme[readme.index("## Mission files, obstacles and `mavguide check`") :]
+    doc = (Path(__file__).resolve().parents[2] / "docs" / "missions.md").read_text()
+    section = doc[doc.index("## Obstacles") :]
     start = section.index("```yaml") + len("```yaml")
-    obs = parse_obstacles(section[start : section.index("```", start)], "README", box_top_d=-20.0)
+    frames = Frames.coincident(GeoPoint(-35.363261, 149.165230, 584.0))
+    obs = parse_obstacles(section[start : section.index("```", start)], "docs/missions.md", frames=frames,
+                          box_top_d=-20.0)
     assert [o.name for o in obs] == ["tower", "hangar", "ramp"]
 
 

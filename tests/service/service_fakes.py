@@ -98,6 +98,7 @@ class FakeVehicle:
     arming_delay_s: float = 0.0     # motors give no thrust this long after arming (ArduCopter: 2 s + spool)
     targets: list[Sent] = field(default_factory=list)
     modes_requested: list[int] = field(default_factory=list)
+    mode_requests: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # mode, p, v
 
     def __post_init__(self) -> None:
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=self.sysid,
@@ -230,6 +231,7 @@ class FakeVehicle:
                 self.intervals[int(p[0])] = p[1] / 1e6
             elif c == ml.MAV_CMD_DO_SET_MODE:
                 self.modes_requested.append(int(p[1]))
+                self.mode_requests.append((int(p[1]), self.p.copy(), self.v.copy()))
                 if self.ignore_mode_commands:
                     result = ml.MAV_RESULT_TEMPORARILY_REJECTED
                 else:

@@ -294,6 +294,11 @@ def test_end_of_mission_hands_over_to_land(tmp_path: Any, patched_plan: Any) -> 
     assert v.modes_requested[-1] == LAND
     assert np.linalg.norm(p[:2] - WAYPOINTS[-1][:2]) < 0.5     # handed over at the last waypoint
     assert any("handing over to LAND" in ln for ln in lines)
+    # ... once still there: the LAND request came when the vehicle had stopped (< 0.3 m/s)
+    assert any("stopping at the last waypoint before LAND" in ln for ln in lines)
+    _, p_req, v_req = next(r for r in v.mode_requests if r[0] == LAND)
+    assert float(np.linalg.norm(v_req)) < 0.3 + 0.05
+    assert np.linalg.norm(p_req - WAYPOINTS[-1]) < 0.5
 
 
 def test_waits_for_the_pilot_when_configured(tmp_path: Any, patched_plan: Any) -> None:

@@ -82,7 +82,7 @@ def test_example_config_validates() -> None:
 
 
 def test_example_config_documents_every_setting() -> None:
-    """The README says missions/example-config.yaml documents every setting: each field of each
+    """docs/service.md says missions/example-config.yaml documents every setting: each field of each
     section appears in it (set or commented out), and its guidance section keeps the paper's
     reference (20) as the default while naming the alternative."""
     from pydantic import BaseModel
