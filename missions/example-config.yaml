@@ -1,5 +1,5 @@
 # mavguide service configuration (mavguide run --config FILE). Paths are relative to this file.
-# Installed as /etc/mavguide/config.yaml by the systemd unit (see the README, "systemd").
+# Installed as /etc/mavguide/config.yaml by the systemd unit (see docs/deployment.md).
 
 link:
   # pymavlink connection string: a serial device ("/dev/ttyAMA0" with baud), "udpout:HOST:PORT",
@@ -26,8 +26,6 @@ mission:
   # fence: fence.waypoints      # inclusion fence = position box; exclusions = obstacles (lat/lon;
   #                             # their height is the position box's, in the EKF origin's NED)
   box_margin_m: 5.0             # position box = mission bounding box + this margin (sides and top)
-  # min_height_m: 0.5           # the box's lowest point above the ground (the vehicle's home)
-  # max_home_distance_m: 100.0  # refuse a mission whose home row is farther from the vehicle's home
   # max_speed_mps: 3.0          # cap on the mission's speeds
   min_height_m: 0.5             # the box's bottom above the ground under the mission: only the
                                 # take-off (and a LAND/RTL hand-over) fly lower

@@ -4,7 +4,7 @@
 # waypoints: on a real ArduCopter the origin is set at GPS lock about 0.7 m from home, and obstacles
 # that stayed put in local NED while the waypoints moved ran leg 1 at 0.33 m from wall_leg1 instead
 # of 1 m. The paper does not give its obstacles; this design is explained in
-# the README (Monte Carlo). Waypoints, at 1 m height (D = -1):
+# docs/montecarlo.md. Waypoints, at 1 m height (D = -1):
 #   w1 (1, 1)  ->  w2 (12.5, 1)  ->  w3 (12.5, 13)  ->  w4 (1, 13)     (N, E in metres)
 #
 # Numbers behind it (paper limits): lateral authority 1 N / 1 kg = 1 m/s^2 as commanded, but only
@@ -32,7 +32,7 @@
 #    checks that obstacles beyond beta are ignored (14) and exercises the prism format.
 # Heights: from the ground at the home row (D = 0) to 3 m above it (D = -3), above the flight level of 1 m.
 # No safety margin, so that "inside" means inside the polytope itself (check --json's A p < b).
-# Measured (mavguide-sitl montecarlo-paper, 100 runs per campaign, seed 0): see the README.
+# Measured (mavguide-sitl montecarlo-paper, 100 runs per campaign, seed 0): see docs/montecarlo.md.
 frame: mission_home
 margin_m: 0.0
 obstacles:

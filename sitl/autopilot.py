@@ -5,12 +5,12 @@ server (``sitl.server``) calls :meth:`Autopilot.update` with the true state at t
 ``update`` returns the attitude target (quaternion FRD -> NED, w, x, y, z) and the normalized
 throttle that the physics' inner attitude loop and motors follow.
 
-What it copies from ArduCopter (facts and sources in the project's ArduPilot notes):
+What it copies from ArduCopter (measured on the real ArduCopter SITL: docs/ardupilot-sitl.md):
 
 * Copter mode numbers: STABILIZE 0 (boot), GUIDED 4, LOITER 5, RTL 6, LAND 9, BRAKE 17,
   GUIDED_NOGPS 20. GUIDED, LOITER, RTL and BRAKE need a position estimate; LAND, STABILIZE and
   GUIDED_NOGPS do not. RTL, LAND and BRAKE cannot be armed in.
-* Boot timeline (:class:`BootTimeline`, simulated seconds since boot; ArduPilot notes 8): the EKF
+* Boot timeline (:class:`BootTimeline`, simulated seconds since boot; real ArduCopter SITL): the EKF
   origin is set at "GPS lock" (``origin_s``, real SITL 18.5 s; STATUSTEXT "EKF3 IMU0 origin set";
   home is set then too), the pre-arm checks pass at ``prearm_s`` (22 s) and the position estimate
   (LOCAL_POSITION_NED, the modes that need a position) exists from ``position_s`` (40 s;
@@ -190,7 +190,7 @@ class BootTimeline:
         return cls(t_s, t_s, t_s)
 
 
-#: ArduPilot notes 8: origin ~18.5 s, pre-arm ~22 s, first LOCAL_POSITION_NED ~40 s after boot
+#: real ArduCopter SITL: origin ~18.5 s, pre-arm ~22 s, first LOCAL_POSITION_NED ~40 s after boot
 REAL_TIMELINE = BootTimeline(18.5, 22.0, 40.0)
 #: ``--quick-boot``: the same order, collapsed into 1.5 s
 QUICK_TIMELINE = BootTimeline(0.8, 1.0, 1.5)

@@ -268,7 +268,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     r = p.add_argument_group(
         "realism",
-        "By default the SITL behaves as real ArduCopter SITL was measured to (ArduPilot notes 7-8). "
+        "By default the SITL behaves as real ArduCopter SITL was measured to (docs/ardupilot-sitl.md). "
         "For fast tests and the demo: --quick-boot --stream-defaults (and, for the old idealised "
         "vehicle, --origin-offset 0,0,0 --heading 0 --no-yaw-reset --no-gcs-heartbeats "
         "--hover-param-exact --arming-delay 0 --param MOT_SPOOL_TIME=0 --drag 0.1).",
@@ -608,7 +608,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="mavguide-sitl",
         description=doc.splitlines()[0],
-        epilog="subcommands: " + ", ".join(MONTECARLO_SUBCOMMANDS) + " (see mavguide-sitl SUBCOMMAND --help)",
+        epilog="subcommands: " + ", ".join((*MONTECARLO_SUBCOMMANDS, "fidelity"))
+        + " (see mavguide-sitl SUBCOMMAND --help)",
     )
     add_arguments(parser)
     args = parser.parse_args(fix_negative_values(argv, NEGATIVE_VALUE_OPTIONS))

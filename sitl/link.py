@@ -7,7 +7,7 @@ is a channel of its own (own socket, own sequence numbers and rates) that sends 
 whether or not anything answers, as MAVProxy's ``--out`` does; what arrives on it is served too.
 
 Streams (rates in Hz of SIMULATED time; at ``--speedup K`` they arrive K times faster in wall time).
-As on a real ArduCopter (ArduPilot notes 7, 8), a channel streams nothing but HEARTBEAT (1 Hz) until
+As on a real ArduCopter (docs/ardupilot-sitl.md), a channel streams nothing but HEARTBEAT (1 Hz) until
 asked. With ``stream_defaults`` (``--stream-defaults``) every channel starts with the rates below;
 asking (SET_MESSAGE_INTERVAL with interval 0 = "default") gives a message this rate:
 
@@ -16,8 +16,8 @@ message               Hz     REQUEST_DATA_STREAM id  note
 ====================  =====  ======================  =======================================
 HEARTBEAT             1      (none)
 SYS_STATUS            2      2 EXTENDED_STATUS
-LOCAL_POSITION_NED    10     6 POSITION              after the EKF origin is set
-GLOBAL_POSITION_INT   10     6 POSITION              after the EKF origin is set
+LOCAL_POSITION_NED    10     6 POSITION              once the position estimate is ready (~40 s)
+GLOBAL_POSITION_INT   10     6 POSITION              once the position estimate is ready (~40 s)
 ATTITUDE              10     10 EXTRA1
 ATTITUDE_QUATERNION   10     10 EXTRA1
 ATTITUDE_TARGET       10     10 EXTRA1

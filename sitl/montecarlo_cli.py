@@ -9,7 +9,7 @@
   ``report.md`` with the table and, with matplotlib (the ``plot`` extra), the paper's Figures 3-8.
 * ``montecarlo-paper --out DIR``: the paper's Section 4 in one command: for each attitude-gain preset,
   the beta = 0 and beta = 1.5 campaigns of the bundled paper mission and their report, then
-  ``DIR/report.md`` with every table (and ``--figures DIR`` writes the README's Figures 3 and 4).
+  ``DIR/report.md`` with every table (and ``--figures DIR`` writes Figures 3 and 4 of docs/montecarlo.md).
 
 Exit status: 0 done, 2 unusable input (bad file, option or output directory), with a one-line message.
 """
@@ -424,11 +424,11 @@ def main_report(args: argparse.Namespace) -> int:
 def add_arguments_paper(p: argparse.ArgumentParser) -> None:
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (created if missing)")
     p.add_argument("--runs", type=_positive_int, default=100, help="runs per campaign (default 100)")
-    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0, the README's)")
+    p.add_argument("--seed", type=int, default=0, help="campaign seed (default 0, as in docs/montecarlo.md)")
     p.add_argument("--presets", default="arducopter,paper",
                    help="attitude-gain presets to fly, comma separated (default arducopter,paper)")
     p.add_argument("--figures", metavar="DIR",
-                   help="also copy the README figures (Fig. 3 and Fig. 4 of the first preset) here")
+                   help="also copy Figs. 3 and 4 of docs/montecarlo.md (first preset) here")
     p.add_argument("--mission", metavar="FILE", help=argparse.SUPPRESS)
     p.add_argument("--obstacles", metavar="FILE", help=argparse.SUPPRESS)
     _add_common_flight_options(p, gains=False)

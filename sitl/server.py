@@ -19,7 +19,7 @@ their current values, as if stored in EEPROM), and the link's sequence numbers a
 start afresh. A vehicle in the air therefore falls to the ground, as a real flight controller that
 reboots in flight would let it. The ground-truth log keeps the process's simulated time.
 
-Like the real one (ArduPilot notes 7, 8), by default; each has an option to switch it off:
+Like the real one (docs/ardupilot-sitl.md), by default; each has an option to switch it off:
 
 * Frames. The physics works in NED around HOME (the start location, ``cfg.home``; the ground is
   D = 0); the obstacles and the ground-truth log are in that frame. The EKF origin is set at "GPS
@@ -103,9 +103,9 @@ DEFAULT_UDP = ("127.0.0.1", 5760)
 AUTOPILOT_RATE_HZ = 100.0
 STATUS_PERIOD_S = 10.0  # wall time between progress lines
 GAINS = {"arducopter": ARDUCOPTER_LIKE, "paper": PAPER}
-#: real ArduCopter SITL's heading at start (ArduPilot notes 8)
+#: real ArduCopter SITL's heading at start (docs/ardupilot-sitl.md)
 DEFAULT_HEADING_DEG = -4.7
-#: the EKF's in-flight yaw alignment comes this long after arming (ArduPilot notes 8)
+#: the EKF's in-flight yaw alignment comes this long after arming (real ArduCopter SITL)
 YAW_ALIGN_AFTER_ARM_S = 3.5
 #: ArduPilot SIM_Aircraft: at most one "Hit ground" report per second
 HIT_GROUND_REPORT_S = 1.0

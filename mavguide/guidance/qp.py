@@ -1,6 +1,6 @@
 """The MPC quadratic program (28)-(35), softened, solved with PIQP.
 
-Formulation (the paper's problem, rewritten exactly; see the README section "Guidance core"):
+Formulation (the paper's problem, rewritten exactly; see docs/guidance.md):
 
 * Variables are the planned inputs ``U = [u_{k|k} ... u_{k+N-1|k}]`` per axis instead of the
   increments dU (32): ``dU = D (U - [u_{k-1}]_N)`` with ``D = T_N^{-1}`` (first differences). The cost

@@ -5,7 +5,7 @@ z_k carries dx = x_k - x_{k-1}. On the ground nothing moves while the autopilot 
 at zero after arming (ArduCopter: 2 s, ARMING_DELAY_SEC) and spools them up (MOT_SPOOL_TIME 0.5 s),
 so the position error stays and u keeps growing: measured on a real ArduCopter SITL, the thrust
 wound up to 0.795 within 1.2 s, the vehicle left the ground at 3.2 m/s, overshot the 1 m flight
-level to 2.57 m and fell back onto the ground (ardupilot-notes.md section 8).
+level to 2.57 m and fell back onto the ground (measured on the real ArduCopter SITL, docs/ardupilot-sitl.md).
 
 So the take-off is a state-free law: level attitude at the held yaw and a thrust from the climb
 rate alone, towards a climb rate that slows down before the target height h_t (the mission's
@@ -28,7 +28,7 @@ increment and u_{k-1} afresh (``Guidance.resume``). Without the slow-down the MP
 climbing and overshot a 10 m take-off by 1.3-1.5 m on the real ArduCopter SITL.
 
 The hover throttle, learnt on the way up. MOT_THST_HOVER is only the autopilot's estimate: the real
-ArduCopter SITL hovers at 0.369 while it reads 0.39 (ardupilot-notes.md section 7), and with 6 % too
+ArduCopter SITL hovers at 0.369 while it reads 0.39 (docs/ardupilot-sitl.md), and with 6 % too
 much thrust the MPC, started at u_{k-1} = 0 (hover by its model), climbs at 0.6 m/s^2 until its
 increments catch up. Once off the ground every sample gives t_hover = t / (1 + a_up / g) from the
 throttle t commanded over the last sample period and the climb acceleration a_up measured over it

@@ -26,7 +26,8 @@ class SolverStatus(StrEnum):
 class Command:
     """The output of one guidance step.
 
-    accel_ned: u* = F-bar/m + g (zero at hover), NED m/s^2; the next step's u_{k-1}.
+    accel_ned: u* = F-bar/m + g (zero at hover), NED m/s^2; the next step's u_{k-1}, unless the
+        command was clipped (then u_{k-1} is the u of the clipped force: no wind-up).
     force_ned: F-bar = m (u* - g) from (7), NED N (before the command-side clipping).
     q_frd2ned: attitude quaternion (w, x, y, z) rotating body FRD into local NED, as
         SET_ATTITUDE_TARGET carries it.

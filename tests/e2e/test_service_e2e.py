@@ -66,7 +66,7 @@ def test_paper_mission_demo_flies_to_the_end(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     assert "Traceback" not in r.stdout + r.stderr
     # the GCS port got the vehicle's heartbeat and text; like a real ArduCopter, no streams it did not
-    # ask for (ardupilot-notes.md section 7: only HEARTBEAT, STATUSTEXT, PARAM_VALUE until requested)
+    # ask for (real ArduCopter SITL: only HEARTBEAT, STATUSTEXT, PARAM_VALUE until requested)
     assert {"HEARTBEAT", "STATUSTEXT"} <= seen and "LOCAL_POSITION_NED" not in seen
     from mavguide.files.geodesy import GeoPoint
     from mavguide.files.obstacles import load_obstacles

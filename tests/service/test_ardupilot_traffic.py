@@ -1,5 +1,5 @@
-"""What a real ArduCopter sends is normal traffic (ardupilot-notes.md section 8): HOME_POSITION with
-a NaN quaternion is used, forwarded heartbeats of other ground stations and boot console text are
+"""What a real ArduCopter sends is normal traffic (as measured on the real ArduCopter SITL): HOME_POSITION
+with a NaN quaternion is used, forwarded heartbeats of other ground stations and boot console text are
 counted without a WARNING, and the tlog keeps every message that arrived, also those then dropped."""
 
 from __future__ import annotations

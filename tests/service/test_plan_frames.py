@@ -1,5 +1,5 @@
-"""The service's flight plan on a real ArduCopter's geometry (ardupilot-notes.md section 8): the EKF
-origin set at GPS lock 0.67 m east, 0.12 m south and 0.09 m above home; obstacles placed in their
+"""The service's flight plan on a real ArduCopter's geometry (as measured on a real ArduCopter SITL): the
+EKF origin set at GPS lock 0.67 m east, 0.12 m south and 0.09 m above home; obstacles placed in their
 declared frame, the ground a constraint, the vehicle's ANGLE_MAX a limit, a far home row refused."""
 
 from __future__ import annotations

@@ -1,9 +1,8 @@
 """Our SITL behaves like real ArduCopter SITL (issue 9, section 2), measured on the simulated vehicle.
 
 Every expected figure is a measurement of real ArduCopter SITL (V4.7.0-dev, quad "+", default
-parameters) from the project's ArduPilot notes (sections 7 and 8) and the later measurements of
-docs/ardupilot-sitl.md, "Measured results" (the ``mavguide-sitl fidelity`` manoeuvres and the dataflash log),
-with its tolerance, or physics:
+parameters; docs/ardupilot-sitl.md, "Measured results": the ``mavguide-sitl fidelity`` manoeuvres
+and the dataflash log), with its tolerance, or physics:
 
 * arming delay 2 s with the motors at zero (RCOU 1000 to +2.09 s), then 0.5 s (MOT_SPOOL_TIME) of
   spin-up to MOT_SPIN_MIN with no thrust (CTUN ThO 0), then the thrust asked at once (ThO 0.5 at

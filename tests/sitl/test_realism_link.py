@@ -1,6 +1,6 @@
 """What our SITL sends is what real ArduCopter SITL sends (issue 9, section 2), over UDP.
 
-Expected figures are the measurements of the project's ArduPilot notes (sections 7 and 8): EKF origin
+Expected figures are measurements of the real ArduCopter SITL (docs/ardupilot-sitl.md): EKF origin
 ~18.5 s after boot, pre-arm checks pass ~22 s, first LOCAL_POSITION_NED ~40 s ("EKF3 IMU0 is using
 GPS"); nothing but HEARTBEAT (and STATUSTEXT) until streams are asked for; SET_MESSAGE_INTERVAL gives
 exactly the rate asked; HOME_POSITION with a NaN quaternion; other ground stations' heartbeats
