@@ -430,7 +430,7 @@ class Service:
         return float(s.p_ned[2]) if s.p_ned is not None else 0.0
 
     def _on_the_ground(self) -> bool:
-        """On the ground by the vehicle's landed state; without one, lower than the hand-over height
+        """On the ground by the vehicle's landed state; without one, lower than mission.min_height_m
         above the plan's ground."""
         s = self.tracker.state
         landed = self._landed(s)
@@ -678,7 +678,10 @@ class Service:
         increment and u_{k-1} started afresh (the take-off's samples are no increment of (10))."""
         assert self.takeoff is not None
         cmd = self.takeoff.step(s.p_ned, s.v_ned)
-        if self.takeoff.airborne and self._landed(s) is not True:
+        # airborne by the height and climb rate, and by the vehicle's own landed state (ArduCopter says
+        # IN_AIR before it rises); a landed state that lags far behind the height does not hold it back
+        lagging = self.takeoff.height_m >= self.takeoff.settings.handover_height_m + 0.5
+        if self.takeoff.airborne and (self._landed(s) is not True or lagging):
             if hasattr(self.guidance, "resume"):
                 self.guidance.resume()
             self._use_learnt_hover(self.takeoff)
