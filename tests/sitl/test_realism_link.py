@@ -105,7 +105,9 @@ def test_nothing_but_heartbeat_until_asked_then_what_was_asked(sitl_factory, mav
     stamps = [first.time_boot_ms]
     while len(stamps) < 21:
         stamps.append(recv(c, "LOCAL_POSITION_NED").time_boot_ms)
-    steps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)]
+    # the steady stream (real SITL: steps of 98-102 ms); the first step after the request may be
+    # shorter (seen once under load: 90 ms, the stream's phase set by the request's arrival)
+    steps = [b - a for a, b in zip(stamps, stamps[1:], strict=False)][1:]
     assert all(98 <= d <= 102 for d in steps), steps
     # REQUEST_DATA_STREAM, as Mission Planner asks
     c.mav.request_data_stream_send(1, 1, ML.MAV_DATA_STREAM_EXTRA1, 4, 1)
