@@ -65,12 +65,67 @@ class GuidanceConfig(_Strict):
         "paper",
         description="'paper': (20) literally, 'hold_at_waypoint': the decelerated reference stops at w_j",
     )
+    # -- beyond the paper (all opt-in; ``profile: recommended`` turns them on, see _PROFILES) ----------
+    profile: Literal["paper", "recommended"] = Field(
+        "paper",
+        description="'paper': the paper's method with its limits; 'recommended': the settings of "
+        "RECOMMENDED_PROFILE for every field the configuration does not set itself",
+    )
+    limits: Literal["config", "vehicle"] = Field(
+        "config",
+        description="'config': the thrust box f_min_ned/f_max_ned as given; 'vehicle': its lateral "
+        "bounds from the tilt limit (tilt_max_deg, else ArduCopter's ANGLE_MAX default 30 deg) and "
+        "its upward bound from what the hover throttle says the vehicle can give "
+        "(mavguide.guidance.limits.vehicle_limits)",
+    )
+    response_lag_s: float = Field(
+        0.3, ge=0.0, le=2.0,
+        description="the vehicle's attitude/thrust response lag to a command (s): used by braking "
+        "perception, the waypoint approach and check's flight prediction",
+    )
+    brake_fraction: float = Field(
+        0.5, gt=0.0, le=1.0,
+        description="the share of the lateral thrust box the braking rules count on (the rest is "
+        "left to the MPC, weaker rotors and wind)",
+    )
+    perception_mode: Literal["fixed", "braking"] = Field(
+        "fixed",
+        description="'fixed': perceive within perception_m (14); 'braking': also within the distance "
+        "the vehicle needs to stop from its speed (v^2/2a + v lag) plus perception_margin_m",
+    )
+    perception_margin_m: float = Field(
+        0.5, ge=0.0, description="added to the stopping distance by perception_mode 'braking' (m)")
+    approach: Literal["paper", "decelerate"] = Field(
+        "paper",
+        description="'paper': the reference speed is v-bar up to each waypoint; 'decelerate': slow "
+        "into each waypoint so the overshoot stays within overshoot_max_m, and stop at the last",
+    )
+    overshoot_max_m: float | None = Field(
+        None, gt=0.0,
+        description="overshoot bound of approach 'decelerate' (m); None: the waypoint's radius lambda",
+    )
+    detours: bool = Field(
+        False,
+        description="insert detour waypoints around obstacles a leg crosses, passes within "
+        "detour_clearance_m of, or has no qualifying face (16)-(17) for (mavguide.planning.detour)",
+    )
+    detour_clearance_m: float = Field(
+        0.5, ge=0.0, description="the clearance a leg keeps from every obstacle (beyond its margin)")
+    detour_over_top: bool = Field(
+        False, description="detours may climb over an obstacle when that path is shorter")
     position_jump_m: float | None = Field(
         0.5, gt=0.0,
         description="a sample whose displacement misses T times its mean velocity by more than this (m) "
         "is a position jump (EKF reset, GPS glitch): dx's position part is T times the mean velocity "
         "for that step; None: off",
     )
+
+    @model_validator(mode="before")
+    @classmethod
+    def _apply_profile(cls, data: object) -> object:
+        if isinstance(data, dict) and data.get("profile") == "recommended":
+            return {**RECOMMENDED_PROFILE, **data}
+        return data
 
     @model_validator(mode="after")
     def _check_boxes(self) -> GuidanceConfig:
@@ -104,6 +159,16 @@ class GuidanceConfig(_Strict):
             **kwargs,
         )
 
+
+# What ``profile: recommended`` sets (each one only where the configuration does not set it). Why each:
+# docs/guidance.md, "The recommended profile".
+RECOMMENDED_PROFILE: dict[str, object] = {
+    "limits": "vehicle",
+    "perception_mode": "braking",
+    "approach": "decelerate",
+    "reference_mode": "hold_at_waypoint",
+    "detours": True,
+}
 
 M = TypeVar("M", bound=BaseModel)
 
