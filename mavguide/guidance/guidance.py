@@ -48,6 +48,7 @@ import numpy.typing as npt
 
 from mavguide.config import GuidanceConfig
 from mavguide.guidance.attitude import command_limits, force_to_attitude
+from mavguide.guidance.limits import vehicle_limits
 from mavguide.guidance.model import Prediction
 from mavguide.guidance.obstacles import ObstacleSet, obstacle_constraints
 from mavguide.guidance.polytope import Polytope
@@ -112,6 +113,7 @@ class Guidance:
         if not np.all(np.isfinite(w)):
             raise ValueError("waypoints_ned must be finite")
         n = w.shape[0]
+        config = vehicle_limits(config)            # the thrust box (5) from the vehicle, if so configured
         obs = tuple(obstacles)
         for i, o in enumerate(obs):
             if not isinstance(o, Polytope):
@@ -141,6 +143,7 @@ class Guidance:
     # -- read-only state -----------------------------------------------------------------------------
     @property
     def config(self) -> GuidanceConfig:
+        """The configuration flown: the one given, with its limits resolved (``limits: vehicle``)."""
         return self._config
 
     @property
