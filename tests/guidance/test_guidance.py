@@ -104,6 +104,17 @@ def test_non_finite_sample_brakes_and_recovers() -> None:
     np.testing.assert_array_equal(g.last_problem.z[:6], 0.0)       # restarts with dx = 0
 
 
+def test_after_a_non_finite_sample_u_prev_is_the_braking_command_sent() -> None:
+    """u_{k-1} of (32) is the input last applied: after a non-finite sample that is the braking
+    command the vehicle was sent, not 0 (hover), so the next increment starts from it."""
+    g = Guidance(CFG, PAPER_WPS, [])
+    g.step([1.0, 1.0, -1.0], [0.0, 0.0, 0.0])
+    brake = g.step([np.nan, 1.0, -1.0], [2.0, 0.0, 0.0])
+    np.testing.assert_allclose(g.u_prev_ned, brake.accel_ned)
+    g.step([1.2, 1.0, -1.0], [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(g.last_problem.u_prev, brake.accel_ned)
+
+
 def test_solver_failure_brakes_within_limits() -> None:
     g = Guidance(CFG.model_copy(update={"qp_max_iter": 1}), PAPER_WPS, [])
     # below the position box (D = 5.5 > 5) and sinking: only a softened PIQP solve can answer
