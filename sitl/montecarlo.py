@@ -47,6 +47,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mavguide.config import GuidanceConfig
+from mavguide.guidance.limits import vehicle_limits
 from mavguide.guidance.polytope import Polytope
 
 FloatArray = npt.NDArray[np.float64]
@@ -184,6 +185,7 @@ class RunResult:
     min_clearance_m: float
     hover_throttle: float
     hover_throttle_commanded: float
+    final_overshoot_m: float | None = None   # farthest from the last waypoint after reaching its ball
 
     def brief(self) -> dict[str, Any]:
         return {
@@ -198,6 +200,7 @@ class RunResult:
             "solver_status": dict(self.status_counts),
             "hover_throttle": self.hover_throttle,
             "hover_throttle_commanded": self.hover_throttle_commanded,
+            "final_overshoot_m": self.final_overshoot_m,
         }
 
 
@@ -326,7 +329,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
 
     hook = on_run_done if on_run_done is not None else _RUN_HOOK
     st = task.settings
-    cfg0 = st.guidance
+    cfg0 = vehicle_limits(st.guidance)     # the box flown (limits: vehicle), for the accounting too
     n = len(task.run_indices)
     obstacles = [Polytope(A, b, name=name) for A, b, name in task.obstacles_ab]
     avoided = [o.expanded(st.guard_m) for o in obstacles] if st.guard_m > 0 else obstacles
@@ -383,6 +386,11 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
         pj = P[j, :m].copy()
         collided, pen, clear = obstacle_stats(pj, obstacles)
         fj = np.array(forces[j]).reshape(-1, 3)
+        over = math.nan
+        if not math.isnan(finish_t[j]):   # farthest from the last waypoint once its ball was reached
+            first = int(math.ceil(finish_t[j] / (store_every * dt) - 1e-9))
+            after = pj[first:] - task.waypoints_ned[-1]
+            over = float(np.sqrt((after * after).sum(axis=1)).max()) if after.size else 0.0
         results[j] = RunResult(
             index=task.run_indices[j],
             t_s=np.arange(m, dtype=np.float64) * (store_every * dt),
@@ -400,6 +408,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
             min_clearance_m=clear,
             hover_throttle=float(params[j].hover_throttle),
             hover_throttle_commanded=commanded_hover[j],
+            final_overshoot_m=None if math.isnan(over) else over,
         )
         if hook is not None:
             hook("run", task.run_indices[j], float(collided))
@@ -641,6 +650,8 @@ def summarize(result: CampaignResult, *, wall_s: float) -> dict[str, Any]:
         "min_clearance_m": _finite_or_none(min((r.min_clearance_m for r in runs), default=math.inf)),
         "input_limit_violations": sum(r.input_limit_violations for r in runs),
         "position_box_violations": sum(r.box_violation for r in runs),
+        "max_final_overshoot_m": max((r.final_overshoot_m for r in runs if r.final_overshoot_m is not None),
+                                     default=None),
         "mission_time_s": {
             "median": float(np.median(times)) if times else None,
             "max": float(np.max(times)) if times else None,
@@ -664,6 +675,8 @@ def summarize(result: CampaignResult, *, wall_s: float) -> dict[str, Any]:
             "min_clearance_m":
                 "smallest Euclidean distance of a stored sample to an obstacle (negative: inside)",
             "mission_time_s": "time from the start to reaching the last waypoint's ball, completed runs",
+            "max_final_overshoot_m": "largest distance from the last waypoint of a stored sample after "
+                                     "its ball (24) was reached, over the completed runs",
         },
         "config": {
             **result.settings.as_json(),

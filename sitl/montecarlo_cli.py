@@ -102,6 +102,9 @@ def _add_common_flight_options(p: argparse.ArgumentParser, *, gains: bool = True
     g.add_argument("--guard", type=_nonneg_float, default=0.0, metavar="M",
                    help="the guidance avoids the obstacles grown by M metres; collisions are still "
                         "counted against the obstacles themselves (default 0)")
+    g.add_argument("--profile", choices=("paper", "recommended"), default=None,
+                   help="GuidanceConfig profile (default: the config's, paper): recommended adds vehicle "
+                        "limits, braking-aware perception, the decelerated approach and detours")
     g.add_argument("--config", metavar="FILE",
                    help="GuidanceConfig YAML (its `guidance:` mapping if the file has one)")
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
@@ -153,10 +156,17 @@ def _guidance_config(args: argparse.Namespace, beta: float | None) -> Any:
             raise ConfigError(f"--set {key}: cannot read the value {value!r}") from None
     if beta is not None:
         data["perception_m"] = beta
+    profile = getattr(args, "profile", None)
+    if profile is not None:
+        data["profile"] = profile
     try:
-        return GuidanceConfig.model_validate(data)
+        from mavguide.guidance.limits import vehicle_limits
+
+        return vehicle_limits(GuidanceConfig.model_validate(data))
     except ValidationError as e:
         raise ConfigError(format_validation_error(args.config or "--set", e)) from None
+    except ValueError as e:     # vehicle_limits: a hover throttle that leaves no thrust to climb
+        raise ConfigError(f"{args.config or '--set'}: {e}") from None
 
 
 def _settings(args: argparse.Namespace, guidance: Any, runs: int, seed: int) -> CampaignSettings:

@@ -29,6 +29,20 @@ waypoint hold (22) the vehicle flies back to the waypoint in the new estimate's 
 thrust box (5) as always. ``position_jumps`` counts the jumps and ``last_jump_m`` is the size of the
 last one, for the service to log.
 
+Beyond the paper (opt-in, all on with ``profile: recommended``; defaults keep (14)-(22) literal):
+
+* ``limits: vehicle``: the thrust box (5) from the tilt limit and the hover throttle
+  (:mod:`mavguide.guidance.limits`), applied when the Guidance is built; ``config`` returns it.
+* ``perception_mode: braking``: the perception radius (14) of a step is the larger of beta and the
+  distance the vehicle needs to stop from its current speed (its response lag at that speed plus
+  v^2 / 2a with ``brake_fraction`` of the lateral bound), plus ``perception_margin_m``: an obstacle
+  is taken into account while the vehicle could not stop before it. From 3 m/s with ±4 N per axis
+  (30 degrees) that is 0.9 + 2.25 + 0.5 = 3.65 m instead of 1.5 m. ``perception_radius_m`` is the
+  last step's radius.
+* ``approach: decelerate``: the reference (19)-(21) is capped by a braking profile that passes each
+  waypoint at the speed from which the overshoot stays within ``overshoot_max_m`` (default lambda)
+  and stops at the last one and at holds (:func:`mavguide.guidance.reference.approach_speeds`).
+
 Why the default leaves the paper's behaviour alone in normal flight: the trapezoidal displacement
 differs from the true one by at most a_max T^2 / 2 = 0.1 m (a_max = 20 m/s^2 of the paper's thrust
 box, T = 0.1 s), well under 0.5 m. When samples are lost on the link a step spans g T and the raw
@@ -48,12 +62,12 @@ import numpy.typing as npt
 
 from mavguide.config import GuidanceConfig
 from mavguide.guidance.attitude import command_limits, force_to_attitude
-from mavguide.guidance.limits import vehicle_limits
+from mavguide.guidance.limits import brake_accel_mps2, stopping_distance_m, vehicle_limits
 from mavguide.guidance.model import Prediction
 from mavguide.guidance.obstacles import ObstacleSet, obstacle_constraints
 from mavguide.guidance.polytope import Polytope
 from mavguide.guidance.qp import MpcQp, QpSolution, braking_accel
-from mavguide.guidance.reference import WaypointSwitcher, reference_trajectory
+from mavguide.guidance.reference import WaypointSwitcher, approach_speeds, reference_trajectory
 from mavguide.guidance.types import Command, SolverStatus
 
 FloatArray = npt.NDArray[np.float64]
@@ -128,6 +142,15 @@ class Guidance:
         hold = _per_waypoint(hold_s, 0.0, n, "hold_s", positive=False)
         hold_steps = np.rint(hold / config.sample_time_s).astype(np.int64)
         self._switcher = WaypointSwitcher(w, self._radius, hold_steps)
+        self._brake = brake_accel_mps2(config)
+        if not self._brake > 0.0 and (config.approach != "paper" or config.perception_mode != "fixed"):
+            raise ValueError("approach 'decelerate' and perception_mode 'braking' need lateral authority: "
+                             "the thrust box (5) has a zero lateral bound")
+        self._approach_v: FloatArray | None = None
+        if config.approach == "decelerate":
+            over = self._radius if config.overshoot_max_m is None else np.full(n, config.overshoot_max_m)
+            self._approach_v = approach_speeds(w, self._speed, hold, over, self._brake, config.response_lag_s)
+        self.perception_radius_m = config.perception_m   # the radius (14) of the last step
         self._qp = MpcQp(config, _prediction(config.sample_time_s, config.horizon_n))
         self._t_min, self._t_max, self._tilt_max = command_limits(config)
         self._yaw_rad = math.radians(config.yaw_deg)
@@ -216,13 +239,18 @@ class Guidance:
             return self._command(u, SolverStatus.BRAKING, 0.0, 0.0, avoiding=False)
         j = self._switcher.update(p)                                        # (24) first
         w_j = self._w[j]
+        beta = cfg.perception_m
+        if cfg.perception_mode == "braking" and beta > 0.0:   # see "Beyond the paper" in the module
+            beta = max(beta, stopping_distance_m(float(np.sqrt(v @ v)), cfg) + cfg.perception_margin_m)
+        self.perception_radius_m = beta
         rows = obstacle_constraints(self._obstacle_set, p, self._switcher.previous_ned, w_j,
-                                    cfg.perception_m)                       # (14)-(18)
+                                    beta)                                   # (14)-(18)
         avoiding = rows.count > 0
+        approach = None if self._approach_v is None else (float(self._approach_v[j]), self._brake)
         y_ref = reference_trajectory(
             p, w_j, float(self._speed[j]), cfg.horizon_n, cfg.sample_time_s,
             decelerate=avoiding, hold=self._switcher.finished or self._switcher.holding,
-            mode=cfg.reference_mode,
+            mode=cfg.reference_mode, approach=approach,
         )                                                                   # (19)-(22)
         x = np.concatenate([p, v])
         dx = self._dx0 if self._x_prev is None else self._increment(x, self._x_prev)

@@ -121,6 +121,62 @@ class WaypointSwitcher:
         return self.index
 
 
+def corner_speed_mps(overshoot_m: float, brake_mps2: float, lag_s: float) -> float:
+    """The speed from which the vehicle stops within ``overshoot_m``: its response lag at that speed
+    plus v^2 / 2a, i.e. the root of ``v lag + v^2 / (2 a) = overshoot_m`` (approach 'decelerate')."""
+    a, lag, o = float(brake_mps2), float(lag_s), float(overshoot_m)
+    return a * (-lag + float(np.sqrt(lag * lag + 2.0 * o / a)))
+
+
+def approach_speeds(waypoints_ned: npt.ArrayLike, speed_mps: npt.ArrayLike, hold_s: npt.ArrayLike,
+                    overshoot_m: npt.ArrayLike, brake_mps2: float, lag_s: float) -> FloatArray:
+    """Per waypoint, the speed at which approach 'decelerate' reaches it (not part of the paper).
+
+    The last waypoint and one with a hold time: 0 (stop there). Otherwise the overshoot of a turn by
+    theta comes from the velocity across the next leg, v sin(theta) (all of v beyond 90 degrees), so
+    v_c = v_o / sin(theta), capped at the leg's v-bar, where v_o = :func:`corner_speed_mps` of the
+    overshoot bound; the first waypoint, whose incoming leg starts wherever the vehicle is, takes v_o.
+    """
+    w = np.asarray(waypoints_ned, dtype=float).reshape(-1, 3)
+    n = w.shape[0]
+    v_bar = np.broadcast_to(np.asarray(speed_mps, dtype=float), (n,))
+    hold = np.broadcast_to(np.asarray(hold_s, dtype=float), (n,))
+    over = np.broadcast_to(np.asarray(overshoot_m, dtype=float), (n,))
+    out = np.zeros(n)
+    for j in range(n - 1):
+        if hold[j] > 0.0:
+            continue
+        v_o = corner_speed_mps(float(over[j]), brake_mps2, lag_s)
+        if j == 0:
+            out[j] = min(v_o, float(v_bar[j]))
+            continue
+        a_in, a_out = w[j] - w[j - 1], w[j + 1] - w[j]
+        n_in, n_out = float(np.sqrt(a_in @ a_in)), float(np.sqrt(a_out @ a_out))
+        if n_in < _D_EPS_M or n_out < _D_EPS_M:
+            out[j] = min(v_o, float(v_bar[j]))
+            continue
+        cos_t = float(a_in @ a_out) / (n_in * n_out)
+        sin_t = float(np.sqrt(max(0.0, 1.0 - cos_t * cos_t))) if cos_t > 0.0 else 1.0
+        out[j] = float(v_bar[j]) if sin_t * float(v_bar[j]) <= v_o else v_o / sin_t
+    return out
+
+
+def _approach_distance(d: float, v_bar: float, v_end: float, a: float, t: FloatArray) -> FloatArray:
+    """Distance along the leg at times ``t`` of a point that starts ``d`` before the waypoint at the
+    speed the profile allows there, cruises at ``v_bar``, brakes at ``a`` to pass the waypoint at
+    ``v_end`` and goes on at ``v_end`` (stops there when ``v_end = 0``)."""
+    v_end = min(v_end, v_bar)
+    d_brake = (v_bar * v_bar - v_end * v_end) / (2.0 * a)      # braking distance from v_bar to v_end
+    if d >= d_brake:                                           # cruise first
+        v0, t_cruise = v_bar, (d - d_brake) / v_bar
+    else:                                                      # already braking
+        v0, t_cruise = float(np.sqrt(v_end * v_end + 2.0 * a * d)), 0.0
+    t_brake = (v0 - v_end) / a
+    tb = np.clip(t - t_cruise, 0.0, t_brake)
+    s = v0 * np.minimum(t, t_cruise) + v0 * tb - 0.5 * a * tb * tb
+    return s + v_end * np.maximum(t - t_cruise - t_brake, 0.0)
+
+
 def reference_trajectory(
     p_ned: npt.ArrayLike,
     w_ned: npt.ArrayLike,
@@ -131,6 +187,7 @@ def reference_trajectory(
     decelerate: bool,
     hold: bool,
     mode: str = "paper",
+    approach: tuple[float, float] | None = None,
 ) -> FloatArray:
     """The reference (23) as an (N, 3) array of y-bar_{k+i|k}, i = 1..N.
 
@@ -140,6 +197,10 @@ def reference_trajectory(
     ``mode="paper"`` takes (20) literally: the parabola's vertex is at the waypoint (t = 2d/v), after
     which it turns back. ``mode="hold_at_waypoint"`` stops the decelerated reference at ``w_ned``
     (t is capped at 2d/v). ``|w - p| < 1e-9`` m gives the waypoint itself on every row.
+
+    ``approach = (v_end, a)`` (approach 'decelerate', beyond the paper): the distance along ``n`` is
+    at most that of a point braking at ``a`` so as to pass ``w_ned`` at ``v_end`` (and to stop there
+    when ``v_end = 0``); the smaller of it and the form above is taken, row by row.
     """
     w = np.asarray(w_ned, dtype=float).reshape(3)
     if mode not in REFERENCE_MODES:
@@ -165,4 +226,6 @@ def reference_trajectory(
         s = v * t + 0.5 * a * t * t  # (20)
     else:
         s = v * t  # (19)
+    if approach is not None:
+        s = np.minimum(s, _approach_distance(d, v, float(approach[0]), float(approach[1]), t))
     return p + s[:, None] * n
