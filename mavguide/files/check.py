@@ -56,6 +56,7 @@ from mavguide.files.plan import (
     plan_mission,
 )
 from mavguide.guidance.polytope import Polytope
+from mavguide.planning.pipeline import PlannedFlight, plan_flight
 
 FloatArray = npt.NDArray[np.float64]
 _TOL = 1e-9
@@ -122,6 +123,7 @@ class Report:
     min_height_m: float = DEFAULT_MIN_HEIGHT_M
     obstacle_frame: str | None = None
     obstacle_offset_ned: tuple[float, float, float] | None = None
+    flight: PlannedFlight | None = None
 
 
 def _wp_name(plan: FlightPlan, i: int) -> str:
@@ -422,6 +424,19 @@ def build_report(args: argparse.Namespace) -> Report:
         + findings_w
         + [Finding("mission", w) for w in geo_warnings]
     )
+    flight: PlannedFlight | None = None
+    if len(plan.lines) > 0:
+        flown = GuidanceConfig.model_validate(
+            {**config.model_dump(), "r_min_ned": tuple(map(float, lo)), "r_max_ned": tuple(map(float, hi))})
+        flight = plan_flight(
+            flown, start, plan.waypoints_ned, radius_m=plan.radius_m, speed_mps=plan.speed_mps,
+            hold_s=plan.hold_s, obstacles=[o.polytope for o in obstacles],
+            raw_obstacles=[o.raw() for o in obstacles], names=[o.name for o in obstacles],
+            margins_m=[o.margin_m for o in obstacles],
+            predict=not problems and not getattr(args, "no_predict", False),
+            waypoint_names=[_wp_name(plan, i) for i in range(len(plan.lines))],
+        )
+        problems += [Finding("mission", Problem(None, m)) for m in flight.problems]
     return Report(
         plan,
         obstacles,
@@ -438,6 +453,7 @@ def build_report(args: argparse.Namespace) -> Report:
         min_height_m=min_height,
         obstacle_frame=obstacle_frame,
         obstacle_offset_ned=obstacle_offset,
+        flight=flight,
     )
 
 
@@ -460,13 +476,59 @@ def _finding_json(f: Finding) -> dict[str, Any]:
     return {"line": f.problem.line, "message": f.problem.message, "file": f.file}
 
 
+def _r(x: float | None, nd: int = 3) -> float | None:
+    return None if x is None else round(float(x), nd)
+
+
+def prediction_json(f: PlannedFlight | None) -> dict[str, Any] | None:
+    """The ``prediction`` object of ``--json`` (None when the prediction was skipped): the model
+    (``response_lag_s``, ``start_ned``), ``mission_time_s``, ``completed``, ``steps``, per obstacle
+    ``name``, ``closest_m``, ``depth_m``, ``at_ned``, ``time_s``, ``entered``, ``within_margin``,
+    ``margin_m``, per planned waypoint ``index``, ``reached``, ``time_s``, ``overshoot_m``, and its
+    ``problems``. Lengths in m (mm resolution), times in s."""
+    if f is None or f.prediction is None:
+        return None
+    pr = f.prediction
+    return {
+        "model": "design model p'' = a, a' = (u - a) / response_lag_s",
+        "response_lag_s": f.config.response_lag_s,
+        "start_ned": [_r(x) for x in f.start_ned],
+        "mission_time_s": _r(pr.mission_time_s, 2),
+        "completed": pr.completed,
+        "steps": pr.steps,
+        "obstacles": [
+            {"name": o.name, "closest_m": _r(o.closest_m), "depth_m": _r(o.depth_m),
+             "at_ned": [_r(x) for x in o.at_ned], "time_s": _r(o.time_s, 2), "entered": o.entered,
+             "within_margin": o.within_margin, "margin_m": o.margin_m}
+            for o in pr.obstacles
+        ],
+        "waypoints": [
+            {"index": w.index, "reached": w.reached, "time_s": _r(w.time_s, 2),
+             "overshoot_m": _r(w.overshoot_m)}
+            for w in pr.waypoints
+        ],
+        "problems": list(pr.problems),
+    }
+
+
+def _planned_json(f: PlannedFlight | None) -> list[dict[str, Any]]:
+    if f is None:
+        return []
+    return [
+        {"ned": [float(x) for x in w], "inserted": bool(ins), "source_index": int(s)}
+        for w, ins, s in zip(f.waypoints_ned, f.inserted, f.source_index, strict=True)
+    ]
+
+
 def report_json(r: Report) -> dict[str, Any]:
     """The ``--json`` object: waypoints_ned, obstacles (name, A, b; interior A p <= b, margin applied),
     problems and warnings (line, message, file kind), plus radius_m, speed_mps, hold_s, lines, kinds,
     end_action, position_box_ned, origin, frames (ekf_origin, vehicle_home, mission_home as lat_deg /
     lon_deg / alt_m or null, and offsets: point, from, n_m, e_m, d_m, horizontal_m), obstacle_frame
-    (frame, offset_ned: the translation applied to the obstacle file), ground_d, min_height_m and
-    flyable. No file paths appear in it."""
+    (frame, offset_ned: the translation applied to the obstacle file), ground_d, min_height_m,
+    planned_waypoints_ned (ned, inserted, source_index: what is flown after the detours),
+    prediction (:func:`prediction_json`, null when skipped) and flyable. No file paths and no timings
+    appear in it."""
     p = r.plan
     return {
         "flyable": not r.problems and len(p.lines) > 0,
@@ -492,6 +554,8 @@ def report_json(r: Report) -> dict[str, Any]:
             {"name": o.name, "A": o.polytope.A.tolist(), "b": o.polytope.b.tolist(), "margin_m": o.margin_m}
             for o in r.obstacles
         ],
+        "planned_waypoints_ned": _planned_json(r.flight),
+        "prediction": prediction_json(r.flight),
         "problems": [_finding_json(f) for f in r.problems],
         "warnings": [_finding_json(f) for f in r.warnings],
     }
@@ -542,6 +606,7 @@ def report_text(r: Report, args: argparse.Namespace) -> str:
             out.append(f"  {ob.name}: {ob.polytope.A.shape[0]} faces, margin {ob.margin_m:g} m")
             for a, b in zip(ob.polytope.A, ob.polytope.b, strict=True):
                 out.append(f"    {a[0]:+.4f} N {a[1]:+.4f} E {a[2]:+.4f} D <= {b:+.4f}")
+    out += _flight_text(r)
     for title, items in (("warnings", r.warnings), ("problems", r.problems)):
         if items:
             out.append(f"{title}:")
@@ -551,6 +616,42 @@ def report_text(r: Report, args: argparse.Namespace) -> str:
     else:
         out.append("flyable")
     return "\n".join(out)
+
+
+def _flight_text(r: Report) -> list[str]:
+    f = r.flight
+    if f is None:
+        return []
+    out: list[str] = []
+    if f.inserted.any():
+        out.append("planned waypoints (detour points inserted, marked +):")
+        out.append("   #        N m       E m       D m   from")
+        for i, (w, ins, s) in enumerate(zip(f.waypoints_ned, f.inserted, f.source_index, strict=True)):
+            what = f"+ detour before waypoint {s + 1}" if ins else f"  waypoint {s + 1}"
+            out.append(f"{i + 1:4d}  {w[0]:9.2f} {w[1]:9.2f} {w[2]:9.2f}   {what}")
+    pr = f.prediction
+    if pr is None:
+        out.append("prediction: skipped" + (" (--no-predict)" if not f.problems and not r.problems else
+                                           " (the plan has problems)"))
+        return out
+    s = f.start_ned
+    t = f"{pr.mission_time_s:.1f} s" if pr.mission_time_s is not None else "not reached"
+    out.append(
+        f"prediction (design model, {f.config.response_lag_s:g} s response lag, from rest at "
+        f"({s[0]:.2f}, {s[1]:.2f}, {s[2]:.2f})): mission time {t}"
+    )
+    if pr.obstacles:
+        out.append("  obstacle              closest m  depth m        at N, E, D     t s")
+        for o in pr.obstacles:
+            flag = "  ENTERED" if o.entered else ("  WITHIN MARGIN" if o.within_margin else "")
+            a = o.at_ned
+            out.append(f"  {o.name:<20s} {o.closest_m:9.2f} {o.depth_m:8.2f}  {a[0]:6.1f} {a[1]:6.1f} "
+                       f"{a[2]:6.1f} {o.time_s:7.1f}{flag}")
+    out.append("  waypoint   reached at s  overshoot m")
+    for w in pr.waypoints:
+        at = f"{w.time_s:12.1f}" if w.time_s is not None else "         not"
+        out.append(f"  {w.index + 1:8d} {at} {w.overshoot_m:12.2f}")
+    return out
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -615,6 +716,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         choices=("wgs84", "ardupilot"),
         default="wgs84",
         help="lat/lon -> NED: exact WGS-84 tangent plane (default) or ArduPilot's flat-earth model",
+    )
+    parser.add_argument(
+        "--no-predict", action="store_true",
+        help="skip the flight prediction (the mission flown on the guidance's design model)",
     )
     parser.add_argument(
         "--json", action="store_true", help="print one JSON object on stdout and nothing else"

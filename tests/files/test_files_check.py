@@ -38,7 +38,9 @@ def check_json(capsys: pytest.CaptureFixture[str], *args: str) -> tuple[int, dic
 
 
 def test_paper_mission_subprocess_json_is_the_papers_waypoints() -> None:
-    r = run("--mission", str(PAPER), "--obstacles", str(PAPER_OBS), "--json")
+    # from the paper's start, hovering at w1 (its Figs. 3-4 and the Monte Carlo; from the ground at
+    # the origin the first leg's overshoot matters: see test_check_predicts_the_paper_mission)
+    r = run("--mission", str(PAPER), "--obstacles", str(PAPER_OBS), "--json", "--start", "1,1,-1")
     assert r.returncode == 0, r.stderr
     doc = json.loads(r.stdout)  # stdout is one JSON object and nothing else
     # paper Section 4.2, Z-up (x, y, 1) -> NED (x, y, -1)
@@ -316,3 +318,90 @@ def test_geodesy_option_ardupilot_model(capsys: pytest.CaptureFixture[str]) -> N
     assert doc["waypoints_ned"][0] == pytest.approx([n, e, -100.0], abs=1e-6)
     _, w = check_json(capsys, "--mission", m)
     assert abs(w["waypoints_ned"][0][0] - n) == pytest.approx(0.0034 * abs(n), rel=0.2)  # ~0.3 % apart
+
+
+# -- the flight prediction (issue 10) -----------------------------------------------------------------
+CORNERS = """frame: mission_home
+margin_m: 0.0
+obstacles:
+  - name: beyond_w2
+    box: {min_ned: [13.5, -1.0, -3.0], max_ned: [15.5, 3.0, 0.0]}
+  - name: beyond_w3
+    box: {min_ned: [10.5, 14.0, -3.0], max_ned: [14.5, 16.0, 0.0]}
+"""
+
+
+def test_check_predicts_the_paper_mission(capsys: pytest.CaptureFixture[str]) -> None:
+    rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", str(PAPER_OBS), "--start", "1,1,-1")
+    assert rc == 0 and doc["flyable"] is True
+    pr = doc["prediction"]
+    assert pr["completed"] is True and pr["response_lag_s"] == 0.3 and pr["problems"] == []
+    assert pr["start_ned"] == pytest.approx([1, 1, -1], abs=0.01)
+    by = {o["name"]: o for o in pr["obstacles"]}
+    assert list(by) == ["wall_leg1", "corner_w2", "corner_w3", "pillar"]
+    assert by["wall_leg1"]["closest_m"] == pytest.approx(1.0, abs=0.1) and not by["wall_leg1"]["entered"]
+    assert all(o["closest_m"] > 0.5 and o["depth_m"] == 0 for o in pr["obstacles"])
+    assert [w["index"] for w in pr["waypoints"]] == [0, 1, 2, 3]
+    assert all(w["reached"] for w in pr["waypoints"])
+    assert 15.0 < pr["mission_time_s"] < 25.0
+    planned = doc["planned_waypoints_ned"]
+    assert [p["inserted"] for p in planned] == [False] * 4
+    assert [p["source_index"] for p in planned] == [0, 1, 2, 3]
+    np.testing.assert_allclose([p["ned"] for p in planned], doc["waypoints_ned"])
+    # from the ground at the origin the MPC takes over at (0, 0, -1), 1.4 m diagonally from w1
+    _, doc0 = check_json(capsys, "--mission", str(PAPER), "--obstacles", str(PAPER_OBS))
+    assert doc0["prediction"]["start_ned"] == pytest.approx([0, 0, -1], abs=0.01)
+
+
+def test_check_corner_layout_is_not_flyable_and_says_why(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    obs = _write(tmp_path / "corners.yaml", CORNERS)
+    rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs)
+    assert rc == 1 and doc["flyable"] is False
+    pr = doc["prediction"]
+    assert pr["obstacles"][0]["name"] == "beyond_w2" and pr["obstacles"][0]["entered"] is True
+    assert pr["obstacles"][0]["closest_m"] == 0 and pr["obstacles"][0]["depth_m"] > 0.3
+    msgs = [p["message"] for p in doc["problems"]]
+    assert msgs == pr["problems"]
+    assert "the predicted flight enters obstacle 'beyond_w2'" in msgs[0] and "after waypoint 2" in msgs[0]
+    assert "a stop needs" in msgs[0] and "m ahead" in msgs[0]
+    # the text report: the tables and the verdict; exit status 1
+    rc_text = cli_main(["check", "--mission", str(PAPER), "--obstacles", obs])
+    out = capsys.readouterr().out
+    assert rc_text == 1
+    assert "prediction (design model, 0.3 s response lag, from rest at (0.00, 0.00, -1.00))" in out
+    assert "ENTERED" in out and "overshoot m" in out and "NOT FLYABLE" in out
+    assert "enters obstacle 'beyond_w2'" in out
+    # --no-predict: the geometry alone finds nothing
+    rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs, "--no-predict")
+    assert rc == 0 and doc["prediction"] is None and doc["flyable"] is True
+    rc_text = cli_main(["check", "--mission", str(PAPER), "--obstacles", obs, "--no-predict"])
+    assert rc_text == 0 and "prediction: skipped (--no-predict)" in capsys.readouterr().out
+
+
+def test_check_prediction_flies_the_given_config(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    obs = _write(tmp_path / "corners.yaml", CORNERS)
+    cfg = _write(tmp_path / "g.yaml", "profile: recommended\n")
+    _, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs, "--config", cfg)
+    pr = doc["prediction"]
+    assert pr is not None
+    # the recommended profile (vehicle limits, braking perception, decelerated approach) keeps out
+    assert not any(o["entered"] for o in pr["obstacles"])
+    cfg2 = _write(tmp_path / "lag.yaml", "response_lag_s: 0.0\n")
+    _, doc2 = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs, "--config", cfg2)
+    assert doc2["prediction"]["response_lag_s"] == 0.0
+
+
+def test_check_json_is_deterministic_and_skips_the_prediction_after_problems(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ("--mission", str(PAPER), "--obstacles", str(PAPER_OBS))
+    r1, r2 = run(*args, "--json"), run(*args, "--json")
+    assert r1.stdout == r2.stdout and r1.stdout.count("\n") == 1
+    assert str(PAPER.parent) not in r1.stdout
+    # a waypoint inside an obstacle: a problem of the plan, so no prediction
+    inside = _write(tmp_path / "in.yaml", "frame: mission_home\nobstacles:\n  - name: b\n"
+                    "    box: {min_ned: [0.5, 0.5, -2.0], max_ned: [1.5, 1.5, 0.0]}\n")
+    rc, doc = check_json(capsys, *args[:2], "--obstacles", inside)
+    assert rc == 1 and doc["prediction"] is None and doc["planned_waypoints_ned"]
