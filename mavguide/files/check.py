@@ -9,6 +9,11 @@ outside the position box (whose lowest point is ``--min-height`` above the groun
 below it, on the ground, is the take-off's).
 Warnings (skipped commands, capped speeds, a perceived obstacle with no face separating a leg's two
 waypoints (16)-(17)) do not make the mission unflyable.
+Then the plan becomes what is flown (:func:`mavguide.planning.pipeline.plan_flight`: the vehicle
+limits, the detours when configured) and, unless the plan has problems or ``--no-predict`` is given,
+the flight is predicted on the guidance's design model with the response lag
+(:mod:`mavguide.planning.predict`): per obstacle the closest approach, per waypoint the overshoot,
+the mission time; a predicted entry into an obstacle or its margin is a problem.
 
 Exit status: 0 flyable, 1 readable but not flyable, 2 unreadable input (or bad options).
 With ``--json`` stdout is exactly one JSON object (see :func:`report_json`).
