@@ -124,7 +124,10 @@ class Service:
         self._failsafe_pending = False     # failsafe mode to command once the new boot's heartbeat is in
         self._reread: asyncio.Task[None] | None = None
         self._last_jumps = 0
-        self._last_sent_wall = -1e9
+        self._hands_off_clock = -1          # tracker.clock_count when a heartbeat made us hands off
+        self._pilot_restart = False         # restarted in the air while the pilot had it: hands off for good
+        self._pilot_had_it = False          # restarted while the pilot had it: the fresh start never arms
+        self._startup_task: asyncio.Task[None] | None = None
         self._last_rx_wall = -1.0
         self._finish_at: float | None = None
         self.vehicle_restarts = 0
@@ -188,13 +191,14 @@ class Service:
         assert self._done is not None
         while True:
             self._fresh_start.clear()
-            startup = asyncio.create_task(self._startup())
+            startup = self._startup_task = asyncio.create_task(self._startup())
             done_wait = asyncio.create_task(self._done.wait())
             fresh_wait = asyncio.create_task(self._fresh_start.wait())
             try:
                 await asyncio.wait({startup, done_wait, fresh_wait}, return_when=asyncio.FIRST_COMPLETED)
                 if startup.done() and not (self._done.is_set() or self._fresh_start.is_set()):
-                    startup.result()  # raises Refused
+                    if not startup.cancelled():    # cancelled: hands off for good (_on_vehicle_restart)
+                        startup.result()  # raises Refused
                     await asyncio.wait({done_wait, fresh_wait}, return_when=asyncio.FIRST_COMPLETED)
             finally:
                 for t in (startup, done_wait, fresh_wait):
@@ -372,7 +376,10 @@ class Service:
     async def _take_control(self) -> None:
         c, gm = self.cfg, self.cfg.guided_mode
         s = self.tracker.state
-        if c.behaviour.arm == "auto" and not s.armed:
+        if self._pilot_had_it:
+            self.out("the vehicle restarted while the pilot had it: not arming it nor selecting "
+                     f"{c.behaviour.mode}")
+        if c.behaviour.arm == "auto" and not s.armed and not self._pilot_had_it:
             if not s.in_mode(gm):
                 self.out(f"switching to {c.behaviour.mode}")
                 self.link.set_mode(gm)
@@ -385,7 +392,7 @@ class Service:
             if not await self._wait_state(lambda st: st.armed, 5.0):
                 raise Refused("the vehicle did not arm")
         else:
-            if c.behaviour.arm == "auto":
+            if c.behaviour.arm == "auto" and not self._pilot_had_it:
                 self.out("the vehicle is already armed: not taking it; select "
                          f"{c.behaviour.mode} to hand it over")
             self.phase = Phase.WAITING
@@ -403,6 +410,7 @@ class Service:
 
     def _start_flying(self, why: str) -> None:
         self._last_step_ms = -1
+        self._hands_off_clock = -1
         self._left_failsafe = False
         if self.last_cmd is not None and hasattr(self.guidance, "resume"):
             self.guidance.resume()   # the samples before the pause are no increment of (10)
@@ -505,6 +513,7 @@ class Service:
             reboots = self.tracker.reboots
             new_pos = self.tracker.update(msg, now)
             if self.tracker.reboots != reboots:
+                self.stale.new_boot()
                 self._on_vehicle_restart()
             if mtype in ("ATTITUDE", "GLOBAL_POSITION_INT", "SYSTEM_TIME"):
                 self.stale.tick(int(msg.time_boot_ms))
@@ -522,33 +531,76 @@ class Service:
     def _on_vehicle_restart(self) -> None:
         """``time_boot_ms`` went back: the autopilot restarted (the tracker forgot the old boot).
 
-        In flight (we were commanding): hands off at once and the failsafe: its mode is commanded when
-        the new boot's first heartbeat says armed (ArduPilot can come back armed after a watchdog
-        reset in flight; a vehicle that comes back disarmed is beyond any command), and the run ends
-        with exit 1 once disarmed, as after any failsafe: a human looks at an autopilot that rebooted
-        in flight. Already hands off (failsafe, hand-over): stays so. Otherwise (on the ground,
-        preflight, waiting for the pilot, the pilot flying): a fresh start, as if the service had
-        just been started.
+        In flight (we were commanding, or went hands off only on the new boot's first heartbeat:
+        no clock message of the old boot came after it): hands off at once and the failsafe: its mode
+        is commanded when the new boot's first heartbeat says armed (ArduPilot can come back armed
+        after a watchdog reset in flight; a vehicle that comes back disarmed is beyond any command),
+        and the run ends with exit 1 once disarmed, as after any failsafe: a human looks at an
+        autopilot that rebooted in flight. Already hands off (failsafe, hand-over): stays so.
+
+        The pilot had it (hands off after a pilot's mode change, or armed while we never took it): in
+        the air, it is never armed or taken by this run (hands off until it is disarmed, then exit 1);
+        on the ground, a fresh start that waits for the pilot to arm and select the guided mode,
+        whatever ``behaviour.arm`` says. Otherwise (on the ground, preflight, waiting, disarmed): a
+        fresh start, as if the service had just been started. "On the ground" is the old boot's last
+        word: its landed state and its height (:meth:`_was_on_the_ground`), never the time since our
+        last target.
         """
         self.vehicle_restarts += 1
         self._finish_at = None
-        was_armed = self.tracker.armed_before_reboot
-        # the new boot's heartbeat (disarmed) may come before its first time_boot_ms: a flight that
-        # ended for "disarmed" just now ended because of the restart
-        flying = self.phase in COMMANDING_PHASES or (
-            self.phase == Phase.PILOT and time.monotonic() - self._last_sent_wall < 2.0)
-        where = "in flight" if flying else ("while armed" if was_armed else "on the ground")
+        old = self.tracker.before_reboot
+        on_ground = self._was_on_the_ground(old)
+        # the new boot's heartbeat (disarmed, STABILIZE) may come before its first time_boot_ms: a
+        # hand-off that no clock message of the old boot followed was the restart's
+        by_restart = (self.phase in (Phase.PILOT, Phase.FAILSAFE)
+                      and self._hands_off_clock == self.tracker.clock_count)
+        flying = self.phase in COMMANDING_PHASES or by_restart
+        pilot_had_it = not flying and (self.phase == Phase.PILOT or old.armed or self._pilot_restart)
+        where = ("in flight" if flying else "on the ground" if on_ground else "in the air") + (
+            " while the pilot had it" if pilot_had_it else "")
         self.out(f"WARNING: the vehicle's time_boot_ms went back: vehicle restarted {where}")
         if flying:
-            self._trip("vehicle restarted in flight")
+            self._trip("vehicle restarted in flight", again=True)
             self._start_reread()
         elif self.phase in (Phase.FAILSAFE, Phase.HANDED_OVER, Phase.DONE):
             self._failsafe_pending = self.phase == Phase.FAILSAFE
             self._start_reread()
+        elif pilot_had_it and (not on_ground or self._pilot_restart):
+            self._pilot_restart = True
+            self.phase = Phase.PILOT
+            if self._startup_task is not None:
+                self._startup_task.cancel()     # waiting for a hand-over that will not be taken
+            self.out("the pilot had the vehicle: hands off; this run never arms or takes it, and ends "
+                     "once it is disarmed")
+            self.link.statustext("mavguide: vehicle restarted: hands off", mavlink.MAV_SEVERITY_WARNING)
+            self._start_reread()
         else:
+            self._pilot_had_it = self._pilot_had_it or pilot_had_it
             self.link.statustext("mavguide: vehicle restarted: starting afresh")
             self.phase = Phase.PREFLIGHT     # nothing is commanded until the fresh start hands over
             self._fresh_start.set()
+
+    def _was_on_the_ground(self, s: Any) -> bool:
+        """On the ground by the vehicle's own word: its landed state not saying otherwise and its
+        height above the ground below ``mission.min_height_m``; unknown (neither heard) is not on the
+        ground."""
+        landed = self._landed(s)
+        height = self._height_above_ground(s)
+        if landed is False or (height is not None and height >= self.cfg.mission.min_height_m):
+            return False
+        return landed is True or height is not None
+
+    def _height_above_ground(self, s: Any) -> float | None:
+        """Height of a state's position above the plan's ground, else above the vehicle's home."""
+        if s.p_ned is None:
+            return None
+        if self.setup is not None and self.setup.ground_d_m is not None:
+            ground = float(self.setup.ground_d_m)
+        elif s.origin is not None and s.home is not None:
+            ground = float(s.origin[2] - s.home[2])     # home's D in the EKF-origin NED frame
+        else:
+            return None
+        return ground - float(s.p_ned[2])
 
     def _start_reread(self) -> None:
         if self._loop is not None and (self._reread is None or self._reread.done()):
@@ -564,7 +616,8 @@ class Service:
         s = self.tracker.state
         self.out(f"vehicle after the restart: mode {mode_name(s.custom_mode)}, "
                  f"{'armed' if s.armed else 'disarmed'}")
-        if self.phase == Phase.FAILSAFE and self.tracker.has_heartbeat and not s.armed:
+        if (self.phase == Phase.FAILSAFE or self._pilot_restart) and self.tracker.has_heartbeat \
+                and not s.armed:
             self.out("vehicle disarmed: flight over")
             self._finish(EXIT_REFUSED)
 
@@ -584,12 +637,13 @@ class Service:
             self.out(f"link back: vehicle in {mode_name(s.custom_mode)}, {armed}")
             self._request_streams()
         if self.phase in COMMANDING_PHASES and not (s.armed and s.in_mode(gm)):
+            self._hands_off_clock = self.tracker.clock_count
             if not s.armed:
-                self.out("vehicle disarmed: stopped commanding")
+                self._disarmed_mid_mission(mode_name(s.custom_mode))
             else:
                 self.out(f"pilot took over (mode {mode_name(s.custom_mode)}): stopped commanding")
                 self.link.statustext(f"mavguide: hands off ({mode_name(s.custom_mode)})")
-            self.phase = Phase.PILOT
+                self.phase = Phase.PILOT
         elif self.phase == Phase.FAILSAFE and not self._failsafe_confirmed and not s.in_mode(gm):
             self._failsafe_confirmed = True
             if s.in_mode(fm):
@@ -608,6 +662,7 @@ class Service:
             self._left_failsafe = True  # the pilot chose another mode after the failsafe
         fresh = not self.stale.stale(time.monotonic())
         stopping = self._stop_requested or self._fatal is not None
+        stopping = stopping or self._pilot_restart
         if self.cfg.behaviour.resume and s.armed and s.in_mode(gm) and fresh and not stopping \
                 and (self.phase == Phase.PILOT or (self.phase == Phase.FAILSAFE and self._left_failsafe)):
             self._start_flying(f"{mode_name(gm)} again: resuming")
@@ -629,9 +684,23 @@ class Service:
         s = self.tracker.state
         if self.phase in (Phase.PILOT, Phase.FAILSAFE) and self.tracker.has_heartbeat and not s.armed:
             self.out("vehicle disarmed: flight over")
-            self._finish(EXIT_OK if self.phase == Phase.PILOT else EXIT_REFUSED)
+            self._finish(EXIT_OK if self.phase == Phase.PILOT and not self._pilot_restart else EXIT_REFUSED)
 
     _left_failsafe = False
+
+    def _disarmed_mid_mission(self, mode: str) -> None:
+        """Disarmed while we commanded (ArduCopter's crash check, a motor kill, a disarm by the
+        pilot's switch in the guided mode): the mission failed. Hands off; a disarmed vehicle obeys no
+        mode, so none is commanded (a restart that shows as this disarm is handled as in flight)."""
+        self.phase = Phase.FAILSAFE
+        self.failsafe_reason = f"vehicle disarmed in {mode} mid-mission"
+        self._failsafe_confirmed = True
+        self._left_failsafe = False
+        self.out(f"FAILSAFE: vehicle disarmed in {mode} mid-mission (crash check, motor kill?): stopped "
+                 "commanding; the mission failed")
+        self.link.statustext("mavguide failsafe: disarmed mid-mission", mavlink.MAV_SEVERITY_CRITICAL)
+        if self.flightlog is not None:
+            self.flightlog.flush()
 
     def _step(self, t_recv: float) -> None:
         s = self.tracker.state
@@ -660,7 +729,6 @@ class Service:
         sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
         latency = time.perf_counter() - t_recv
         if sent:
-            self._last_sent_wall = time.monotonic()
             self.latencies_s.append(latency)
             self.to_send_call_s.append(t_call - t_recv)
         self.steps += 1
@@ -787,8 +855,10 @@ class Service:
             self._done.set()
 
     # -- failsafes ----------------------------------------------------------------------------
-    def _trip(self, reason: str) -> None:
-        if self.phase == Phase.FAILSAFE:
+    def _trip(self, reason: str, *, again: bool = False) -> None:
+        """The failsafe: hands off, the failsafe mode commanded (and re-sent by the monitor until
+        applied). ``again``: also when already in the failsafe (e.g. a disarm that was a restart's)."""
+        if self.phase == Phase.FAILSAFE and not again:
             return
         self.phase = Phase.FAILSAFE
         self.failsafe_reason = reason
@@ -910,6 +980,8 @@ class Service:
         self.out(f"flight log: {self.folder}")
 
     def _close_logs(self) -> None:
+        """Every exit path (run()'s finally): the queued records, then the files closed and the NPZ
+        written on the writer's thread; waits for it (at most CLOSE_WAIT_S) and says what was dropped."""
         if self.flightlog is not None:
             self.flightlog.close()
         if self.tlog is not None:

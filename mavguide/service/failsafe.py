@@ -35,14 +35,18 @@ class StaleWatch:
             self.clock_ms = time_boot_ms if self.clock_ms is None else max(self.clock_ms, time_boot_ms)
 
     def tick(self, time_boot_ms: int) -> None:
-        """The vehicle's clock seen on any other message."""
-        if self.clock_ms is not None and time_boot_ms < self.clock_ms - 1000:  # vehicle rebooted
-            self.clock_ms = self.last_sample_ms = None
+        """The vehicle's clock seen on any other message (of the current boot: the tracker decides
+        restarts, and the service calls :meth:`new_boot` then)."""
         self.clock_ms = time_boot_ms if self.clock_ms is None else max(self.clock_ms, time_boot_ms)
+
+    def new_boot(self) -> None:
+        """The vehicle restarted: its old clock means nothing for the new boot's samples."""
+        self.clock_ms = self.last_sample_ms = None
 
     def reset(self) -> None:
         self.last_wall_s = None
         self.last_sample_ms = None
+        self.clock_ms = None
 
     def vehicle_age_s(self) -> float:
         if self.last_sample_ms is None or self.clock_ms is None:

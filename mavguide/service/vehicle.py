@@ -77,10 +77,16 @@ class VehicleTracker:
 
     ``reboots`` counts the vehicle's ``time_boot_ms`` going back by more than a second on any message
     that carries it (LOCAL_POSITION_NED, ATTITUDE, GLOBAL_POSITION_INT, SYSTEM_TIME), or by any
-    amount after a silence of its clock of CLOCK_SILENCE_S: the autopilot restarted. Then everything
-    learnt from the old boot is forgotten (position, attitude, origin, home, and the mode and armed
-    state until the next heartbeat, so nothing is commanded on the old boot's word);
-    ``armed_before_reboot`` keeps what the last heartbeat said before it.
+    amount after a silence of its clock of CLOCK_SILENCE_S: the autopilot restarted. This is the one
+    place that decides a restart (the stale watch is told, :meth:`StaleWatch.new_boot`). Then
+    everything learnt from the old boot is forgotten (position, attitude, origin, home, and the mode
+    and armed state until the next heartbeat, so nothing is commanded on the old boot's word).
+
+    ``before_reboot`` is what the old boot said last: the state as of its last clock message. A new
+    boot's heartbeat can arrive before its first ``time_boot_ms``; a heartbeat no clock message of the
+    same boot followed is therefore not counted as the old boot's. ``clock_count`` counts the clock
+    messages that continued a boot, so the service can tell whether the old boot was still heard
+    after some event (see ``Service._on_vehicle_restart``).
     """
 
     def __init__(self) -> None:
@@ -88,25 +94,33 @@ class VehicleTracker:
         self.reboots = 0
         self.position_samples = 0
         self.clock_ms = -1
+        self.clock_count = 0
         self._clock_wall_s = 0.0     # wall time of the last clock message
-        self.armed_before_reboot = False
+        self.confirmed = VehicleState()       # the state as of the last clock message of this boot
+        self.before_reboot = VehicleState()   # the old boot's ``confirmed`` at the last restart
+
+    @property
+    def armed_before_reboot(self) -> bool:
+        return self.before_reboot.armed
 
     @property
     def has_heartbeat(self) -> bool:
         """A heartbeat of the current boot has been seen."""
         return self.state.custom_mode >= 0
 
-    def _clock(self, tb: int, now_wall_s: float) -> None:
+    def _clock(self, tb: int, now_wall_s: float) -> bool:
+        """Fold the vehicle's clock in; True when it shows a restart."""
         after_silence = now_wall_s - self._clock_wall_s >= CLOCK_SILENCE_S
         self._clock_wall_s = now_wall_s
         backstep_ms = 0 if after_silence else REBOOT_BACKSTEP_MS
         if self.clock_ms >= 0 and tb < self.clock_ms - backstep_ms:
             self.reboots += 1
-            self.armed_before_reboot = self.state.armed
-            self.state = VehicleState(heartbeat_wall_s=self.state.heartbeat_wall_s)
+            self.before_reboot = self.confirmed
+            self.state = self.confirmed = VehicleState(heartbeat_wall_s=self.state.heartbeat_wall_s)
             self.clock_ms = tb
-        else:
-            self.clock_ms = max(self.clock_ms, tb)
+            return True
+        self.clock_ms = max(self.clock_ms, tb)
+        return False
 
     def update(self, msg: Any, now_wall_s: float) -> bool:
         """Fold one message in; True when it was a new position sample.
@@ -116,8 +130,14 @@ class VehicleTracker:
         if msg.get_srcComponent() != AUTOPILOT_COMPONENT:
             return False
         t = msg.get_type()
-        if t in _CLOCK_MESSAGES:
-            self._clock(int(msg.time_boot_ms), now_wall_s)
+        continued = t in _CLOCK_MESSAGES and not self._clock(int(msg.time_boot_ms), now_wall_s)
+        new_sample = self._fold(t, msg, now_wall_s)
+        if continued:
+            self.clock_count += 1
+            self.confirmed = self.state
+        return new_sample
+
+    def _fold(self, t: str, msg: Any, now_wall_s: float) -> bool:
         s = self.state
         if t == "HEARTBEAT":
             if msg.type in _AUTOPILOT_TYPES_EXCLUDED:

@@ -99,6 +99,7 @@ class FakeVehicle:
     targets: list[Sent] = field(default_factory=list)
     modes_requested: list[int] = field(default_factory=list)
     mode_requests: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # mode, p, v
+    arm_requests: list[float] = field(default_factory=list)   # param1 of each MAV_CMD_COMPONENT_ARM_DISARM
 
     def __post_init__(self) -> None:
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=self.sysid,
@@ -110,6 +111,7 @@ class FakeVehicle:
         self.thrust = 0.0
         self.t = 0.0
         self.intervals: dict[int, float] = {}
+        self.positions_sent = 0
         self.armed_at: float | None = None
         self._mode_seen = self.mode
         self._have_target = False
@@ -159,12 +161,13 @@ class FakeVehicle:
                 base = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
                 self._send("heartbeat_send", ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
                            self.mode, ml.MAV_STATE_ACTIVE)
-            for mid, iv in self.intervals.items():
+            for mid, iv in list(self.intervals.items()):
                 if self.t - last_msg.get(mid, -1e9) >= iv - 1e-9:
                     last_msg[mid] = self.t
                     tb = int(self.t * 1000)
                     if mid == 32 and not self.freeze_position:
                         self._send("local_position_ned_send", tb, *self.p, *self.v)
+                        self.positions_sent += 1
                     elif mid == 30:
                         self._send("attitude_send", tb, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
                     elif mid == 245:
@@ -237,6 +240,7 @@ class FakeVehicle:
                 else:
                     self.mode = int(p[1])
             elif c == ml.MAV_CMD_COMPONENT_ARM_DISARM:
+                self.arm_requests.append(float(p[0]))
                 self.armed = p[0] == 1.0
             elif c == ml.MAV_CMD_REQUEST_MESSAGE:
                 if int(p[0]) == 49:
@@ -252,6 +256,14 @@ class FakeVehicle:
         self.t = 0.0
         self._last["hb"] = -1.0
         self._last_msg.clear()
+
+    def restart(self, *, armed: bool = False, mode: int = 0) -> None:
+        """The autopilot restarts as ArduPilot does: time_boot_ms from 0, the message intervals
+        forgotten (only HEARTBEAT until asked), back in ``mode`` (STABILIZE) and, unless a watchdog
+        reset kept it, disarmed; position and velocity are the vehicle's, wherever it is."""
+        self.intervals.clear()
+        self.armed, self.mode = armed, mode
+        self.reboot_clock()
 
     def pilot_mode(self, mode: int) -> None:
         self.mode = mode

@@ -443,3 +443,114 @@ def test_a_vehicle_already_flying_skips_the_takeoff(tmp_path: Any, patched_plan:
     assert code == EXIT_OK, lines
     assert not any("taking off" in ln for ln in lines)
     assert svc.guidance.first_p is not None and svc.guidance.first_p[2] < -1.5
+
+
+# -- issue 14: restarts while the pilot flies, a disarm mid-mission -------------------------------
+async def until_taken_or_over(svc: Service, v: FakeVehicle, arms: int, modes: int,
+                              lines: list[str]) -> None:
+    """Until the service arms the vehicle or selects the guided mode (then stop it: the test fails on
+    what it did), or until the run is over."""
+    def taken() -> bool:
+        return len(v.arm_requests) > arms or GUIDED_NOGPS in v.modes_requested[modes:]
+
+    try:
+        await until(lambda: taken() or (svc._done is not None and svc._done.is_set()), timeout_s=60)
+    except AssertionError:
+        raise AssertionError(f"neither taken nor over; phase {svc.phase}, said: {lines}") from None
+    if taken():
+        svc.request_stop()
+
+
+def test_a_vehicle_that_restarts_while_the_pilot_flies_it_is_never_armed_or_taken(
+        tmp_path: Any, patched_plan: Any) -> None:
+    """The pilot took over (LOITER) and flies it; long after our last target the autopilot restarts in
+    the air and comes back disarmed in STABILIZE. `arm: auto` must not arm it nor select the guided
+    mode: the pilot had it. The run ends (exit 1: an autopilot restarted in the air) once disarmed."""
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+        restarted_at: list[int] = []
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            v.pilot_mode(LOITER)
+            await until(lambda: svc.phase.value == "pilot")
+            n = len(v.targets)
+            await until(lambda: v.t - v.targets[-1].t > 2.5 * SPEEDUP)   # > 2 wall s after our last target
+            assert len(v.targets) == n
+            restarted_at.extend([len(v.arm_requests), len(v.modes_requested)])
+            v.restart(armed=False, mode=0)                 # in the air, disarmed, STABILIZE
+            await until_taken_or_over(svc, v, *restarted_at, lines)
+
+        code = asyncio.run(run_with(svc, script))
+    assert v.arm_requests[restarted_at[0]:] == [], lines           # never armed
+    assert GUIDED_NOGPS not in v.modes_requested[restarted_at[1]:], lines   # never taken
+    assert any("restarted" in ln and "pilot" in ln for ln in lines), lines
+    assert code == EXIT_REFUSED
+
+
+def test_a_vehicle_that_restarts_while_the_pilot_flies_it_before_the_hand_over_is_not_armed(
+        tmp_path: Any, patched_plan: Any) -> None:
+    """Waiting for the pilot to select guided while they fly it (armed at start: never taken by
+    `arm: auto`); it restarts in the air and comes back disarmed: it is not armed either."""
+    lines: list[str] = []
+    v = FakeVehicle(speedup=SPEEDUP)
+    v.p = np.array([0.0, 0.0, -3.0])
+    v.mode, v.armed = LOITER, True
+    with v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: svc.phase.value == "waiting")
+            v.restart(armed=False, mode=0)
+            await until_taken_or_over(svc, v, 0, 0, lines)
+
+        code = asyncio.run(run_with(svc, script))
+    assert v.arm_requests == [] and GUIDED_NOGPS not in v.modes_requested, lines
+    assert not v.targets
+    assert code == EXIT_REFUSED
+
+
+def test_a_disarm_in_the_guided_mode_mid_mission_is_a_failure(tmp_path: Any, patched_plan: Any) -> None:
+    """The crash check or a motor kill disarms the vehicle in GUIDED_NOGPS mid-mission: that is no
+    success (exit 1, said as a failure), unlike the pilot disarming it after taking it over."""
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            v.armed = False                                # in GUIDED_NOGPS, in the air
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_REFUSED, lines
+    assert any(ln.startswith("FAILSAFE") and "disarmed" in ln for ln in lines), lines
+
+
+@pytest.mark.parametrize("comes_back_armed", [False, True])
+def test_a_restart_in_flight_whose_heartbeat_comes_first_is_a_restart_in_flight(
+        tmp_path: Any, patched_plan: Any, comes_back_armed: bool) -> None:
+    """ArduPilot's new boot sends HEARTBEAT (STABILIZE; disarmed, or armed after a watchdog reset)
+    before any time_boot_ms: that heartbeat looks like a disarm or a pilot's mode change, but no clock
+    message of the old boot follows it, so the restart is one in flight: failsafe, exit 1."""
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
+                      startup_timeout_s=10)
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            n = len(v.modes_requested)
+            v.restart(armed=comes_back_armed, mode=0)
+            await until(lambda: any("vehicle restarted" in ln for ln in lines))
+            if comes_back_armed:
+                await until(lambda: LAND in v.modes_requested[n:])
+                v.armed = False
+
+        code = asyncio.run(run_with(svc, script))
+    assert any("vehicle restarted in flight" in ln for ln in lines), lines
+    assert code == EXIT_REFUSED
+

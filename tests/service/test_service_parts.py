@@ -83,8 +83,8 @@ def test_example_config_validates() -> None:
 
 def test_example_config_documents_every_setting() -> None:
     """docs/service.md says missions/example-config.yaml documents every setting: each field of each
-    section appears in it (set or commented out), and its guidance section keeps the paper's
-    reference (20) as the default while naming the alternative."""
+    section appears in it (set or commented out), and its guidance section flies the recommended
+    profile (issue 10: the example and the demo use it; the paper stays GuidanceConfig's default)."""
     from pydantic import BaseModel
 
     text = (ROOT / "missions/example-config.yaml").read_text()
@@ -93,7 +93,8 @@ def test_example_config_documents_every_setting() -> None:
                for name in f.annotation.model_fields if f"{name}" not in text]
     assert missing == []
     cfg = load_model("example-config.yaml", ServiceConfig, data=__import__("yaml").safe_load(text))
-    assert cfg.guidance.reference_mode == "paper" and "hold_at_waypoint" in text
+    assert cfg.guidance.profile == "recommended" and cfg.guidance.detours is True
+    assert cfg.guidance.reference_mode == "hold_at_waypoint" and "reference_mode: paper" in text
     assert cfg.guidance.position_jump_m == 0.5 and "# position_jump_m: 0.5" in text
 
 
@@ -302,8 +303,31 @@ def test_stale_watch_on_a_silent_link_uses_the_wall_clock() -> None:
 def test_stale_watch_forgets_the_clock_when_the_vehicle_reboots() -> None:
     w = StaleWatch(bound_s=0.5)
     w.feed(100.0, time_boot_ms=60_000)
-    w.tick(200)                                               # time_boot_ms went back: a new boot
-    assert w.vehicle_age_s() == 0.0
+    w.new_boot()                                              # the tracker saw a restart
+    w.feed(100.1, time_boot_ms=200)
+    assert w.vehicle_age_s() == 0.0 and not w.stale(100.2)
+
+
+def test_after_a_restart_the_stale_watch_runs_on_the_new_boots_clock() -> None:
+    """The tracker alone decides restarts; the stale watch then forgets the old boot's clock, also
+    when the restart shows on a position sample (before, it kept the old clock and the new boot's
+    samples looked a minute old)."""
+    from mavguide.service.controller import Service
+
+    enc = mavutil.mavlink.MAVLink(None)
+    svc = Service(ServiceConfig(mission={"file": "m.waypoints"}), out=lambda line: None)
+
+    def lpn(tb: int) -> None:
+        svc._on_message(_decoded(enc.local_position_ned_encode(tb, 1.0, 0, 0, 0, 0, 0), src=1), 0.0)
+
+    lpn(60_000)
+    lpn(60_100)
+    lpn(200)                                                  # a new boot, seen on a position sample
+    assert svc.tracker.reboots == 1
+    assert svc.stale.vehicle_age_s() == 0.0
+    lpn(300)
+    svc._on_message(_decoded(enc.attitude_encode(350, 0, 0, 0, 0, 0, 0), src=1), 0.0)
+    assert svc.stale.vehicle_age_s() == pytest.approx(0.05)
 
 
 def test_solver_watch_counts_consecutive_failures_only() -> None:
@@ -515,3 +539,4 @@ def test_sd_notify_never_blocks_when_the_reader_does_not_keep_up(tmp_path: Path)
         n.close()
     finally:
         reader.close()
+
