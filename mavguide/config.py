@@ -79,9 +79,11 @@ class GuidanceConfig(_Strict):
         "(mavguide.guidance.limits.vehicle_limits)",
     )
     response_lag_s: float = Field(
-        0.3, ge=0.0, le=2.0,
+        0.15, ge=0.0, le=2.0,
         description="the vehicle's attitude/thrust response lag to a command (s): used by braking "
-        "perception, the waypoint approach and check's flight prediction",
+        "perception, the waypoint approach and check's flight prediction (0.15 s: with it the design "
+        "model predicts the paper mission's closest approach that the real ArduCopter SITL flew, "
+        "1.04 m; docs/guidance.md; the recommended profile counts on 0.3 s)",
     )
     brake_fraction: float = Field(
         0.5, gt=0.0, le=1.0,
@@ -164,6 +166,7 @@ class GuidanceConfig(_Strict):
 # docs/guidance.md, "The recommended profile".
 RECOMMENDED_PROFILE: dict[str, object] = {
     "limits": "vehicle",
+    "response_lag_s": 0.3,
     "perception_mode": "braking",
     "approach": "decelerate",
     "reference_mode": "hold_at_waypoint",

@@ -30,9 +30,27 @@ mission:
   min_height_m: 0.5             # the box's bottom above the ground under the mission: only the
                                 # take-off (and a LAND/RTL hand-over) fly lower
   max_home_distance_m: 100.0    # a home row farther than this from the vehicle's home is refused
+  predict: true                 # fly the plan on the design model first (as mavguide check does);
+                                # a predicted entry into an obstacle or its margin refuses the flight
 
 guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (mavguide check --config
                           # FILE checks this section with the mission)
+  profile: recommended    # paper: the paper's method and limits exactly (its default). recommended:
+                          # every setting below it lists, where this file does not set it itself
+                          # (docs/guidance.md, "The recommended profile"):
+  # limits: vehicle                 # config: the thrust box as given. vehicle: from ANGLE_MAX (or
+  #                                 # tilt_max_deg) and the hover throttle (±4 N per axis at 30 deg, 1 kg)
+  # perception_mode: braking        # fixed: beta only. braking: also the stopping distance + margin
+  # perception_margin_m: 0.5        # added to the stopping distance (m)
+  # response_lag_s: 0.3             # the vehicle's response lag (s): braking, approach, prediction
+  #                                 # (paper profile: 0.15, fitted to the real ArduCopter's flight)
+  # brake_fraction: 0.5             # share of the lateral bound the braking rules count on
+  # approach: decelerate            # paper: v-bar up to each waypoint. decelerate: slow into each
+  #                                 # waypoint to keep the overshoot within overshoot_max_m, stop at the last
+  # overshoot_max_m: null           # null: each waypoint's lambda
+  # detours: true                   # waypoints around obstacles that block a leg or have no face (16)-(17)
+  # detour_clearance_m: 0.5         # clearance a leg keeps from each obstacle, beyond its margin (m)
+  # detour_over_top: false          # detours may climb over an obstacle when shorter
   horizon_n: 20           # prediction horizon N (steps)
   sample_time_s: 0.1      # sample time T (s); the position stream is requested at this period
   speed_mps: 3.0          # reference speed v-bar (the mission's DO_CHANGE_SPEED overrides it)
@@ -52,7 +70,8 @@ guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (
   # qp_max_iter: 100                # PIQP iteration limit; beyond it the step brakes
   # position_jump_m: 0.5            # a sample this far off T x its mean velocity is a position jump
   #                                 # (EKF reset, GPS glitch), not a velocity; null: off
-  # reference_mode: paper           # paper: (20) literally (the default). hold_at_waypoint: the
+  # reference_mode: paper           # paper: (20) literally (the paper default; recommended:
+  #                                 # hold_at_waypoint). hold_at_waypoint: the
   #                                 # decelerated reference stops at the waypoint; flies better near
   #                                 # obstacles (the literal (20) can stall ~1 m short of a waypoint
   #                                 # when slow near an obstacle): set it when flying near obstacles

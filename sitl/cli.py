@@ -6,8 +6,8 @@ Connect with pymavlink ``udpout:127.0.0.1:5760`` (the default ``--udp``; MAVProx
 ``SITL ready: udp HOST:PORT`` is printed once the endpoint listens (``--udp 127.0.0.1:0`` picks a
 free port and prints it). Ctrl-C or SIGTERM stop it and close the log.
 
-Subcommands ``montecarlo``, ``montecarlo-report`` and ``montecarlo-paper`` run the Monte Carlo
-(``sitl.montecarlo_cli``) instead of the real-time SITL.
+Subcommands ``montecarlo``, ``montecarlo-report``, ``montecarlo-paper`` and ``montecarlo-layouts`` run
+the Monte Carlo (``sitl.montecarlo_cli``) instead of the real-time SITL.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from typing import Any
 from mavguide.cli import fix_negative_values, parse_and_run
 from mavguide.config import ConfigError
 
-MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper")
+MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper", "montecarlo-layouts")
 MONTECARLO_MODULE = "sitl.montecarlo_cli"
 NEGATIVE_VALUE_OPTIONS = ("--home", "--wind", "--udp", "--out", "--origin-offset", "--heading")
 

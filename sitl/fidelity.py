@@ -752,15 +752,17 @@ def read_mission(path: Path) -> Mission:
 
 
 def write_config(tmp: Path, mission: Path, speedup: float, obstacles: Path | None = None,
-                 extra: str = "", connection: str = "tcp:127.0.0.1:5760") -> Path:
-    """A service config on its defaults (GUIDED_NOGPS, arm: auto, set_guid_options) for a SITL."""
+                 extra: str = "", connection: str = "tcp:127.0.0.1:5760", profile: str | None = None) -> Path:
+    """A service config on its defaults (GUIDED_NOGPS, arm: auto, set_guid_options) for a SITL;
+    ``profile``: the guidance profile (default: GuidanceConfig's, the paper's)."""
     cfg = tmp / "config.yaml"
     ob = f", obstacles: '{obstacles}'" if obstacles else ""
     cfg.write_text(
         f"link: {{connection: '{connection}', time_scale: {speedup:g}}}\n"
         f"mission: {{file: '{mission}'{ob}}}\n"
         "behaviour: {mode: GUIDED_NOGPS, arm: auto, set_guid_options: true" + extra + "}\n"
-        "log: {directory: logs}\n")
+        + (f"guidance: {{profile: {profile}}}\n" if profile else "")
+        + "log: {directory: logs}\n")
     return cfg
 
 
@@ -972,7 +974,7 @@ def _service_log(tmp: Path) -> tuple[Path | None, np.ndarray, float]:
 
 def fly_mission_real(binary: Path, defaults: Path, speedup: float, workdir: Path, mission: Path,
                      obstacles: Path | None, home: str, extra: str = "", timeout_vehicle_s: float = 300.0,
-                     land: bool = True) -> MissionRun:
+                     land: bool = True, profile: str | None = None) -> MissionRun:
     """``mavguide run`` on a mission against the real SITL (inside a private network namespace);
     afterwards LAND through SERIAL1 (when still armed) and wait for the disarm, so the log is closed."""
     sitl = RealSitl(binary, defaults, workdir / "ardupilot", home=home, speedup=speedup)
@@ -981,7 +983,7 @@ def fly_mission_real(binary: Path, defaults: Path, speedup: float, workdir: Path
         sitl.wait_port(5760, 60)
         w = Watcher()
         try:
-            cfg = write_config(workdir, mission, speedup, obstacles, extra)
+            cfg = write_config(workdir, mission, speedup, obstacles, extra, profile=profile)
             code, out = run_service(workdir, cfg, timeout_vehicle_s / speedup + 60)
             w.pump(0.5)
             if land and w.armed:
@@ -1092,6 +1094,7 @@ def mission_figures(run: MissionRun, mission: Path, obstacles: Path | None,
     out["index_in_order"] = bool(len(wi) and wi[0] == 0 and set(np.diff(wi).tolist()) <= {0, 1}
                                  and wi[-1] == len(wps) - 1)
     out["end_error_m"] = float(np.linalg.norm(p[-1] - wps[-1]))
+    out["last_waypoint_ned"] = [float(x) for x in wps[-1]]
     if obstacles is not None:
         frame, ref, obs = load_obstacles_in_frame(obstacles, run.points)
         off = m.home.ned(np.array([ref.lat]), np.array([ref.lon]), np.array([ref.alt]))[0]

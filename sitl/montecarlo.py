@@ -83,6 +83,9 @@ class Scenario:
     start_ned: FloatArray | None = None
     mission_path: str = ""
     obstacles_path: str = ""
+    raw_obstacles: tuple[Polytope, ...] | None = None   # without their margins (None: as obstacles)
+    margins_m: tuple[float, ...] | None = None
+    inserted: tuple[bool, ...] | None = None            # per waypoint: a detour waypoint of the planner
 
     def start(self) -> FloatArray:
         s = self.waypoints_ned[0] if self.start_ned is None else self.start_ned

@@ -7,6 +7,7 @@
   ``DIR/summary.json`` + ``DIR/runs.npz`` (see :mod:`sitl.montecarlo`).
 * ``montecarlo-report DIR_A DIR_B [--out DIR]``: compares two campaigns (e.g. beta = 0 and 1.5):
   ``report.md`` with the table and, with matplotlib (the ``plot`` extra), the paper's Figures 3-8.
+* ``montecarlo-layouts --out DIR``: both profiles on layouts beyond the paper's (sitl.montecarlo_layouts).
 * ``montecarlo-paper --out DIR``: the paper's Section 4 in one command: for each attitude-gain preset,
   the beta = 0 and beta = 1.5 campaigns of the bundled paper mission and their report, then
   ``DIR/report.md`` with every table (and ``--figures DIR`` writes Figures 3 and 4 of docs/montecarlo.md).
@@ -225,7 +226,48 @@ def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance
         start_ned=None if start_ned is None else np.asarray(start_ned, dtype=float),
         mission_path=mpath,
         obstacles_path=opath,
+        raw_obstacles=tuple(o.raw() for o in obstacles),
+        margins_m=tuple(float(o.margin_m) for o in obstacles),
     )
+
+
+def plan_scenario(scenario: Scenario, guidance: Any, *, predict: bool = False) -> tuple[Scenario, Any]:
+    """The scenario as the service flies it: through mavguide's flight-plan pipeline
+    (``mavguide.planning.pipeline.plan_flight``: the vehicle limits, detours when the profile asks
+    for them, and optionally check's prediction). Returns (the planned scenario, the PlannedFlight).
+    Without ``predict``, ConfigError when the planner finds no path; with it, the problems (the
+    planner's and the prediction's) are in ``PlannedFlight.problems``."""
+    from dataclasses import replace
+
+    from mavguide.config import ConfigError
+    from mavguide.planning.pipeline import plan_flight
+
+    n = len(scenario.waypoints_ned)
+    planned = plan_flight(
+        guidance, scenario.start(), scenario.waypoints_ned,
+        radius_m=scenario.radius_m if scenario.radius_m is not None else np.full(n, guidance.radius_m),
+        speed_mps=scenario.speed_mps if scenario.speed_mps is not None else np.full(n, guidance.speed_mps),
+        hold_s=scenario.hold_s if scenario.hold_s is not None else np.zeros(n),
+        obstacles=scenario.obstacles,
+        raw_obstacles=scenario.raw_obstacles if scenario.raw_obstacles is not None else scenario.obstacles,
+        names=_scenario_names(scenario),
+        margins_m=scenario.margins_m if scenario.margins_m is not None else (0.0,) * len(scenario.obstacles),
+        predict=predict,
+    )
+    if not predict and planned.problems:     # without the prediction: the planner's problems only
+        raise ConfigError(f"{scenario.mission_path}: " + "; ".join(planned.problems))
+    return replace(
+        scenario, waypoints_ned=np.asarray(planned.waypoints_ned, dtype=float),
+        radius_m=np.asarray(planned.radius_m, dtype=float),
+        speed_mps=np.asarray(planned.speed_mps, dtype=float),
+        hold_s=np.asarray(planned.hold_s, dtype=float),
+        inserted=tuple(bool(x) for x in planned.inserted)), planned
+
+
+def _scenario_names(sc: Scenario) -> tuple[str, ...]:
+    names = list(sc.obstacle_names)
+    return tuple(names[i] if i < len(names) and names[i] else (o.name or f"obstacle{i + 1}")
+                 for i, o in enumerate(sc.obstacles))
 
 
 def fit_box(scenario: Scenario, guidance: Any, margin_m: float | None) -> Any:
@@ -316,6 +358,7 @@ def main_montecarlo(args: argparse.Namespace) -> int:
         guidance = _guidance_config(args, args.beta)
         scenario = load_scenario(args.mission, args.obstacles, guidance, start_ned=args.start)
         guidance = fit_box(scenario, guidance, args.mission_box)
+        scenario, _ = plan_scenario(scenario, guidance)      # detours, as run and check fly it
         settings = _settings(args, guidance, args.runs, args.seed)
         settings.validate()
         if args.plots:
@@ -502,6 +545,18 @@ def main_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _layouts_add(p: argparse.ArgumentParser) -> None:
+    from sitl import montecarlo_layouts
+
+    montecarlo_layouts.add_arguments(p)
+
+
+def _layouts_main(args: argparse.Namespace) -> int:
+    from sitl import montecarlo_layouts
+
+    return montecarlo_layouts.main(args)
+
+
 # --------------------------------------------------------------------------------------------------
 # Standalone entry point and the names sitl.cli may look up
 # --------------------------------------------------------------------------------------------------
@@ -510,6 +565,9 @@ SUBCOMMANDS = {
     "montecarlo-report": (add_arguments_report, main_report, "compare two Monte Carlo campaigns"),
     "montecarlo-paper": (add_arguments_paper, main_paper,
                          "the paper's Section 4: beta 0 and 1.5 campaigns, both gain presets, report"),
+    "montecarlo-layouts": (_layouts_add, _layouts_main,
+                           "the paper's method and the recommended profile on layouts beyond the paper's, "
+                           "beside check's prediction"),
 }
 
 # sitl.cli's convention is add_arguments(parser) / main(args) per subcommand; these dispatch on the

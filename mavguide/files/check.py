@@ -143,8 +143,14 @@ def analyse(
     box: tuple[FloatArray, FloatArray],
     start_ned: FloatArray,
     perception_m: float,
+    *,
+    detours: bool = False,
 ) -> tuple[list[Problem], list[Problem]]:
-    """Geometric problems and warnings of a plan against obstacles and the position box (lines: mission)."""
+    """Geometric problems and warnings of a plan against obstacles and the position box (lines: mission).
+
+    ``detours``: the planner will route legs around the obstacles they cross or pass too close to
+    (``GuidanceConfig.detours``), so those legs are warnings here; whether a path exists, and what the
+    detoured flight does, is the pipeline's (:func:`mavguide.planning.pipeline.plan_flight`)."""
     problems: list[Problem] = []
     warnings: list[Problem] = []
     lo, hi = box
@@ -198,17 +204,21 @@ def analyse(
     for k in range(1, len(pts)):
         a, b = pts[k - 1], pts[k]
         leg = f"the leg from {names[k - 1]} to {names[k]}"
+        leg_issues = warnings if detours else problems
+        routed = "; detour waypoints go around it" if detours else ""
         for i, (ob, raw) in enumerate(zip(obstacles, raws, strict=True)):
             if segment_enters(raw, a, b):
-                problems.append(Problem(lines[k], f"{leg} passes through obstacle '{ob.name}'"))
+                leg_issues.append(Problem(lines[k], f"{leg} passes through obstacle '{ob.name}'{routed}"))
             elif ob.margin_m > 0 and segment_enters(ob.polytope, a, b):
-                problems.append(
+                leg_issues.append(
                     Problem(
                         lines[k],
                         f"{leg} passes closer to obstacle '{ob.name}' than its "
-                        f"safety margin of {ob.margin_m:g} m",
+                        f"safety margin of {ob.margin_m:g} m{routed}",
                     )
                 )
+            elif detours:
+                continue           # the planner inserts waypoints where no face qualifies
             elif (
                 perception_m > 0
                 and separating_face(ob.polytope, a, b) is None
@@ -418,7 +428,8 @@ def build_report(args: argparse.Namespace) -> Report:
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise UsageError(f"obstacle names used twice (fence and obstacle file): {', '.join(dup)}")
-    geo_problems, geo_warnings = analyse(plan, obstacles, (lo, hi), start, config.perception_m)
+    geo_problems, geo_warnings = analyse(plan, obstacles, (lo, hi), start, config.perception_m,
+                                         detours=config.detours)
     problems = (
         home_findings
         + [Finding("mission", p) for p in plan.problems]
@@ -442,6 +453,7 @@ def build_report(args: argparse.Namespace) -> Report:
             waypoint_names=[_wp_name(plan, i) for i in range(len(plan.lines))],
         )
         problems += [Finding("mission", Problem(None, m)) for m in flight.problems]
+        warnings += [Finding("mission", Problem(None, m)) for m in flight.warnings]
     return Report(
         plan,
         obstacles,

@@ -64,10 +64,43 @@ class PlannedFlight:
     margins_m: tuple[float, ...]
     problems: tuple[str, ...]
     prediction: FlightPrediction | None
+    warnings: tuple[str, ...] = ()
 
     @property
     def flyable(self) -> bool:
         return not self.problems
+
+
+def method_warnings(cfg: GuidanceConfig, speed_mps: npt.ArrayLike, n_obstacles: int,
+                    prediction: FlightPrediction | None, radius_last_m: float) -> list[str]:
+    """Where the configured method is unsafe by its own numbers, said before flight (the paper's
+    profile; the recommended one is safe by construction on these two points):
+
+    * the stopping distance from the fastest leg's v-bar (the response lag, then the thrust box's
+      whole lateral bound) beyond the perception radius beta with ``perception_mode: fixed``: an
+      obstacle first perceived ahead can be entered;
+    * the predicted flight overshooting the last waypoint's ball (the paper's (22) arrives at v-bar).
+    """
+    from mavguide.guidance.limits import lateral_accel_mps2
+
+    out: list[str] = []
+    v = float(np.max(np.asarray(speed_mps, dtype=float))) if np.size(speed_mps) else cfg.speed_mps
+    a = lateral_accel_mps2(cfg)
+    if n_obstacles and cfg.perception_mode == "fixed" and cfg.perception_m > 0 and a > 0:
+        stop = v * cfg.response_lag_s + v * v / (2.0 * a)
+        if stop > cfg.perception_m:
+            out.append(f"from {v:.1f} m/s the vehicle needs {stop:.1f} m to stop ({cfg.response_lag_s:g} s "
+                       f"response lag, then {a:.2g} m/s^2), more than the perception radius beta = "
+                       f"{cfg.perception_m:g} m: an obstacle first perceived ahead can be entered "
+                       "(profile: recommended perceives by the stopping distance)")
+    if prediction is not None and prediction.waypoints:
+        last = prediction.waypoints[-1]
+        if last.reached and last.overshoot_m > radius_last_m + 1e-9:
+            why = ", as the paper's reference (22) arrives at v-bar" if cfg.approach == "paper" else ""
+            out.append(f"the predicted flight overshoots the last waypoint by {last.overshoot_m:.1f} m "
+                       f"before it settles (lambda = {radius_last_m:g} m{why}): approach: decelerate "
+                       "(profile: recommended) stops within lambda")
+    return out
 
 
 def mpc_start_ned(start_ned: npt.ArrayLike, waypoints_ned: npt.ArrayLike, box_hi_d: float) -> FloatArray:
@@ -142,11 +175,12 @@ def plan_flight(
                                     margins_m=margins, radius_m=radius, speed_mps=speed, hold_s=hold,
                                     waypoint_names=labels)
         problems += list(prediction.problems)
+    warnings = method_warnings(cfg, speed, len(obs), prediction, float(radius[-1]) if len(radius) else 0.0)
     return PlannedFlight(
         cfg, _frozen(start), _frozen(w.copy()), _frozen(inserted.copy()), _frozen(source.copy()),
         _frozen(np.asarray(radius, float)), _frozen(speed), _frozen(np.asarray(hold, float)),
-        obs, raws, obs_names, margins, tuple(problems), prediction,
+        obs, raws, obs_names, margins, tuple(problems), prediction, tuple(warnings),
     )
 
 
-__all__ = ["PlannedFlight", "mpc_start_ned", "plan_flight"]
+__all__ = ["PlannedFlight", "method_warnings", "mpc_start_ned", "plan_flight"]

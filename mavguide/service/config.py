@@ -98,6 +98,9 @@ class MissionConfig(_Section):
     max_home_distance_m: float = Field(
         100.0, gt=0.0, le=1e6, description="a mission whose home row is farther than this from the "
         "vehicle's home is refused (the wrong mission for this field)")
+    predict: bool = Field(
+        True, description="before taking control, fly the plan on the design model (as mavguide check "
+        "does) and refuse it when the predicted flight enters an obstacle or its margin")
 
 
 class VehicleConfig(_Section):

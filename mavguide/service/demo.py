@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mavguide.config import ConfigError
+from mavguide.config import ConfigError, GuidanceConfig
 from mavguide.service.config import (
     BehaviourConfig,
     LinkConfig,
@@ -30,6 +30,7 @@ from mavguide.service.config import (
     ServiceConfig,
 )
 from mavguide.service.controller import EXIT_OK, EXIT_REFUSED, Service, latency_summary
+from mavguide.service.flightlog import Opener
 from mavguide.service.run import run_service
 
 SITL_READY = "SITL ready"
@@ -144,6 +145,7 @@ def demo_config(port: int, out: Path, speedup: float, mission: Path, obstacles: 
     return ServiceConfig(
         link=LinkConfig(connection=f"udpout:127.0.0.1:{port}", time_scale=speedup),
         mission=MissionConfig(file=str(mission), obstacles=str(obstacles) if obstacles else None),
+        guidance=GuidanceConfig(profile="recommended"),    # what users fly (docs/guidance.md)
         behaviour=BehaviourConfig(set_guid_options=True, exit_when_hovering_s=2.0, end="hover"),
         log=LogConfig(directory=str(out)),
         base_dir=str(out),
@@ -152,15 +154,18 @@ def demo_config(port: int, out: Path, speedup: float, mission: Path, obstacles: 
 
 async def fly(make_cfg: Callable[[int], ServiceConfig], sitl_args: list[str], out: Path,
               timeout_vehicle_s: float, printer: Callable[[str], None] = print,
-              stop_after_steps: int | None = None, sitl_nice: int = 0) -> tuple[int, Service | None]:
+              stop_after_steps: int | None = None, sitl_nice: int = 0,
+              log_opener: Opener = open) -> tuple[int, Service | None]:
     """Start the SITL (on a free port it picks), fly with the service, stop the SITL.
 
     ``make_cfg(port)`` builds the service configuration once the SITL's port is known; with
     ``stop_after_steps`` the service is stopped (as by SIGTERM) after that many guidance steps;
-    ``sitl_nice`` lowers the SITL's priority (see ``mavguide latency``).
+    ``sitl_nice`` lowers the SITL's priority and ``log_opener`` opens the log files (both for
+    ``mavguide latency``).
     Returns (exit code, service)."""
     sitl = Sitl(["--udp", "127.0.0.1:0", *sitl_args], out / "sitl.log", nice=sitl_nice)
     service: Service | None = None
+    stopper: asyncio.Task[None] | None = None
     try:
         await sitl.start()
         assert sitl.port is not None
@@ -168,10 +173,11 @@ async def fly(make_cfg: Callable[[int], ServiceConfig], sitl_args: list[str], ou
         cfg = make_cfg(sitl.port)
         # the vehicle's own boot counts too: a real ArduCopter (and the SITL by default) sends its
         # position only once its EKF uses GPS, ~40 vehicle seconds after boot
-        service = Service(cfg, out=printer, startup_timeout_s=30.0 + 60.0 / cfg.link.time_scale)
+        service = Service(cfg, out=printer, startup_timeout_s=30.0 + 60.0 / cfg.link.time_scale,
+                          log_opener=log_opener)
         task = asyncio.create_task(run_service(service))
-        if stop_after_steps is not None:
-            asyncio.create_task(_stop_after(service, task, stop_after_steps))
+        if stop_after_steps is not None:   # kept (the loop holds tasks weakly) and ended below
+            stopper = asyncio.create_task(_stop_after(service, task, stop_after_steps))
         wall_limit = timeout_vehicle_s / cfg.link.time_scale + 30.0
         try:
             code = await asyncio.wait_for(asyncio.shield(task), wall_limit)
@@ -182,6 +188,9 @@ async def fly(make_cfg: Callable[[int], ServiceConfig], sitl_args: list[str], ou
             code = EXIT_REFUSED
         return code, service
     finally:
+        if stopper is not None:
+            stopper.cancel()
+            await asyncio.gather(stopper, return_exceptions=True)
         await sitl.stop()
 
 

@@ -15,7 +15,9 @@ import numpy as np
 
 from mavguide.config import ConfigError, GuidanceConfig
 from mavguide.frames import FloatArray
+from mavguide.guidance.limits import vehicle_limits
 from mavguide.guidance.polytope import Polytope
+from mavguide.planning.pipeline import plan_flight
 from mavguide.service.config import ServiceConfig
 
 
@@ -103,7 +105,15 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     base = GuidanceConfig.model_validate(
         {**cfg.guidance.model_dump(), "mass_kg": mass, "hover_throttle": hover_throttle})
     tilt_warnings: list[str] = []
-    if angle_max_deg is not None:
+    if base.limits == "vehicle":      # the box from the vehicle's own lean-angle limit and hover throttle
+        tilt = angle_max_deg if base.tilt_max_deg is None else base.tilt_max_deg
+        if angle_max_deg is not None and tilt is not None:
+            tilt = min(float(tilt), float(angle_max_deg))
+        try:
+            base = vehicle_limits(base.model_copy(update={"tilt_max_deg": tilt}))
+        except ValueError as e:
+            raise Refused(f"guidance.limits = vehicle: {e}") from None
+    elif angle_max_deg is not None:
         base, tilt_warnings = limit_tilt(base, float(angle_max_deg))
     extra_warnings = [] if home is not None else [
         "no HOME_POSITION from the vehicle: relative altitudes are taken above the EKF origin"]
@@ -135,6 +145,8 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
                                     min_height_m=min_h)
 
     obstacles: list[Polytope] = []
+    raws: list[Polytope] = []
+    margins: list[float] = []
     names: list[str] = []
     if cfg.mission.obstacles:
         from mavguide.files.obstacles import load_obstacle_set
@@ -145,6 +157,8 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
             raise Refused(str(e)) from None
         for ob in oset.obstacles:
             obstacles.append(ob.polytope)
+            raws.append(ob.raw())
+            margins.append(float(ob.margin_m))
             names.append(ob.name)
         off = np.asarray(oset.offset_ned, dtype=float).reshape(3)
         info.append(f"obstacles in frame {_frame_name(oset.frame)}: moved by NED "
@@ -159,7 +173,10 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         except ConfigError as e:
             raise Refused(str(e)) from None
         for ob in getattr(fence, "exclusions", []) or []:
-            obstacles.append(getattr(ob, "polytope", ob))
+            poly = getattr(ob, "polytope", ob)
+            obstacles.append(poly)
+            raws.append(ob.raw() if hasattr(ob, "raw") else poly)
+            margins.append(float(getattr(ob, "margin_m", 0.0)))
             names.append(getattr(ob, "name", f"fence exclusion {len(names) + 1}"))
         fence_box = _box_from_fence(fence)
         if fence_box is not None:            # the inclusion fence's N and E; up and down as above
@@ -172,13 +189,37 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         raise Refused("waypoints outside the fence: " + ", ".join(f"#{i + 1}" for i in outside))
     gcfg = GuidanceConfig.model_validate(
         {**base.model_dump(), "r_min_ned": tuple(map(float, lo)), "r_max_ned": tuple(map(float, hi))})
+    # the flight-plan pipeline shared with check and the Monte Carlo: detours, then the prediction of
+    # the flight on the design model (from where the take-off hands over, when on the ground)
+    planned = plan_flight(
+        gcfg, start, wps, radius_m=np.asarray(fp.radius_m, dtype=float),
+        speed_mps=np.asarray(fp.speed_mps, dtype=float), hold_s=np.asarray(fp.hold_s, dtype=float),
+        obstacles=tuple(obstacles), raw_obstacles=tuple(raws), names=tuple(names), margins_m=tuple(margins),
+        predict=cfg.mission.predict)
+    if planned.problems:
+        hint = ("" if gcfg.profile == "recommended" else
+                "\n  (guidance.profile: recommended flies with the vehicle's limits, braking-aware "
+                "perception and detours: see docs/guidance.md)")
+        raise Refused("the mission is not safe to fly as planned (mavguide check says the same):\n  "
+                      + "\n  ".join(planned.problems) + hint)
+    src_lines = [int(x) for x in (getattr(fp, "lines", None) or [])]
+    lines = [src_lines[int(i)] for i in planned.source_index] if src_lines else []
+    if planned.prediction is not None:
+        pr = planned.prediction
+        info.append(f"predicted flight (design model, response lag {gcfg.response_lag_s:g} s): "
+                    + (f"{pr.mission_time_s:.1f} s" if pr.mission_time_s is not None else "incomplete")
+                    + "".join(f"; {o.name} {o.closest_m:.2f} m" for o in pr.obstacles))
+    inserted = int(np.count_nonzero(planned.inserted))
+    if inserted:
+        info.append(f"{inserted} detour waypoint(s) inserted around obstacles")
     end = cfg.behaviour.end if cfg.behaviour.end != "mission" else str(getattr(fp, "end_action", "hover"))
     return FlightSetup(
-        guidance_config=gcfg, waypoints_ned=wps, obstacles=obstacles, obstacle_names=names,
-        radius_m=getattr(fp, "radius_m", None), speed_mps=getattr(fp, "speed_mps", None),
-        hold_s=getattr(fp, "hold_s", None), end_action=end,
-        lines=[int(x) for x in (getattr(fp, "lines", None) or [])],
-        warnings=extra_warnings + [_fmt(mission_path, w) for w in (getattr(fp, "warnings", None) or [])],
+        guidance_config=planned.config, waypoints_ned=np.asarray(planned.waypoints_ned, dtype=float),
+        obstacles=obstacles, obstacle_names=names,
+        radius_m=planned.radius_m, speed_mps=planned.speed_mps, hold_s=planned.hold_s, end_action=end,
+        lines=lines,
+        warnings=(extra_warnings + [_fmt(mission_path, w) for w in (getattr(fp, "warnings", None) or [])]
+                  + list(planned.warnings)),
         ground_d_m=ground_d, info=info,
     )
 

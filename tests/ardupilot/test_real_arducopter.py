@@ -78,3 +78,36 @@ def test_4belito_takeoff_and_land_on_real_arducopter(tmp_path: Path, netns: tupl
     at = run.p_home[min(i, len(run.p_home) - 1)]
     assert np.linalg.norm(at[:2] - wp[:2]) < LAMBDA + 0.1, \
         f"LAND at {np.round(at, 2)}, waypoint {np.round(wp, 2)}"
+
+
+@pytest.mark.parametrize("layout", ["paper-obstacles.yaml", "layout-corners.yaml"])
+def test_recommended_profile_on_real_arducopter(tmp_path: Path, netns: tuple[Path, Path], layout: str) -> None:
+    """Issue 10: the recommended profile (vehicle limits, braking-aware perception, the decelerated
+    approach) on the paper's square, with the paper's obstacles and with boxes 1 m beyond w2 and w3
+    (where the paper's method collides in every Monte Carlo run): no obstacle entered, waypoints in
+    order, and the end within lambda (no overshoot beyond the last waypoint's ball)."""
+    obstacles = REPO / "missions" / layout
+    run = fly_mission_real(*netns, env_speedup(), tmp_path, PAPER, obstacles, PAPER_HOME,
+                           ", exit_when_hovering_s: 2", profile="recommended")
+    f = mission_figures(run, PAPER, obstacles, LAMBDA)
+    print(run.out[-3000:])
+    print(json.dumps(f, indent=1, default=str))
+    assert run.code == 0, run.out[-3000:]
+    assert "Traceback" not in run.out
+    assert f["index_in_order"]
+    assert f["waypoints_reached"] == f["waypoints"] == 4
+    assert not f["hits"], f"ground strike after take-off: {f['hits']}"
+    assert f["min_height_after_climb_m"] >= FLIGHT_LEVEL - 0.4
+    assert f["max_height_after_climb_m"] <= FLIGHT_LEVEL + 0.5
+    assert run.angle_max is not None
+    name, amax = run.angle_max
+    assert f["tilt_max_deg"] <= amax + 0.5, f"tilt {f['tilt_max_deg']:.1f} deg beyond {name} = {amax:g}"
+    assert max(f["inside_depth_m"].values()) <= 0.0, f["inside_depth_m"]
+    assert f["min_clearance_m"] >= 0.3, f["clearance_m"]
+    # once at the last waypoint the vehicle stays within its ball (the paper's end overshoots by metres)
+    w4 = np.asarray(f["last_waypoint_ned"])
+    i_end = int(np.argmax(np.linalg.norm(run.p_home - w4, axis=1) < LAMBDA))
+    after = np.linalg.norm(run.p_home[i_end:] - w4, axis=1)
+    print(f"after reaching w4: farthest {after.max():.2f} m")
+    assert after.max() <= LAMBDA + 0.1
+    assert f["end_error_m"] < LAMBDA

@@ -87,7 +87,11 @@ def test_crlf_copy_elsewhere_gives_identical_json(tmp_path: Path, capsys: pytest
     rc1, a = check_json(capsys, "--mission", str(src))
     rc2, b = check_json(capsys, "--mission", str(crlf))
     assert rc1 == rc2 == 0 and a == b
-    assert len(a["warnings"]) == 4  # three capped speeds (15, 10, 17 m/s > 5 m/s) + the last leg's 17
+    capped = [w for w in a["warnings"] if "capped" in w["message"]]
+    assert len(capped) == 4  # three capped speeds (15, 10, 17 m/s > 5 m/s) + the last leg's 17
+    # and the paper's end: the prediction arrives at the last waypoint at v-bar and overshoots it
+    assert [w["message"] for w in a["warnings"] if w not in capped] == [
+        m for m in (w["message"] for w in a["warnings"]) if "overshoots the last waypoint" in m]
     assert a["end_action"] == "rtl" and a["speed_mps"] == [3.0, 5.0, 5.0, 5.0, 5.0]
     # takeoff point straight above the start, at 20 m
     assert a["waypoints_ned"][0] == pytest.approx([0.0, 0.0, -20.0], abs=1e-9)
@@ -257,7 +261,7 @@ def test_service_config_supplies_files_margin_and_speed(
     assert "speed_mps" in capsys.readouterr().err
 
 
-def test_perceived_obstacle_without_a_separating_face_warns(
+def test_perceived_obstacle_without_a_separating_face_warns_and_the_flight_stalls(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     # the first leg, start (0, 0, 0) -> w1 (1, 1, -1), passes 0.14 m from this box's vertical edge at
@@ -267,9 +271,18 @@ def test_perceived_obstacle_without_a_separating_face_warns(
         "obstacles:\n  - name: corner\n    box: {min_ned: [0.6, -1.0, -3.0], max_ned: [2.0, 0.4, 0.5]}\n",
     )
     rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs)
-    assert rc == 0, doc["problems"]
     hits = [w for w in doc["warnings"] if "no face of it has both waypoints outside" in w["message"]]
     assert len(hits) == 1 and hits[0]["line"] == 3 and "the start point to waypoint 1" in hits[0]["message"]
+    # and the flight shows what that means: the fallback face (the one the vehicle is furthest
+    # outside of, N <= 0.6) holds the vehicle on the start's side, short of w1 (N = 1) for ever
+    assert rc == 1
+    assert any("does not reach waypoint 1" in p["message"] for p in doc["problems"]), doc["problems"]
+    # the recommended profile's planner routes the leg around the corner instead: flyable
+    cfg = _write(tmp_path / "rec.yaml", "guidance: {profile: recommended}\n")
+    rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", obs, "--config", cfg)
+    assert rc == 0, doc["problems"]
+    assert any(w["inserted"] for w in doc["planned_waypoints_ned"])
+    assert all(not o["entered"] for o in doc["prediction"]["obstacles"])
 
 
 def test_docs_obstacle_example_loads() -> None:
@@ -335,7 +348,7 @@ def test_check_predicts_the_paper_mission(capsys: pytest.CaptureFixture[str]) ->
     rc, doc = check_json(capsys, "--mission", str(PAPER), "--obstacles", str(PAPER_OBS), "--start", "1,1,-1")
     assert rc == 0 and doc["flyable"] is True
     pr = doc["prediction"]
-    assert pr["completed"] is True and pr["response_lag_s"] == 0.3 and pr["problems"] == []
+    assert pr["completed"] is True and pr["response_lag_s"] == 0.15 and pr["problems"] == []
     assert pr["start_ned"] == pytest.approx([1, 1, -1], abs=0.01)
     by = {o["name"]: o for o in pr["obstacles"]}
     assert list(by) == ["wall_leg1", "corner_w2", "corner_w3", "pillar"]
@@ -370,7 +383,7 @@ def test_check_corner_layout_is_not_flyable_and_says_why(
     rc_text = cli_main(["check", "--mission", str(PAPER), "--obstacles", obs])
     out = capsys.readouterr().out
     assert rc_text == 1
-    assert "prediction (design model, 0.3 s response lag, from rest at (0.00, 0.00, -1.00))" in out
+    assert "prediction (design model, 0.15 s response lag, from rest at (0.00, 0.00, -1.00))" in out
     assert "ENTERED" in out and "overshoot m" in out and "NOT FLYABLE" in out
     assert "enters obstacle 'beyond_w2'" in out
     # --no-predict: the geometry alone finds nothing

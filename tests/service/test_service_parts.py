@@ -6,6 +6,7 @@ import shutil
 import socket
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any
 
@@ -540,3 +541,85 @@ def test_sd_notify_never_blocks_when_the_reader_does_not_keep_up(tmp_path: Path)
     finally:
         reader.close()
 
+
+def test_the_link_reads_every_message_of_a_burst_without_a_next_datagram() -> None:
+    """One datagram with more messages than one readable event handles (200): the rest are not left
+    waiting in the parser until something else arrives."""
+    import asyncio
+
+    from mavguide.service.config import LinkConfig
+    from mavguide.service.link import Link
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        port = probe.getsockname()[1]
+    enc = mavutil.mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+    burst = b"".join(bytes(enc.heartbeat_encode(2, 3, 0, 0, 4).pack(enc)) for _ in range(300))
+    burst += bytes(enc.local_position_ned_encode(1234, 1.0, 2.0, -3.0, 0, 0, 0).pack(enc))
+
+    async def main() -> list[str]:
+        got: list[str] = []
+        link = Link(LinkConfig(connection=f"udpin:127.0.0.1:{port}"), lambda m, t: got.append(m.get_type()),
+                    out=lambda line: None, angle_boost="off")
+        link.open()
+        try:
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+                tx.sendto(burst, ("127.0.0.1", port))
+                t0 = time.monotonic()
+                while len(got) < 301 and time.monotonic() - t0 < 10.0:
+                    await asyncio.sleep(0.01)
+        finally:
+            link.close()
+        return got
+
+    got = asyncio.run(main())
+    assert len(got) == 301 and got[-1] == "LOCAL_POSITION_NED", len(got)
+
+
+def test_the_service_closes_its_sd_notify_socket_on_exit(tmp_path: Path) -> None:
+    import asyncio
+
+    from mavguide.service.controller import EXIT_REFUSED, Service
+
+    path = tmp_path / "notify.sock"
+    srv = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    srv.bind(str(path))
+    try:
+        n = SdNotify({"NOTIFY_SOCKET": str(path)})
+        cfg = load_model("c.yaml", ServiceConfig, data={
+            "mission": {"file": "m"}, "link": {"connection": str(tmp_path / "no-such-tty")},
+            "log": {"directory": None}})
+        code = asyncio.run(Service(cfg, out=lambda line: None, notifier=n, startup_timeout_s=0.5).run())
+        assert code == EXIT_REFUSED
+        assert srv.recv(100).startswith(b"READY=1")       # it was used ...
+        assert n._sock is None                             # ... and closed
+    finally:
+        srv.close()
+
+
+def test_a_full_log_queue_drops_the_oldest_records_counts_them_and_never_blocks() -> None:
+    """The writer stuck on the disk: put() returns at once whatever the queue holds; beyond its
+    capacity the oldest waiting records go, counted by kind; the newest are written once it answers."""
+    import threading
+
+    from mavguide.service.flightlog import LogWriter
+
+    inside, release = threading.Event(), threading.Event()
+    done: list[int] = []
+
+    def stuck(k: int) -> None:
+        inside.set()
+        release.wait(30)
+        done.append(k)
+
+    w = LogWriter(capacity=10)
+    w.put("row", stuck, 0)
+    assert inside.wait(10)                       # the writer is in the disk's hands with record 0
+    for k in range(1, 25):
+        w.put("row" if k % 2 else "tlog", done.append, k)
+    assert w.queued == 10 and w.dropped == {"row": 7, "tlog": 7}   # records 1..14 went
+    said = w.summary()
+    assert said is not None and "14 log records dropped" in said
+    release.set()
+    assert w.close()
+    assert done == [0, *range(15, 25)]
