@@ -34,6 +34,7 @@ from mavguide.guidance.obstacles import distance
 from mavguide.guidance.polytope import Polytope
 from mavguide.guidance.qp import solve_naive
 from mavguide.guidance.types import SolverStatus
+from mavguide.planning.detour import plan_detours
 
 PAPER_WAYPOINTS_NED = np.array([(1.0, 1.0, -1.0), (12.5, 1.0, -1.0), (12.5, 13.0, -1.0), (1.0, 13.0, -1.0)])
 
@@ -218,6 +219,70 @@ def compare_reference_modes() -> list[dict[str, Any]]:
     return out
 
 
+DETOUR_WAYPOINTS_NED = np.array([(2.0, 2.0, -2.0), (28.0, 2.0, -2.0), (28.0, 28.0, -3.0), (2.0, 28.0, -2.0)])
+
+
+def detour_layout(seed: int, count: int = 30) -> list[Polytope]:
+    """``count`` random obstacles (boxes and convex prisms, half-widths 0.4-1.5 m, D -8..0) over the
+    30 m x 30 m square of :data:`DETOUR_WAYPOINTS_NED`, each >= 1.5 m from the start (0, 0, -2) and
+    the waypoints."""
+    rng = np.random.default_rng(seed)
+    ends = np.vstack([[0.0, 0.0, -2.0], DETOUR_WAYPOINTS_NED])
+    out: list[Polytope] = []
+    while len(out) < count:
+        c = rng.uniform(0.0, 30.0, size=2)
+        if len(out) % 2 == 0:
+            h = rng.uniform(0.4, 1.5, size=2)
+            P = Polytope.box((c[0] - h[0], c[1] - h[1], -8.0), (c[0] + h[0], c[1] + h[1], 0.0))
+        else:
+            ang = np.sort(rng.uniform(0.0, 2 * np.pi, int(rng.integers(3, 7))))
+            try:
+                P = Polytope.prism(c + rng.uniform(0.5, 1.5) * np.column_stack([np.cos(ang), np.sin(ang)]),
+                                   -8.0, 0.0)
+            except ValueError:
+                continue
+        if min(distance(P, p) for p in ends) >= 1.5:
+            out.append(Polytope(P.A, P.b, name=f"obstacle {len(out) + 1}"))
+    return out
+
+
+def bench_detour(layouts: int = 5, repeats: int = 5, count: int = 30) -> dict[str, Any]:
+    """Time :func:`mavguide.planning.detour.plan_detours` (the whole mission: start + 4 legs, clearance
+    0.5 m, perception 1.5 m, box N/E -5..35, D -10..0) on ``layouts`` random layouts of ``count``
+    obstacles, ``repeats`` times each: the median per layout (wall clock and thread CPU) and overall."""
+    start = np.array([0.0, 0.0, -2.0])
+    rows: list[dict[str, Any]] = []
+    wall_all: list[float] = []
+    cpu_all: list[float] = []
+    for seed in range(layouts):
+        obstacles = detour_layout(seed, count)
+        wall: list[float] = []
+        cpu: list[float] = []
+        for _ in range(repeats):
+            c0 = time.thread_time()
+            t0 = time.perf_counter()
+            plan = plan_detours(start, DETOUR_WAYPOINTS_NED, obstacles, box_lo_ned=(-5.0, -5.0, -10.0),
+                                box_hi_ned=(35.0, 35.0, 0.0), clearance_m=0.5, perception_m=1.5)
+            wall.append(time.perf_counter() - t0)
+            cpu.append(time.thread_time() - c0)
+        wall_all += wall
+        cpu_all += cpu
+        rows.append({"seed": seed, "median_ms": round(1e3 * float(np.median(wall)), 2),
+                     "cpu_median_ms": round(1e3 * float(np.median(cpu)), 2),
+                     "inserted": int(plan.inserted.sum()), "problems": len(plan.problems)})
+    return {
+        "case": "detour",
+        "obstacles": count,
+        "legs": len(DETOUR_WAYPOINTS_NED),
+        "layouts": rows,
+        "median_ms": round(1e3 * float(np.median(wall_all)), 2),
+        "max_ms": round(1e3 * float(np.max(wall_all)), 2),
+        "cpu_median_ms": round(1e3 * float(np.median(cpu_all)), 2),
+        "load_average_1min": round(os.getloadavg()[0], 2),
+        "cpus": os.cpu_count(),
+    }
+
+
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
     p.add_argument("--steps", type=int, default=300, help="number of guidance steps to time (>= 1)")
@@ -228,6 +293,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="corners: boxes near the corners (default); slanted: prisms with slanted sides")
     p.add_argument("--compare-reference-modes", action="store_true",
                    help="instead of timing: fly a few scenarios with both reference modes, print a table")
+    p.add_argument("--detour", action="store_true",
+                   help="instead of the guidance: time the detour planner on 30 random obstacles around a "
+                        "4-leg mission (5 layouts x 5 runs)")
 
 
 def _table(res: dict[str, Any]) -> str:
@@ -256,6 +324,17 @@ def main(args: argparse.Namespace) -> int:
     if args.steps < 1:
         print("mavguide bench: --steps must be at least 1", file=sys.stderr)
         return 2
+    if args.detour:
+        res = bench_detour()
+        if args.json:
+            return _emit(json.dumps(res, indent=2))
+        lines = [f"mavguide bench --detour: plan_detours, {res['obstacles']} obstacles, {res['legs']} legs"]
+        lines += [f"  layout {r['seed']}: {r['median_ms']:8.2f} ms (CPU {r['cpu_median_ms']:.2f} ms), "
+                  f"{r['inserted']} detour waypoints, {r['problems']} problems" for r in res["layouts"]]
+        lines.append(f"median {res['median_ms']} ms, max {res['max_ms']} ms (CPU median "
+                     f"{res['cpu_median_ms']} ms); load average {res['load_average_1min']} "
+                     f"on {res['cpus']} CPUs")
+        return _emit("\n".join(lines))
     if args.compare_reference_modes:
         table = compare_reference_modes()
         if args.json:

@@ -37,3 +37,12 @@ def test_bench_slanted_prisms_use_the_coupled_qp_and_agree_with_the_naive_way() 
     res = json.loads(out.stdout)
     assert res["obstacles"] == "slanted" and res["paths"].get("coupled", 0) > 0
     assert res["naive"]["max_abs_accel_difference_mps2"] < 1e-4
+
+
+def test_bench_detour_times_the_planner_and_keeps_the_default_output() -> None:
+    out = subprocess.run([sys.executable, "-m", "mavguide", "bench", "--detour", "--json"],
+                         capture_output=True, text=True, timeout=300, check=True)
+    res = json.loads(out.stdout)
+    assert res["case"] == "detour" and res["obstacles"] == 30 and res["legs"] == 4
+    assert len(res["layouts"]) == 5 and 0 < res["median_ms"] <= res["max_ms"]
+    assert all(r["problems"] == 0 and r["inserted"] > 0 for r in res["layouts"])  # detours, all planned

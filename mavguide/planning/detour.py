@@ -29,15 +29,21 @@ Decisions:
 * **Face rule and perception.** An obstacle counts as within ``perception_m`` (beta) of a leg when
   the leg meets its footprint grown by beta as above (bevelled) over its D range grown by beta:
   that holds every point within beta of the obstacle (15), and for a box or prism none further
-  than 1.5 beta (moving
-  every face out by beta instead would reach many metres beyond a sharp corner); ``beta <= 0``: none,
-  as in the guidance (14). The face test is the guidance's, with a flat tolerance of 1e-9 m.
+  than 1.5 beta (moving every face out by beta instead would reach many metres beyond a sharp
+  corner); ``beta <= 0``: none, as in the guidance (14). The face test is the guidance's, with a flat tolerance of 1e-9 m.
 * **Shortest path.** Over the visibility graph whose nodes are the leg's two ends and the candidate
   vertices of the blocking obstacles that lie inside the position box (N-E) and in no other clearance
   polygon, and whose edges are the legs satisfying both conditions, by A* (Euclidean heuristic,
   admissible and consistent, so it returns the Dijkstra shortest path) with lazy edges: a node's
-  edges are tested when it is expanded, against every obstacle whose bounding box the segment's
-  meets (vectorised over the targets and those obstacles, faces padded to a common count).
+  edges are tested when it is expanded, vectorised over the targets and the obstacles whose bounding
+  circle comes near each segment (faces padded to a common count). At most three searches a leg:
+  (1) only edges tangent to the polygons at both ends (the reduced visibility graph): a path of
+  length L; (2) when no vertex was cut off by the box, the shortest path with the clearance alone
+  bends only at vertices on the boundary of the union of the polygons, tangentially, so it is a
+  tangent path; the face rule only removes edges, so if no tangent path with the clearance alone is
+  shorter than L, L is the shortest of the whole graph; (3) otherwise every edge, with only the
+  nodes and obstacles that can meet a path of length L (the ellipse |a - p| + |p - b| <= L). The
+  face rule can make a bend that is not tangent the shortest (2 of 60 random layouts of the tests).
 * **Over the top** (``over_the_top=True`` only): climb vertically at the leg's start to ``r + 1e-6``
   m above the highest top of the obstacles the crossing would meet, cross level, come down
   vertically at the leg's end; only inside the position box (D is down, so the climb is bounded by
@@ -48,11 +54,13 @@ Decisions:
   in :attr:`DetourPlan.problems` and the leg is kept as it was. Every leg returned otherwise has
   been checked; none fails silently.
 
-Complexity: for a leg with V candidate vertices and F faces in the working set, one expansion costs
-O(V F) (vectorised) and a search O(V^2 F) at worst, usually a few expansions; legs that need no
-detour cost one O(F) check. Building the polygons is O(faces^3) per obstacle (its vertices, once,
-in :class:`~mavguide.guidance.polytope.Polytope`). About a millisecond per detoured leg among 30
-boxes (``mavguide bench --detour``).
+Complexity: a search expands E nodes (usually tens), each costing O(V + P G) for V nodes, P
+(target, nearby obstacle) pairs and G faces an obstacle; at worst O(V^2 n G) for n obstacles. A leg
+that needs no detour costs one O(n G) check; the set-up is a hull of each obstacle's vertices
+(computed once by :class:`~mavguide.guidance.polytope.Polytope`). Measured with ``mavguide bench
+--detour`` (30 boxes and prisms over a 30 m square, a 4-leg mission, 7 to 17 detour waypoints):
+a median of 50 ms a mission on 2 shared cores (load average 1.3), most of it numpy's overhead on
+small arrays; the command prints the load next to the times.
 """
 
 from __future__ import annotations
@@ -126,16 +134,16 @@ def _grown_normals(poly: Polytope) -> tuple[FloatArray, FloatArray]:
     edges = np.roll(hull, -1, axis=0) - hull
     normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)       # outward for counter-clockwise
     normals /= np.linalg.norm(normals, axis=1)[:, None]
-    out: list[FloatArray] = []
+    ang = [math.atan2(float(n[1]), float(n[0])) for n in normals]
+    out: list[tuple[float, float]] = []
     for i in range(hull.shape[0]):
-        n0, n1 = normals[i - 1], normals[i]                        # the two edges at hull vertex i
-        theta = math.atan2(n0[0] * n1[1] - n0[1] * n1[0], float(n0 @ n1))
+        a0 = ang[i - 1]                                            # the two edges at hull vertex i
+        theta = (ang[i] - a0) % (2.0 * math.pi)                    # the corner's turn, in (0, pi)
         k = max(1, math.ceil(theta / _BEVEL_MAX_RAD - 1e-9))
-        a0 = math.atan2(n0[1], n0[0])
         for m in range(1, k):                                      # bevels tangent at hull vertex i
             a = a0 + theta * m / k
-            out.append(np.array([math.cos(a), math.sin(a)]))
-        out.append(n1)
+            out.append((math.cos(a), math.sin(a)))
+        out.append((float(normals[i, 0]), float(normals[i, 1])))
     N = np.array(out, dtype=float)
     support = np.max(N @ hull.T, axis=1)
     return N, support
@@ -223,58 +231,61 @@ def _overlap(num: FloatArray, den: FloatArray, closed: bool) -> BoolArray:
     num = o - n.u and den = n.d, (P, G). Returns (P,): the segment overlaps the open polytope over
     more than ``_T_TOL`` of its length, or (closed) touches the closed one.
     """
-    par = np.abs(den) < 1e-15
-    with np.errstate(divide="ignore", invalid="ignore"):
-        ratio = num / den
-    lo = np.where(~par & (den < 0), ratio, -np.inf)
-    hi = np.where(~par & (den > 0), ratio, np.inf)
+    neg, pos = den < -1e-15, den > 1e-15
+    ratio = num / np.where(neg | pos, den, 1.0)
+    lo = np.where(neg, ratio, -np.inf).max(axis=1)
     out_tol = -1e-12 if closed else 1e-12                 # parallel and outside that face: no overlap
-    hi = np.where(par & (num <= out_tol), -np.inf, hi)
-    t_lo = np.maximum(lo.max(axis=1), 0.0)
-    t_hi = np.minimum(hi.min(axis=1), 1.0)
-    gap = t_hi - t_lo
+    hi = np.where(pos, ratio, np.where(~neg & (num <= out_tol), -np.inf, np.inf)).min(axis=1)
+    gap = np.minimum(hi, 1.0) - np.maximum(lo, 0.0)
     return np.asarray(gap >= -1e-12 if closed else gap > _T_TOL, dtype=bool)
 
 
 class _Checker:
-    """The two conditions for legs u -> v against every obstacle: no entry into the clearance polygon
-    of an obstacle that blocks (``blocking``), and a qualifying face (16)-(17) of every perceived one."""
+    """The two conditions for legs u -> v against the obstacles ``cols`` (default: all): no entry into
+    the clearance polygon of one that blocks (``blocking``), a qualifying face (16)-(17) of every
+    perceived one."""
 
-    def __init__(self, st: _Stack, blocking: BoolArray, face_rule: bool = True) -> None:
-        self.st = st
-        self.blocking = blocking
+    def __init__(self, st: _Stack, blocking: BoolArray, face_rule: bool = True,
+                 cols: IntArray | None = None) -> None:
+        c = np.arange(st.n) if cols is None else cols
+        self.n = int(c.size)
+        self.blocking = blocking[c]
         self.beta = st.perception_m if face_rule else 0.0
+        self.center, self.rad2, self.radp = st.center[c], st.rad2[c] ** 2, st.radp[c] ** 2
+        self.N2, self.o2, self.Np, self.op = st.N2[c], st.o2[c], st.Np[c], st.op[c]
+        self.A3, self.b3, self.d_top, self.d_bot = st.A3[c], st.b3[c], st.d_top[c], st.d_bot[c]
+        self.c2 = np.einsum("ni,ni->n", self.center, self.center)
 
     def bad(self, u: FloatArray, V: FloatArray) -> BoolArray:
-        """(k, n_obstacles): leg u -> V[i] fails obstacle j."""
-        st = self.st
+        """(k, len(cols)): leg u -> V[i] fails obstacle cols[j]."""
         k = V.shape[0]
-        out = np.zeros((k, st.n), dtype=bool)
-        if k == 0 or st.n == 0:
+        out = np.zeros((k, self.n), dtype=bool)
+        if k == 0 or self.n == 0:
             return out
         d = V[:, :2] - u[:2]                      # cull by the bounding circles: squared distance
         dd = np.einsum("ki,ki->k", d, d)[:, None]  # from each circle's centre to each segment
-        W = st.center - u[:2]
+        W = self.center - u[:2]
         proj = d @ W.T                                                    # (k, n)
         t = np.clip(proj / np.maximum(dd, 1e-300), 0.0, 1.0)
-        dist2 = np.einsum("ni,ni->n", W, W)[None, :] - 2.0 * t * proj + t * t * dd
-        ti, oj = np.nonzero(self.blocking[None, :] & (dist2 < st.rad2[None, :] ** 2))
+        dist2 = (self.c2 - 2.0 * self.center @ u[:2] + float(u[:2] @ u[:2]))[None, :] \
+            - 2.0 * t * proj + t * t * dd
+        ti, oj = np.nonzero(self.blocking[None, :] & (dist2 < self.rad2[None, :]))
         if ti.size:
-            num = (st.o2 - st.N2 @ u[:2])[oj]
-            den = np.einsum("pgi,pi->pg", st.N2[oj], V[ti, :2] - u[:2])
+            num = (self.o2 - self.N2 @ u[:2])[oj]
+            den = np.einsum("pgi,pi->pg", self.N2[oj], d[ti])
             out[ti, oj] = _overlap(num, den, closed=False)
         if self.beta > 0.0:
             d_lo = np.minimum(V[:, 2], u[2])[:, None]
             d_hi = np.maximum(V[:, 2], u[2])[:, None]
-            ti, oj = np.nonzero((dist2 <= st.radp[None, :] ** 2) & (d_lo <= st.d_bot[None, :] + self.beta)
-                                & (d_hi >= st.d_top[None, :] - self.beta))
+            ti, oj = np.nonzero((dist2 <= self.radp[None, :]) & (d_lo <= self.d_bot[None, :] + self.beta)
+                                & (d_hi >= self.d_top[None, :] - self.beta))
             if ti.size:
-                num = (st.op - st.Np @ u)[oj]
-                den = np.einsum("pgi,pi->pg", st.Np[oj], V[ti] - u)
+                num = (self.op - self.Np @ u)[oj]
+                den = np.einsum("pgi,pi->pg", self.Np[oj], V[ti] - u)
                 seen = _overlap(num, den, closed=True)
                 ti, oj = ti[seen], oj[seen]
-                su = (st.A3 @ u - st.b3)[oj] >= -_SIDE_TOL
-                sv = np.einsum("pgi,pi->pg", st.A3[oj], V[ti]) - st.b3[oj] >= -_SIDE_TOL
+                su = (self.A3 @ u - self.b3)[oj] >= -_SIDE_TOL
+                sv = np.einsum("pgi,pi->pg", self.A3[oj], V[ti]) - self.b3[oj] >= -_SIDE_TOL
                 out[ti, oj] |= ~np.any(su & sv, axis=1)
         return out
 
@@ -311,15 +322,16 @@ def _path_bad(st: _Stack, pts: FloatArray, blocking: BoolArray | None, clearance
     return sorted(bad)
 
 
-def _search(st: _Stack, leg: _Leg, nodes: FloatArray, nbr: FloatArray | None,
-            bound: float = math.inf) -> list[int] | None:
+def _search(st: _Stack, leg: _Leg, nodes: FloatArray, nbr: FloatArray | None, bound: float = math.inf,
+            cols: IntArray | None = None, face_rule: bool = True) -> list[int] | None:
     """A* over the nodes (0 = start, 1 = goal) with lazily tested edges: node indices, or None.
 
     ``nbr`` (n, 2, 2): each node's two neighbours on its polygon (an end: itself); given, only edges
     tangent to the polygons at both ends are tried (the reduced visibility graph, exact for the
-    geometric shortest path). Nodes with g + |u - v| + h(v) above ``bound`` are not tried.
+    geometric shortest path). Nodes with g + |u - v| + h(v) above ``bound`` are not tried; ``cols``:
+    the obstacles that can meet such a path (default: all); ``face_rule`` False: clearance only.
     """
-    chk = _Checker(st, leg.blocking)
+    chk = _Checker(st, leg.blocking, face_rule=face_rule, cols=cols)
     n = nodes.shape[0]
     h = np.linalg.norm(nodes - nodes[1], axis=1)
     g = np.full(n, np.inf)
@@ -491,6 +503,23 @@ def _candidates(st: _Stack, leg: _Leg, box_lo: FloatArray,
     return nodes, np.vstack([end_nbr, st.nbr[keep]])
 
 
+def _proven_shortest(st: _Stack, leg: _Leg, nodes: FloatArray, nbr: FloatArray, box_lo: FloatArray,
+                     box_hi: FloatArray, length: float) -> bool:
+    """Whether a path of ``length`` found on the tangent edges is the shortest of the whole graph.
+
+    When no vertex of a blocking obstacle was dropped for lying outside the box, the geometric
+    shortest path (clearance only) bends only at vertices on the boundary of the union of the
+    clearance polygons, tangentially, so it is a path of the tangent edges; the face rule only
+    removes edges. So if no tangent path with clearance only is shorter, none of the whole graph is.
+    """
+    V = st.V[leg.blocking[st.owner]]
+    if not np.all((V >= box_lo[:2] - 1e-9) & (V <= box_hi[:2] + 1e-9)):
+        return False
+    if not st.perception_m > 0.0:
+        return True                                    # the search was with clearance only
+    return _search(st, leg, nodes, nbr, length - 1e-6, face_rule=False) is None
+
+
 def _plan_leg(st: _Stack, leg: _Leg, box_lo: FloatArray, box_hi: FloatArray, clearance_m: float,
               over_the_top: bool) -> FloatArray | None:
     """The leg's polyline (a, ..., b): the leg itself when clear, else the shortest detour, or None."""
@@ -499,9 +528,19 @@ def _plan_leg(st: _Stack, leg: _Leg, box_lo: FloatArray, box_hi: FloatArray, cle
         return direct
     nodes, nbr = _candidates(st, leg, box_lo, box_hi)
     idx = _search(st, leg, nodes, nbr)                 # tangent edges only: fast, an upper bound
-    bound = math.inf if idx is None else _length(nodes[idx])
-    full = _search(st, leg, nodes, None, bound)        # every edge within that bound: exact
-    idx = full if full is not None else idx
+    if idx is None:
+        idx = _search(st, leg, nodes, None)            # every edge
+    elif not _proven_shortest(st, leg, nodes, nbr, box_lo, box_hi, _length(nodes[idx])):
+        bound = _length(nodes[idx])                    # every edge within that bound: exact
+        limit = bound * (1.0 + 1e-12) + 1e-9
+        foci = np.linalg.norm(nodes - leg.a, axis=1) + np.linalg.norm(nodes - leg.b, axis=1)
+        mine = np.flatnonzero(foci <= limit)           # nodes 0 and 1 first: inside the ellipse
+        reach = (np.linalg.norm(st.center - leg.a[:2], axis=1) + np.linalg.norm(st.center - leg.b[:2], axis=1)
+                 - 2.0 * np.maximum(st.rad2, st.radp))
+        cols = np.flatnonzero(reach <= limit)          # obstacles that can meet a path within the bound
+        full = _search(st, leg, nodes[mine], None, bound, cols)
+        if full is not None:
+            idx = mine[full].tolist()
     best = None if idx is None else nodes[idx]
     if best is not None and _path_bad(st, best, leg.blocking, clearance_m):
         best = None     # cannot happen (the search tested every edge); never return a failing leg

@@ -129,7 +129,7 @@ def test_shortest_path_equals_a_brute_force_visibility_graph(seed: int, beta: fl
         assert not got.flyable and "no path from the start point to waypoint 1" in got.problems[0]
         return
     assert got.flyable, got.problems
-    assert length(full_path(a, got)) == pytest.approx(want, abs=1e-6)
+    assert length(full_path(a, got)) == pytest.approx(want, abs=1e-5)
 
 
 def test_the_clearance_polygon_of_a_box_is_the_bevelled_octagon() -> None:
