@@ -30,7 +30,8 @@ Decisions:
   the leg meets its footprint grown by beta as above (bevelled) over its D range grown by beta:
   that holds every point within beta of the obstacle (15), and for a box or prism none further
   than 1.5 beta (moving every face out by beta instead would reach many metres beyond a sharp
-  corner); ``beta <= 0``: none, as in the guidance (14). The face test is the guidance's, with a flat tolerance of 1e-9 m.
+  corner); ``beta <= 0``: none, as in the guidance (14). The face test is the guidance's, with a
+  flat tolerance of 1e-9 m.
 * **Shortest path.** Over the visibility graph whose nodes are the leg's two ends and the candidate
   vertices of the blocking obstacles that lie inside the position box (N-E) and in no other clearance
   polygon, and whose edges are the legs satisfying both conditions, by A* (Euclidean heuristic,
