@@ -10,10 +10,11 @@ the guidance flies with (their safety margins already applied), and the clearanc
 Decisions:
 
 * **2-D at the leg's altitude.** Detours are horizontal: an inserted waypoint takes the D of its
-  projection onto the leg (clamped to the ends), so a level leg stays level and a climbing leg keeps
-  its slope. An obstacle blocks a leg when its D range overlaps the leg's D range grown by the
-  clearance (strictly); others are more than the clearance above or below and do not block it (the
-  face rule is still checked against them).
+  projection onto the leg (clamped to the ends, and into the position box: a start on the ground
+  lies below it), so a level leg stays level and a climbing leg keeps its slope. An obstacle blocks
+  a leg when its D range overlaps the leg's D range grown by the clearance (strictly); others are
+  more than the clearance above or below and do not block it (the face rule is still checked
+  against them).
 * **Clearance polygons.** An obstacle's footprint is the convex hull of its vertices projected on
   N-E: the exact cross-section of a box or vertical prism, and conservative for a polytope with
   slanted faces. It is grown by the clearance with each footprint edge moved out by ``r`` and each
@@ -500,7 +501,12 @@ def _candidates(st: _Stack, leg: _Leg, box_lo: FloatArray,
     keep = (leg.blocking[st.owner] & np.all((st.V >= box_lo[:2] - 1e-9) & (st.V <= box_hi[:2] + 1e-9), axis=1)
             & ~st.in_other[:, leg.blocking].any(axis=1))
     V = st.V[keep]
-    nodes = np.vstack([ends, np.column_stack([V, _leg_d(leg.a, leg.b, V)])])
+    d = _leg_d(leg.a, leg.b, V)
+    d_lo = max(float(box_lo[2]), min(float(leg.a[2]), float(leg.b[2])))
+    d_hi = min(float(box_hi[2]), max(float(leg.a[2]), float(leg.b[2])))
+    if d_lo <= d_hi:        # inside the box too (a start on the ground lies below it)
+        d = np.clip(d, d_lo, d_hi)
+    nodes = np.vstack([ends, np.column_stack([V, d])])
     return nodes, np.vstack([end_nbr, st.nbr[keep]])
 
 

@@ -179,6 +179,14 @@ def test_the_detour_keeps_a_climbing_legs_slope() -> None:
     np.testing.assert_allclose(ins[:, 2], -1.0 - 2.0 * ins[:, 0] / 10.0)  # D of the projection on the leg
 
 
+def test_detour_waypoints_of_a_leg_from_the_ground_stay_inside_the_position_box() -> None:
+    box = Polytope.box((1.0, -1.0, -5.0), (2.0, 1.0, 0.0))
+    plan = detour((0.0, 0.0, 0.0), [(10.0, 0.0, -2.0)], [box], box_hi_ned=(50.0, 50.0, -0.5))
+    assert plan.flyable and plan.inserted.sum() >= 2
+    ins = plan.waypoints_ned[plan.inserted]
+    assert np.all(ins[:, 2] <= -0.5) and np.all(ins[:, 2] >= -2.0)
+
+
 def test_a_leg_that_is_clear_but_has_no_qualifying_face_is_split() -> None:
     # the leg passes the box's corner diagonally 0.71 m off: clear of 0.5 m, perceived (1.5 m), and no
     # face of the box has both ends outside it
