@@ -109,6 +109,11 @@ class DetourPlan:
 
 
 # -- geometry of one obstacle -----------------------------------------------------------------------
+def _shift(x: FloatArray, k: int) -> FloatArray:
+    """``x[(i + k) % n]`` along the first axis (np.roll(x, -k, axis=0), without its overhead)."""
+    return np.concatenate((x[k:], x[:k]))
+
+
 def _hull(points: FloatArray) -> FloatArray:
     """Convex hull (counter-clockwise in N-E, no collinear points) by the monotone chain."""
     pts = np.array(sorted({(round(float(p[0]), 12), round(float(p[1]), 12)) for p in points}))
@@ -133,7 +138,7 @@ def _grown_normals(poly: Polytope) -> tuple[FloatArray, FloatArray]:
     """Outward unit normals (G, 2) of the bevelled clearance polygon, in order, and the footprint's
     support ``max_p n.p`` (G,) along each: the polygon grown by r is ``{x : n.x <= support + r}``."""
     hull = _hull(poly.vertices[:, :2])
-    edges = np.roll(hull, -1, axis=0) - hull
+    edges = _shift(hull, 1) - hull
     normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)       # outward for counter-clockwise
     normals /= np.linalg.norm(normals, axis=1)[:, None]
     ang = [math.atan2(float(n[1]), float(n[0])) for n in normals]
@@ -153,8 +158,8 @@ def _grown_normals(poly: Polytope) -> tuple[FloatArray, FloatArray]:
 
 def _polygon_vertices(N: FloatArray, offsets: FloatArray) -> FloatArray:
     """Vertices of ``{x : N x <= offsets}`` (normals in angular order): consecutive lines met."""
-    N1 = np.roll(N, -1, axis=0)
-    o1 = np.roll(offsets, -1)
+    N1 = _shift(N, 1)
+    o1 = _shift(offsets, 1)
     det = N[:, 0] * N1[:, 1] - N[:, 1] * N1[:, 0]
     x = (offsets * N1[:, 1] - o1 * N[:, 1]) / det
     y = (N[:, 0] * o1 - N1[:, 0] * offsets) / det
@@ -169,11 +174,10 @@ def clearance_polygon(poly: Polytope, radius_m: float) -> FloatArray:
 
 
 # -- all obstacles, padded to the same number of faces ----------------------------------------------
-def _pad(rows: list[FloatArray], offsets: list[FloatArray]) -> tuple[FloatArray, FloatArray]:
+def _pad(rows: list[FloatArray], offsets: list[FloatArray], dim: int) -> tuple[FloatArray, FloatArray]:
     """(n, G, dim) normals and (n, G) offsets; padding rows 0.x <= 1 constrain nothing (and a padded
     face of a polytope, 0.x - 1 = -1, never has a point outside it)."""
     g = max((r.shape[0] for r in rows), default=1)
-    dim = rows[0].shape[1] if rows else 2
     N = np.zeros((len(rows), g, dim))
     o = np.ones((len(rows), g))
     for k, (r, b) in enumerate(zip(rows, offsets, strict=True)):
@@ -198,13 +202,13 @@ class _Stack:
             supports.append(sup)
         self.vertices2 = [_polygon_vertices(N, sup + clearance_m + VERTEX_EPS_M)
                           for N, sup in zip(normals, supports, strict=True)]
-        self.N2, self.o2 = _pad(normals, [sup + clearance_m for sup in supports])
+        self.N2, self.o2 = _pad(normals, [sup + clearance_m for sup in supports], 2)
         up_down = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
         self.Np, self.op = _pad(
             [np.vstack([np.column_stack([N, np.zeros(N.shape[0])]), up_down]) for N in normals],
             [np.concatenate([sup, [bot, -top]]) + perception_m
-             for sup, top, bot in zip(supports, self.d_top, self.d_bot, strict=True)])
-        self.A3, self.b3 = _pad([o.A for o in obstacles], [o.b for o in obstacles])
+             for sup, top, bot in zip(supports, self.d_top, self.d_bot, strict=True)], 3)
+        self.A3, self.b3 = _pad([o.A for o in obstacles], [o.b for o in obstacles], 3)
         # bounding circles (N-E) of the clearance polygons and of the perception regions
         self.center = np.array([v.mean(axis=0) for v in self.vertices2]).reshape(-1, 2)
         self.rad2 = np.array([np.linalg.norm(v - c, axis=1).max() for v, c in
@@ -216,15 +220,11 @@ class _Stack:
         self.owner = np.concatenate([np.full(v.shape[0], j, dtype=np.int64)
                                      for j, v in enumerate(self.vertices2)]) if obstacles \
             else np.zeros(0, dtype=np.int64)
-        self.nbr = (np.vstack([np.stack([np.roll(v, 1, axis=0), np.roll(v, -1, axis=0)], axis=1)
+        self.nbr = (np.vstack([np.stack([_shift(v, -1), _shift(v, 1)], axis=1)
                                for v in self.vertices2]) if obstacles else np.zeros((0, 2, 2)))
         depth = np.min(self.o2[None, :, :] - np.einsum("bgi,vi->vbg", self.N2, self.V), axis=2)
         self.in_other = depth > _T_TOL                               # (vertices, obstacles)
         self.in_other[np.arange(self.V.shape[0]), self.owner] = False
-
-    def inside2(self, j: int, p: FloatArray) -> bool:
-        """p (N, E) strictly inside obstacle j's clearance polygon."""
-        return bool(np.min(self.o2[j] - self.N2[j] @ p[:2]) > _T_TOL)
 
 
 def _overlap(num: FloatArray, den: FloatArray, closed: bool) -> BoolArray:
@@ -451,17 +451,21 @@ def plan_detours(
     def fmt(p: FloatArray) -> str:
         return f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f})"
 
+    # (points, obstacles): strictly inside the polytope; strictly inside its clearance polygon
+    inside = np.all(np.einsum("ngi,pi->png", st.A3, pts) - st.b3[None] < 0.0, axis=2)
+    near = np.min(st.o2[None] - np.einsum("ngi,pi->png", st.N2, pts[:, :2]), axis=2) > _T_TOL
     for k in range(wps.shape[0]):
         a, b = pts[k], pts[k + 1]
         blocking = _spanning(st, min(a[2], b[2]), max(a[2], b[2]), clearance_m)
         leg = _Leg(a, b, blocking)
         ends_ok = True
-        for p, pname in ((a, point_names[k]), (b, point_names[k + 1])):
-            for j, o in enumerate(obstacles):
-                if o.contains(p):
+        for i, p in ((k, a), (k + 1, b)):
+            pname = point_names[i]
+            for j in np.flatnonzero(inside[i] | (blocking & near[i])).tolist():
+                if inside[i, j]:
                     problems[f"{pname} {fmt(p)} is inside obstacle '{labels[j]}'"] = None
                     ends_ok = False
-                elif blocking[j] and st.inside2(j, p):
+                else:
                     problems[f"{pname} {fmt(p)} is within the detour clearance of {clearance_m:g} m of "
                              f"obstacle '{labels[j]}', so no detour can keep it: move the waypoint "
                              "or lower detour_clearance_m"] = None

@@ -354,3 +354,10 @@ def test_over_the_top_rises_above_a_taller_obstacle_on_the_crossing() -> None:
 def test_names_must_match_the_obstacles() -> None:
     with pytest.raises(ValueError, match="names"):
         detour((0, 0, -1), [(1, 0, -1)], [Polytope.box((4, 4, -1), (5, 5, 0))], names=["a", "b"])
+
+
+def test_no_obstacles_or_no_waypoints() -> None:
+    empty = detour((0.0, 0.0, -1.0), np.zeros((0, 3)), [])
+    assert empty.flyable and empty.waypoints_ned.shape == (0, 3) and empty.source_index.size == 0
+    alone = detour((0.0, 0.0, -1.0), [(5.0, 0.0, -1.0)], [])
+    assert alone.flyable and alone.waypoints_ned.tolist() == [[5.0, 0.0, -1.0]]
