@@ -190,7 +190,8 @@ class _Stack:
     """Every obstacle's clearance polygon (2-D, at r = clearance), perception region and faces (3-D),
     padded to common face counts, with bounding boxes to skip the far ones."""
 
-    def __init__(self, obstacles: Sequence[Polytope], clearance_m: float, perception_m: float) -> None:
+    def __init__(self, obstacles: Sequence[Polytope], clearance_m: float, perception_m: float,
+                 corner_cut_m: float = 0.0) -> None:
         self.n = len(obstacles)
         self.perception_m = perception_m
         self.d_top = np.array([float(o.vertices[:, 2].min()) for o in obstacles])
@@ -200,7 +201,7 @@ class _Stack:
             N, sup = _grown_normals(o)
             normals.append(N)
             supports.append(sup)
-        self.vertices2 = [_polygon_vertices(N, sup + clearance_m + VERTEX_EPS_M)
+        self.vertices2 = [_polygon_vertices(N, sup + clearance_m + corner_cut_m + VERTEX_EPS_M)
                           for N, sup in zip(normals, supports, strict=True)]
         self.N2, self.o2 = _pad(normals, [sup + clearance_m for sup in supports], 2)
         up_down = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
@@ -423,8 +424,16 @@ def plan_detours(
     perception_m: float,
     names: Sequence[str] | None = None,
     over_the_top: bool = False,
+    corner_cut_m: float = 0.0,
 ) -> DetourPlan:
     """Insert detour waypoints where a leg needs them (module docstring); legs start at ``start_ned``.
+
+    ``corner_cut_m``: the inserted waypoints lie this much further out than the clearance. The
+    guidance switches to the next waypoint as soon as it is within lambda of one (24), so it cuts
+    each corner of a detour by up to lambda, towards the obstacle it bends around: with the corner
+    points lambda further out the cut corner still keeps the clearance (the pipeline passes the
+    largest lambda). The legs are still checked against the clearance alone; the path is the
+    shortest through these corner points.
 
     ``obstacles`` are the polytopes the guidance flies with (margins applied); ``names`` name them in
     problems (default: their ``name``, else "obstacle k"). The position box bounds the inserted
@@ -440,7 +449,7 @@ def plan_detours(
     labels = [names[j] if names is not None else (o.name or f"obstacle {j + 1}")
               for j, o in enumerate(obstacles)]
     clearance_m = max(float(clearance_m), 0.0)
-    st = _Stack(obstacles, clearance_m, float(perception_m))
+    st = _Stack(obstacles, clearance_m, float(perception_m), max(float(corner_cut_m), 0.0))
     pts = np.vstack([start[None, :], wps])
     point_names = ["the start point"] + [f"waypoint {k + 1}" for k in range(wps.shape[0])]
     problems: dict[str, None] = {}

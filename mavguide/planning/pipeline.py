@@ -158,7 +158,8 @@ def plan_flight(
         if plan_detours is not None:
             plan = plan_detours(start, w0, obs, box_lo_ned=box_lo, box_hi_ned=box_hi,
                                 clearance_m=cfg.detour_clearance_m, perception_m=cfg.perception_m,
-                                names=obs_names, over_the_top=cfg.detour_over_top)
+                                names=obs_names, over_the_top=cfg.detour_over_top,
+                                corner_cut_m=float(np.max(rad0)) if n else 0.0)
             w = np.asarray(plan.waypoints_ned, dtype=float).reshape(-1, 3)
             inserted = np.asarray(plan.inserted, dtype=bool)
             source = np.asarray(plan.source_index, dtype=np.int64)

@@ -171,6 +171,35 @@ def test_a_leg_through_a_box_goes_round_the_bevelled_corners() -> None:
     assert np.allclose(np.abs(plan.waypoints_ned[:2, 1]), 1.0 + r)   # one side or the other
 
 
+def test_corner_points_lie_a_corner_cut_further_out_so_a_cut_corner_keeps_the_clearance() -> None:
+    """The guidance switches lambda before a waypoint (24): the pipeline moves the detour's corners
+    lambda further out. Flying the chord from lambda before a corner to lambda after it keeps the
+    clearance from the box (sampled), which it does not with the corners at the clearance itself."""
+    box = Polytope.box((4.0, -1.0, -5.0), (6.0, 1.0, 0.0), name="box_a")
+    a, b = (0.0, 0.0, -1.0), (10.0, 0.0, -1.0)
+    lam, clear = 0.5, 0.5
+
+    def cut_clearance(plan: DetourPlan) -> float:
+        pts = full_path(a, plan)
+        worst = math.inf
+        for k in range(1, len(pts) - 1):        # every bend: from lambda before it to lambda after
+            p, q, r = pts[k - 1], pts[k], pts[k + 1]
+            u = q - (q - p) / np.linalg.norm(q - p) * min(lam, np.linalg.norm(q - p))
+            w = q + (r - q) / np.linalg.norm(r - q) * min(lam, np.linalg.norm(r - q))
+            for t in np.linspace(0.0, 1.0, 41):
+                worst = min(worst, distance(box, u + t * (w - u)))
+        return worst
+
+    plain = detour(a, [b], [box])
+    moved = plan_detours(a, [b], [box], box_lo_ned=(-20, -20, -10), box_hi_ned=(20, 20, 0),
+                         clearance_m=clear, perception_m=1.5, corner_cut_m=lam)
+    assert plain.flyable and moved.flyable
+    assert cut_clearance(plain) < clear - 0.05          # the cut corner comes closer than the clearance
+    assert cut_clearance(moved) >= clear - 1e-6
+    r = clear + lam + VERTEX_EPS_M
+    assert np.allclose(np.abs(moved.waypoints_ned[:2, 1]), 1.0 + r)
+
+
 def test_the_detour_keeps_a_climbing_legs_slope() -> None:
     box = Polytope.box((4.0, -1.0, -8.0), (6.0, 1.0, 0.0))
     plan = detour((0.0, 0.0, -1.0), [(10.0, 0.0, -3.0)], [box])
