@@ -24,7 +24,7 @@ from mavguide.guidance.takeoff import Takeoff, TakeoffSettings
 from mavguide.guidance.types import Command
 from mavguide.service.config import ServiceConfig, mode_name
 from mavguide.service.failsafe import HeartbeatWatch, SolverWatch, StaleWatch
-from mavguide.service.flightlog import FlightLog, Tlog, new_flight_dir
+from mavguide.service.flightlog import FlightLog, LogWriter, Opener, Tlog, new_flight_dir
 from mavguide.service.link import Link, LinkError, mavlink
 from mavguide.service.plan import FlightSetup, Refused, prepare_flight
 from mavguide.service.sdnotify import SdNotify
@@ -83,8 +83,11 @@ class Service:
 
     def __init__(self, cfg: ServiceConfig, *, guidance_factory: GuidanceFactory | None = None,
                  out: Printer | None = None, notifier: SdNotify | None = None,
-                 startup_timeout_s: float | None = None) -> None:
+                 startup_timeout_s: float | None = None, log_opener: Opener = open) -> None:
+        """``log_opener`` opens the log files (``open``; a test or ``mavguide latency --slow-log-ms``
+        gives a slow one)."""
         self.cfg = cfg
+        self._log_opener = log_opener
         self.out = out or journal_printer()
         self.notifier = notifier or SdNotify()
         self.guidance_factory = guidance_factory or default_guidance_factory
@@ -102,6 +105,7 @@ class Service:
         self.folder: Path | None = None
         self.flightlog: FlightLog | None = None
         self.tlog: Tlog | None = None
+        self.log_writer: LogWriter | None = None
         self.link = Link(cfg.link, self._on_message, self._on_raw, out=self.out,
                          angle_boost=cfg.vehicle.angle_boost)
         self.last_cmd: Command | None = None
@@ -971,9 +975,12 @@ class Service:
             return
         try:
             self.folder = new_flight_dir(self.cfg.path(d))
-            self.flightlog = FlightLog(self.folder, warn=self.out)
+            self.log_writer = LogWriter(warn=self.out)
+            self.flightlog = FlightLog(self.folder, warn=self.out, writer=self.log_writer,
+                                       opener=self._log_opener)
             if self.cfg.log.tlog:
-                self.tlog = Tlog(self.folder / "mavlink.tlog", warn=self.out)
+                self.tlog = Tlog(self.folder / "mavlink.tlog", warn=self.out, writer=self.log_writer,
+                                 opener=self._log_opener)
         except OSError as e:
             where = self.cfg.path(d)
             raise Refused(f"log.directory: cannot write flight logs in {where}: {e.strerror}") from None
@@ -986,6 +993,11 @@ class Service:
             self.flightlog.close()
         if self.tlog is not None:
             self.tlog.close()
+        if self.log_writer is not None:
+            self.log_writer.close()
+            said = self.log_writer.summary()
+            if said is not None:
+                self.out(said)
 
 
 def _rss_mb() -> float:

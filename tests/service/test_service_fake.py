@@ -7,6 +7,7 @@ freezes for longer than the bound, LAND (9) is requested and no attitude target 
 from __future__ import annotations
 
 import asyncio
+import threading
 from typing import Any
 
 import numpy as np
@@ -553,4 +554,84 @@ def test_a_restart_in_flight_whose_heartbeat_comes_first_is_a_restart_in_flight(
         code = asyncio.run(run_with(svc, script))
     assert any("vehicle restarted in flight" in ln for ln in lines), lines
     assert code == EXIT_REFUSED
+
+
+# -- issue 14: the logs' disk is off the control path ---------------------------------------------
+class Gate:
+    """Holds every log write while closed; says when the log writer is stuck in one."""
+
+    def __init__(self) -> None:
+        self.open = threading.Event()
+        self.open.set()
+        self.writer_stuck = threading.Event()
+
+    def passing(self) -> None:
+        if not self.open.is_set():
+            self.writer_stuck.set()
+            self.open.wait(60)
+
+
+class GatedFile:
+    """A log file whose writes wait at the gate (a disk that stops answering)."""
+
+    def __init__(self, f: Any, gate: Gate) -> None:
+        self.f, self.gate = f, gate
+
+    def write(self, data: Any) -> int:
+        self.gate.passing()
+        return int(self.f.write(data))
+
+    def flush(self) -> None:
+        self.gate.passing()
+        self.f.flush()
+
+    def close(self) -> None:
+        self.f.close()
+
+    def __enter__(self) -> GatedFile:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def test_a_log_disk_that_stops_answering_does_not_hold_up_the_commands(tmp_path: Any,
+                                                                      patched_plan: Any) -> None:
+    """While every write to the flight log and the tlog is stuck, each position sample still gets its
+    SET_ATTITUDE_TARGET (counted by messages: before, the writes ran in the message callback and the
+    whole loop stopped with the disk); once the disk answers, no row is missing."""
+    gate = Gate()
+    window: dict[str, int] = {}
+
+    def gated_open(*args: Any, **kw: Any) -> Any:
+        return GatedFile(open(*args, **kw), gate)  # noqa: SIM115
+
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path, exit_when_hovering_s=1.0), guidance_factory=toy_factory(),
+                      out=lines.append, startup_timeout_s=10, log_opener=gated_open)
+
+        def watch() -> None:         # on its own thread: the service's loop may be the one stuck
+            if not gate.writer_stuck.wait(30):
+                return
+            t0, p0 = len(v.targets), v.positions_sent
+            v.wait(lambda: len(v.targets) >= t0 + 40, timeout_s=20)
+            window["targets"], window["positions"] = len(v.targets) - t0, v.positions_sent - p0
+            gate.open.set()
+
+        watcher = threading.Thread(target=watch, daemon=True)
+        watcher.start()
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            gate.open.clear()
+
+        code = asyncio.run(run_with(svc, script, timeout_s=90))
+        watcher.join(5)
+    assert window, "the log writer never got stuck"
+    assert window["targets"] >= 40, window                     # commands went on while the disk was stuck
+    assert window["targets"] >= window["positions"] - 3, window  # one per sample (samples on the wire aside)
+    assert code == EXIT_OK, lines
+    assert svc.log_writer is not None and svc.log_writer.dropped == {}
+    assert len(read_flight_csv(svc.folder / "flight.csv")["p_n"]) == svc.steps
 
