@@ -55,6 +55,7 @@ MAX_SPEED_MPS = 200.0         # |v| of LOCAL_POSITION_NED
 MAX_RATE_RADPS = 50.0         # body rates of ATTITUDE (gyros saturate near 35 rad/s)
 MAX_ALT_MM = 100_000_000      # |altitude| of GPS_GLOBAL_ORIGIN / HOME_POSITION: 100 km
 REPORT_PERIOD_S = 10.0        # at most one counters line this often
+READ_BATCH = 200             # messages per readable event before the loop's other callbacks get a turn
 BOOST_READ_TRIES = 5          # ATC_ANGLE_BOOST requests (one per vehicle heartbeat) before giving up
 
 
@@ -210,7 +211,7 @@ class Link:
     def _readable(self) -> None:
         if self.conn is None:
             return
-        for _ in range(200):
+        for _ in range(READ_BATCH):
             t = time.perf_counter()  # the receipt of the datagram this message comes in
             try:
                 msg = self.conn.recv_msg()
@@ -225,6 +226,11 @@ class Link:
             self._dispatch(msg, self._msg_t if self._msg_t is not None else t)
             if self.conn is None:
                 return
+        else:
+            # more may wait in the parser (or a UDP datagram's remaining messages), which the
+            # descriptor no longer signals: go on after the loop's other callbacks had their turn
+            if self._loop is not None:
+                self._loop.call_soon(self._readable)
         if time.monotonic() - self._report_wall >= REPORT_PERIOD_S:
             self._report()
         if self.conn is not None and self.conn.fd != self._fd and self._loop is not None:
