@@ -49,6 +49,7 @@ DISARM_CONFIRM_S = 0.5      # a disarm ends the run only if no restart shows up 
 MSG_SYSTEM_TIME = 2
 STREAMS_RETRY_S = 1.0       # vehicle seconds without a position sample before the streams are asked again
 HANDOVER_HOLD_MAX_S = 15.0  # vehicle s of holding the last waypoint before a LAND/RTL hand-over at most
+EMERGENCY_REOPEN_S = 3.0    # wall s of reopening a closed link to command the failsafe mode (SIGTERM, error)
 STATUS_EVERY_S = 30.0       # vehicle seconds between two "status:" lines while flying
 KEEP_LATENCIES = 6000       # latency samples kept for the summaries (10 min at 10 Hz): memory stays flat
 
@@ -187,6 +188,7 @@ class Service:
                 t.cancel()
             await asyncio.gather(*background, return_exceptions=True)
             self.notifier.stopping()
+            self.notifier.close()
             self._close_logs()
             self.link.close()
 
@@ -953,7 +955,7 @@ class Service:
             await self._emergency_failsafe("service stopping")
 
     async def _emergency_failsafe(self, reason: str = "internal error") -> None:
-        if self.link.conn is None:
+        if self.link.conn is None and not await self._reopen_for_failsafe():
             return
         s = self.tracker.state
         if not s.armed or s.in_mode(self.cfg.failsafe_mode):
@@ -967,6 +969,20 @@ class Service:
         ok = await self._wait_state(lambda st: st.in_mode(fm), 3.0, lambda: self.link.set_mode(fm))
         self.link.set_mode(fm)
         self.out(f"vehicle in {mode_name(fm)}" if ok else f"WARNING: no confirmation of {mode_name(fm)}")
+
+    async def _reopen_for_failsafe(self) -> bool:
+        """The link is closed (being reopened after a loss, e.g. a serial device that went away): try
+        to open it for EMERGENCY_REOPEN_S, so that the failsafe mode can still be commanded."""
+        t0 = time.monotonic()
+        while True:
+            try:
+                self.link.open()
+                return True
+            except LinkError as e:
+                if time.monotonic() - t0 > EMERGENCY_REOPEN_S:
+                    self.out(f"ERROR: {e}: the failsafe mode could not be commanded")
+                    return False
+            await asyncio.sleep(0.25)
 
     # -- logs ---------------------------------------------------------------------------------
     def _open_logs(self) -> None:

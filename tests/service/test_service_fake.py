@@ -635,3 +635,31 @@ def test_a_log_disk_that_stops_answering_does_not_hold_up_the_commands(tmp_path:
     assert svc.log_writer is not None and svc.log_writer.dropped == {}
     assert len(read_flight_csv(svc.folder / "flight.csv")["p_n"]) == svc.steps
 
+
+def test_sigterm_while_the_link_is_reopening_still_commands_the_failsafe_mode(
+        tmp_path: Any, patched_plan: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The link was closed for a reopen (a serial device gone for a moment) when SIGTERM comes: the
+    service opens it again to command the failsafe mode instead of leaving the vehicle guided."""
+    from mavguide.service.link import LinkError
+
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lambda s: None,
+                      startup_timeout_s=10)
+        real_open = svc.link.open
+        tries: list[int] = []
+
+        def flaky_open() -> None:
+            tries.append(1)
+            if len(tries) == 1:
+                raise LinkError("cannot open link: the device is not there yet")
+            real_open()
+
+        async def script() -> None:
+            await until(lambda: v.p[2] < -1.0)
+            svc.link.close()                                   # reopening: closed, not open yet
+            monkeypatch.setattr(svc.link, "open", flaky_open)
+            svc.request_stop()
+
+        code = asyncio.run(run_with(svc, script))
+        assert v.mode == LAND
+    assert code == EXIT_OK and len(tries) >= 2
