@@ -83,7 +83,7 @@ class GuidanceConfig(_Strict):
         description="the vehicle's attitude/thrust response lag to a command (s): used by braking "
         "perception, the waypoint approach and check's flight prediction (0.15 s: with it the design "
         "model predicts the paper mission's closest approach that the real ArduCopter SITL flew, "
-        "1.04 m; docs/guidance.md; the recommended profile counts on 0.3 s)",
+        "1.04 m; docs/guidance.md; the recommended profile counts on 0.25 s)",
     )
     brake_fraction: float = Field(
         0.5, gt=0.0, le=1.0,
@@ -166,7 +166,7 @@ class GuidanceConfig(_Strict):
 # docs/guidance.md, "The recommended profile".
 RECOMMENDED_PROFILE: dict[str, object] = {
     "limits": "vehicle",
-    "response_lag_s": 0.3,
+    "response_lag_s": 0.25,
     "perception_mode": "braking",
     "approach": "decelerate",
     "reference_mode": "hold_at_waypoint",

@@ -42,7 +42,7 @@ guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (
   #                                 # tilt_max_deg) and the hover throttle (±4 N per axis at 30 deg, 1 kg)
   # perception_mode: braking        # fixed: beta only. braking: also the stopping distance + margin
   # perception_margin_m: 0.5        # added to the stopping distance (m)
-  # response_lag_s: 0.3             # the vehicle's response lag (s): braking, approach, prediction
+  # response_lag_s: 0.25            # the vehicle's response lag (s): braking, approach, prediction
   #                                 # (paper profile: 0.15, fitted to the real ArduCopter's flight)
   # brake_fraction: 0.5             # share of the lateral bound the braking rules count on
   # approach: decelerate            # paper: v-bar up to each waypoint. decelerate: slow into each

@@ -58,6 +58,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="comma-separated layouts (default: all: " + ", ".join(x.name for x in LAYOUTS) + ")")
     p.add_argument("--no-figure", dest="figure", action="store_false", help="no layouts.png")
     p.add_argument("--workers", type=int, default=None, help="worker processes (default: the CPU cores)")
+    p.add_argument("--hover-throttle", choices=("true", "nominal"), default="true",
+                   help="the hover throttle the guidance flies with: each drawn vehicle's own (default: "
+                        "what the service flies, MOT_THST_HOVER refined in the take-off climb) or the "
+                        "nominal one for every vehicle (issue 5's campaigns)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -102,7 +106,8 @@ def run_layout(layout: Layout, profile: str, args: argparse.Namespace, out: Path
         return {"layout": layout.name, "profile": profile, "check": verdict, "campaign": None,
                 "error": str(e)}
     args_run = argparse.Namespace(
-        gains="arducopter", uncertainty=True, gusts=True, wind=(0.0, 0.0, 0.0), hover_throttle="nominal",
+        gains="arducopter", uncertainty=True, gusts=True, wind=(0.0, 0.0, 0.0),
+        hover_throttle=args.hover_throttle,
         physics_hz=500.0, store_hz=50.0, max_time=60.0, settle=4.0, guard=0.0,
         workers=args.workers, chunk_size=None, quiet=args.quiet, plots=False)
     settings = _settings(args_run, guidance, args.runs, args.seed)
@@ -207,7 +212,7 @@ def main(args: argparse.Namespace) -> int:
         text = ("# Layouts beyond the paper: check's verdict and the Monte Carlo\n\n"
                 "`mavguide-sitl montecarlo-layouts` "
                 f"(runs {args.runs}, seed {args.seed}, ArduCopter-like attitude loop, Table 1 uncertainty, "
-                "the paper's gusts).\n\n" + table(rows))
+                f"the paper's gusts, hover throttle: {args.hover_throttle}).\n\n" + table(rows))
         _atomic_write(out / "layouts.md", lambda f: f.write(text), mode="w")
         _atomic_write(out / "layouts.json", lambda f: f.write(json.dumps(rows, indent=1)), mode="w")
         print(f"wrote {out / 'layouts.md'} and {out / 'layouts.json'}")

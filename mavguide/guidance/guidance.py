@@ -37,11 +37,13 @@ Beyond the paper (opt-in, all on with ``profile: recommended``; defaults keep (1
   distance the vehicle needs to stop from its current speed (its response lag at that speed plus
   v^2 / 2a with ``brake_fraction`` of the lateral bound), plus ``perception_margin_m``: an obstacle
   is taken into account while the vehicle could not stop before it. From 3 m/s with ±4 N per axis
-  (30 degrees) that is 0.9 + 2.25 + 0.5 = 3.65 m instead of 1.5 m. ``perception_radius_m`` is the
+  (30 degrees) and a 0.25 s lag that is 0.75 + 2.25 + 0.5 = 3.5 m instead of 1.5 m. ``perception_radius_m`` is the
   last step's radius.
 * ``approach: decelerate``: the reference (19)-(21) is capped by a braking profile that passes each
   waypoint at the speed from which the overshoot stays within ``overshoot_max_m`` (default lambda)
-  and stops at the last one and at holds (:func:`mavguide.guidance.reference.approach_speeds`).
+  and stops at the last one and at holds (:func:`mavguide.guidance.reference.approach_speeds`);
+  the braking starts ``APPROACH_LEAD`` response lags' travel early, and the reference speeds up
+  from the vehicle's own speed along the leg at most at the braking deceleration.
 
 Why the default leaves the paper's behaviour alone in normal flight: the trapezoidal displacement
 differs from the true one by at most a_max T^2 / 2 = 0.1 m (a_max = 20 m/s^2 of the paper's thrust
@@ -71,6 +73,13 @@ from mavguide.guidance.reference import WaypointSwitcher, approach_speeds, refer
 from mavguide.guidance.types import Command, SolverStatus
 
 FloatArray = npt.NDArray[np.float64]
+
+
+APPROACH_LEAD = 2.0
+"""approach 'decelerate' brakes as if each waypoint were this many response lags' travel nearer:
+one lag for the vehicle's answer, one for the MPC's, whose model has no lag and brakes late
+(measured: ``mavguide-sitl montecarlo-layouts``, the 4belito layout's weakest vehicles overshoot
+the last waypoint by 0.8 m with 1 lag, stay within lambda with 2)."""
 
 
 @lru_cache(maxsize=16)
@@ -246,7 +255,14 @@ class Guidance:
         rows = obstacle_constraints(self._obstacle_set, p, self._switcher.previous_ned, w_j,
                                     beta)                                   # (14)-(18)
         avoiding = rows.count > 0
-        approach = None if self._approach_v is None else (float(self._approach_v[j]), self._brake)
+        approach = None
+        if self._approach_v is not None:
+            speed = float(np.sqrt(v @ v))
+            dw = w_j - p
+            dist = float(np.sqrt(dw @ dw))
+            along = float(v @ dw) / dist if dist > 1e-9 else 0.0
+            approach = (float(self._approach_v[j]), self._brake, APPROACH_LEAD * speed * cfg.response_lag_s,
+                        along)
         y_ref = reference_trajectory(
             p, w_j, float(self._speed[j]), cfg.horizon_n, cfg.sample_time_s,
             decelerate=avoiding, hold=self._switcher.finished or self._switcher.holding,

@@ -187,7 +187,7 @@ def reference_trajectory(
     decelerate: bool,
     hold: bool,
     mode: str = "paper",
-    approach: tuple[float, float] | None = None,
+    approach: tuple[float, ...] | None = None,
 ) -> FloatArray:
     """The reference (23) as an (N, 3) array of y-bar_{k+i|k}, i = 1..N.
 
@@ -198,9 +198,15 @@ def reference_trajectory(
     which it turns back. ``mode="hold_at_waypoint"`` stops the decelerated reference at ``w_ned``
     (t is capped at 2d/v). ``|w - p| < 1e-9`` m gives the waypoint itself on every row.
 
-    ``approach = (v_end, a)`` (approach 'decelerate', beyond the paper): the distance along ``n`` is
-    at most that of a point braking at ``a`` so as to pass ``w_ned`` at ``v_end`` (and to stop there
-    when ``v_end = 0``); the smaller of it and the form above is taken, row by row.
+    ``approach = (v_end, a[, lead_m[, v_now]])`` (approach 'decelerate', beyond the paper): the
+    distance along ``n`` is at most that of a point braking at ``a`` so as to pass ``w_ned`` at
+    ``v_end`` (and to stop there when ``v_end = 0``); the smaller of it and the form above is taken,
+    row by row. ``lead_m`` (default 0) starts that braking as if the waypoint were ``lead_m``
+    nearer: the caller's allowance for the vehicle's response lag (its speed times the lag), so a
+    vehicle that answers late still passes the waypoint at ``v_end``. ``v_now`` (default: none) is
+    the vehicle's speed along ``n``: the reference then also speeds up from it at most at ``a``
+    (``v_now t + a t^2 / 2``), so the MPC is not asked to catch a reference that runs away from a
+    vehicle at rest and then overshoots the braking that follows.
     """
     w = np.asarray(w_ned, dtype=float).reshape(3)
     if mode not in REFERENCE_MODES:
@@ -227,5 +233,10 @@ def reference_trajectory(
     else:
         s = v * t  # (19)
     if approach is not None:
-        s = np.minimum(s, _approach_distance(d, v, float(approach[0]), float(approach[1]), t))
+        v_end, a_b = float(approach[0]), float(approach[1])
+        lead = float(approach[2]) if len(approach) > 2 else 0.0
+        s = np.minimum(s, _approach_distance(max(d - lead, 0.0), v, v_end, a_b, t))
+        if len(approach) > 3:
+            v_now = max(float(approach[3]), 0.0)
+            s = np.minimum(s, v_now * t + 0.5 * a_b * t * t)
     return p + s[:, None] * n

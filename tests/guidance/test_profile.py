@@ -113,7 +113,8 @@ def test_braking_perception_sees_what_the_vehicle_cannot_stop_before() -> None:
     p, v = np.array([10.0, 0.0, -1.0]), np.array([3.0, 0.0, 0.0])
     fixed = Guidance(GuidanceConfig(limits="vehicle"), wps, [wall])
     assert not fixed.step(p, v).avoiding                   # beta = 1.5 m < 3 m
-    braking = Guidance(GuidanceConfig(limits="vehicle", perception_mode="braking"), wps, [wall])
+    braking = Guidance(GuidanceConfig(limits="vehicle", perception_mode="braking", response_lag_s=0.3), wps,
+                       [wall])
     cmd = braking.step(p, v)
     need = 3.0 * 0.3 + 3.0**2 / (2 * 0.5 * 4.0049) + 0.5   # lag + v^2 / 2a (half of ±4 N) + margin
     assert braking.perception_radius_m == pytest.approx(need, rel=1e-3)
@@ -134,3 +135,25 @@ def test_paper_config_flies_the_paper_formulas() -> None:
     assert prob is not None
     np.testing.assert_allclose(prob.y_ref[:, 0], 3.0 * 0.1 * np.arange(1, 21))  # (19)
     assert math.isfinite(cmd.thrust)
+
+
+def test_approach_reference_speeds_up_from_the_vehicles_speed_at_most_at_a() -> None:
+    p = np.array([0.0, 0.0, -1.0])
+    w = np.array([20.0, 0.0, -1.0])
+    ref = reference_trajectory(p, w, 3.0, 20, 0.1, decelerate=False, hold=False,
+                               approach=(0.0, 2.0, 0.0, 0.0))          # at rest
+    t = 0.1 * np.arange(1, 21)
+    np.testing.assert_allclose(ref[:, 0], np.minimum(3.0 * t, 0.5 * 2.0 * t * t))
+    moving = reference_trajectory(p, w, 3.0, 20, 0.1, decelerate=False, hold=False,
+                                  approach=(0.0, 2.0, 0.0, 3.0))       # already at v-bar: (19)
+    np.testing.assert_allclose(moving[:, 0], 3.0 * t)
+
+
+def test_approach_lead_starts_the_braking_earlier_and_still_ends_at_the_waypoint() -> None:
+    p = np.array([0.0, 0.0, 0.0])
+    w = np.array([3.0, 0.0, 0.0])
+    plain = reference_trajectory(p, w, 3.0, 30, 0.1, decelerate=False, hold=False, approach=(0.0, 2.0))
+    led = reference_trajectory(p, w, 3.0, 30, 0.1, decelerate=False, hold=False, approach=(0.0, 2.0, 1.0))
+    assert np.all(led[:, 0] <= plain[:, 0] + 1e-12)
+    assert led[-1, 0] == pytest.approx(2.0)           # stops the lead short of the waypoint
+    assert plain[-1, 0] == pytest.approx(3.0)

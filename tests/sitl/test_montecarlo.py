@@ -402,3 +402,33 @@ def test_figure_geometry_helpers() -> None:
     assert sorted(map(tuple, hull.tolist())) == [(0.0, 0.0), (0.0, 1.0), (1.0, 0.0), (1.0, 1.0)]
     stacked = padded([np.zeros((2, 3)), np.ones((3, 3))], fill=np.nan)
     assert stacked.shape == (2, 3, 3) and np.isnan(stacked[0, 2]).all() and (stacked[1] == 1).all()
+
+
+def test_layouts_check_refuses_what_collides_and_the_recommended_profile_flies_it(tmp_path: Path) -> None:
+    """montecarlo-layouts on the corner layout (issue 10): the paper's method is refused by check and
+    collides in flight; the recommended profile is called flyable and flies it without a collision,
+    inside lambda at the end."""
+    r = _cli("montecarlo-layouts", "--layouts", "corners", "--runs", "3", "--no-figure", "--quiet",
+             "--workers", "1", "--out", str(tmp_path / "lay"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    rows = {x["profile"]: x for x in json.loads((tmp_path / "lay" / "layouts.json").read_text())}
+    paper, rec = rows["paper"], rows["recommended"]
+    assert paper["check"]["flyable"] is False and paper["campaign"]["collided_runs"] == 3
+    assert rec["check"]["flyable"] is True and rec["campaign"]["collided_runs"] == 0
+    assert rec["campaign"]["completed"] == 3
+    assert rec["campaign"]["max_final_overshoot_m"] <= 0.5
+    assert "| corners | recommended | flyable |" in (tmp_path / "lay" / "layouts.md").read_text()
+
+
+def test_montecarlo_flies_the_detours_of_the_recommended_profile(tmp_path: Path) -> None:
+    """A leg straight through a box: with --profile recommended the campaign flies the planned
+    detour waypoints (the summary's waypoints include them) and never enters the box."""
+    obs = tmp_path / "o.yaml"
+    obs.write_text("frame: mission_home\nobstacles:\n  - name: across\n"
+                   "    box: {min_ned: [5.0, -1.0, -3.0], max_ned: [7.0, 3.0, 0.0]}\n")
+    r = _cli("montecarlo", "--obstacles", str(obs), "--runs", "2", "--workers", "1", "--quiet",
+             "--profile", "recommended", "--out", str(tmp_path / "rec"), cwd=tmp_path)
+    assert r.returncode == 0, r.stderr
+    s = json.loads((tmp_path / "rec" / "summary.json").read_text())
+    assert len(s["config"]["waypoints_ned"]) > 4           # the paper's four plus the detour points
+    assert s["collided_runs"] == 0 and s["completed"] == 2
