@@ -37,8 +37,8 @@ Beyond the paper (opt-in, all on with ``profile: recommended``; defaults keep (1
   distance the vehicle needs to stop from its current speed (its response lag at that speed plus
   v^2 / 2a with ``brake_fraction`` of the lateral bound), plus ``perception_margin_m``: an obstacle
   is taken into account while the vehicle could not stop before it. From 3 m/s with ±4 N per axis
-  (30 degrees) and a 0.25 s lag that is 0.75 + 2.25 + 0.5 = 3.5 m instead of 1.5 m. ``perception_radius_m`` is the
-  last step's radius.
+  (30 degrees) and a 0.25 s lag that is 0.75 + 2.25 + 0.5 = 3.5 m instead of 1.5 m.
+  ``perception_radius_m`` is the last step's radius.
 * ``approach: decelerate``: the reference (19)-(21) is capped by a braking profile that passes each
   waypoint at the speed from which the overshoot stays within ``overshoot_max_m`` (default lambda)
   and stops at the last one and at holds (:func:`mavguide.guidance.reference.approach_speeds`);

@@ -81,7 +81,8 @@ def test_4belito_takeoff_and_land_on_real_arducopter(tmp_path: Path, netns: tupl
 
 
 @pytest.mark.parametrize("layout", ["paper-obstacles.yaml", "layout-corners.yaml"])
-def test_recommended_profile_on_real_arducopter(tmp_path: Path, netns: tuple[Path, Path], layout: str) -> None:
+def test_recommended_profile_on_real_arducopter(tmp_path: Path, netns: tuple[Path, Path],
+                                                layout: str) -> None:
     """Issue 10: the recommended profile (vehicle limits, braking-aware perception, the decelerated
     approach) on the paper's square, with the paper's obstacles and with boxes 1 m beyond w2 and w3
     (where the paper's method collides in every Monte Carlo run): no obstacle entered, waypoints in
