@@ -90,3 +90,33 @@ def test_limit_tilt_keeps_a_tighter_configured_tilt() -> None:
 
     cfg, warnings = limit_tilt(GuidanceConfig(tilt_max_deg=20.0), 30.0)
     assert cfg.tilt_max_deg == 20.0 and warnings == []
+
+
+def test_run_refuses_what_check_predicts_unsafe_and_flies_the_recommended_profiles_plan() -> None:
+    """Issue 10 in the service: boxes 1 m beyond w2 and w3 are entered by the paper's method (the
+    prediction says where and why, and the refusal names the recommended profile); with
+    ``profile: recommended`` the plan is accepted, the box is the vehicle's (ANGLE_MAX 30 deg: 4 N
+    per axis for 1 kg, not the paper's 1 N) and a blocked leg gets detour waypoints with their lines."""
+    corners = {"obstacles": str(ROOT / "missions/layout-corners.yaml")}
+    with pytest.raises(Refused) as e:
+        prepare_flight(paper_cfg(**corners), origin=HOME, home=HOME, start_ned=np.zeros(3),
+                       hover_throttle=0.39, angle_max_deg=30.0, landed=True)
+    msg = str(e.value)
+    assert "not safe to fly as planned" in msg and "enters obstacle 'beyond_w2'" in msg
+    assert "a stop needs" in msg and "profile: recommended" in msg
+    rec = ServiceConfig(mission={"file": str(ROOT / "missions/paper.waypoints"), **corners},
+                        guidance={"profile": "recommended"})
+    s = prepare_flight(rec, origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39,
+                       angle_max_deg=30.0, landed=True)
+    f_xy = 1.0 * 9.81 * math.tan(math.radians(30.0)) / math.sqrt(2.0)
+    assert s.guidance_config.f_max_ned[0] == pytest.approx(f_xy)
+    assert s.guidance_config.tilt_max_deg == 30.0
+    assert any("predicted flight" in line for line in s.info)
+    blocked = ServiceConfig(mission={"file": str(ROOT / "missions/paper.waypoints"),
+                                     "obstacles": str(ROOT / "missions/layout-blocked.yaml")},
+                            guidance={"profile": "recommended"})
+    b = prepare_flight(blocked, origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39,
+                       angle_max_deg=30.0, landed=True)
+    assert len(b.waypoints_ned) > 4 and len(b.lines) == len(b.waypoints_ned)
+    assert set(b.lines) == {3, 4, 5, 6}          # inserted points carry the line of the leg's waypoint
+    assert any("detour waypoint" in line for line in b.info)
