@@ -514,6 +514,7 @@ def main_paper(args: argparse.Namespace) -> int:
                 guidance = _guidance_config(args, beta)
                 scenario = load_scenario(args.mission, args.obstacles, guidance)
                 guidance = fit_box(scenario, guidance, None)
+                scenario, _ = plan_scenario(scenario, guidance)   # the same pipeline (paper: as planned)
                 settings = _settings(args, guidance, args.runs, args.seed)
                 settings.validate()
                 d = prepare_out_dir(out / preset / f"beta{beta:g}")
