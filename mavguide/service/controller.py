@@ -404,12 +404,17 @@ class Service:
             self.phase = Phase.WAITING
             self.out(f"waiting for the pilot: arm and select {c.behaviour.mode}")
             self.notifier.status("waiting for the pilot")
-            if self.vehicle_restarts and s.armed and s.in_mode(gm):
-                self.out(f"the vehicle came back from a restart armed in {c.behaviour.mode}: not taking "
+            # armed in the guided mode already: after a restart, or at start with `arm: auto` (e.g. left
+            # so by a run that exited 3), that is nobody's hand-over: wait for the pilot to re-select it
+            if (self.vehicle_restarts or c.behaviour.arm == "auto") and s.armed and s.in_mode(gm):
+                how = "came back from a restart" if self.vehicle_restarts else "is already"
+                self.out(f"the vehicle {how} armed in {c.behaviour.mode}: not taking "
                          f"it; select another mode and then {c.behaviour.mode} again to hand it over")
                 while self.tracker.state.armed and self.tracker.state.in_mode(gm):
                     await asyncio.sleep(0.05)
-            while not (self.tracker.state.armed and self.tracker.state.in_mode(gm)):
+            # the hand-over as of a clock message of this boot: a restarted autopilot's first heartbeat
+            # (armed in the guided mode after a watchdog reset) comes before its clock says it restarted
+            while not (self.tracker.confirmed.armed and self.tracker.confirmed.in_mode(gm)):
                 await asyncio.sleep(0.05)
             self.out("pilot handed over")
         self._start_flying("flying the mission")

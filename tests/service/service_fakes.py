@@ -80,6 +80,7 @@ class Sent:
     mode: int
     armed: bool
     thrust: float
+    boot_ms: int = 0       # the target's time_boot_ms: the sample it answers
 
 
 @dataclass
@@ -96,6 +97,9 @@ class FakeVehicle:
     ignore_mode_commands: bool = False
     blackout: bool = False
     arming_delay_s: float = 0.0     # motors give no thrust this long after arming (ArduCopter: 2 s + spool)
+    send_origin: bool = True        # answers a request for GPS_GLOBAL_ORIGIN (False: no EKF origin yet)
+    refuse_arming: bool = False     # MAV_RESULT_DENIED to an arming command (a pre-arm check failing)
+    ignore_param_set: bool = False  # PARAM_SET unanswered and not applied (a write that never lands)
     targets: list[Sent] = field(default_factory=list)
     modes_requested: list[int] = field(default_factory=list)
     mode_requests: list[tuple[int, np.ndarray, np.ndarray]] = field(default_factory=list)  # mode, p, v
@@ -211,7 +215,8 @@ class FakeVehicle:
     def _handle(self, m: object) -> None:
         t = m.get_type()  # type: ignore[attr-defined]
         if t == "SET_ATTITUDE_TARGET":
-            self.targets.append(Sent(self.t, self.mode, self.armed, float(m.thrust)))  # type: ignore[attr-defined]
+            self.targets.append(Sent(self.t, self.mode, self.armed, float(m.thrust),  # type: ignore[attr-defined]
+                                     int(m.time_boot_ms)))  # type: ignore[attr-defined]
             if self.armed and self.mode in (4, 20):
                 self._have_target = True
                 self.q = np.array(m.q, dtype=float)  # type: ignore[attr-defined]
@@ -221,7 +226,7 @@ class FakeVehicle:
             if name in self.params:
                 self._send("param_value_send", name.encode(), self.params[name], ml.MAV_PARAM_TYPE_REAL32,
                            len(self.params), 0)
-        elif t == "PARAM_SET":
+        elif t == "PARAM_SET" and not self.ignore_param_set:
             name = m.param_id  # type: ignore[attr-defined]
             self.params[name] = float(m.param_value)  # type: ignore[attr-defined]
             self._send("param_value_send", name.encode(), self.params[name], ml.MAV_PARAM_TYPE_REAL32,
@@ -241,9 +246,12 @@ class FakeVehicle:
                     self.mode = int(p[1])
             elif c == ml.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.arm_requests.append(float(p[0]))
-                self.armed = p[0] == 1.0
+                if self.refuse_arming and p[0] == 1.0:
+                    result = ml.MAV_RESULT_DENIED
+                else:
+                    self.armed = p[0] == 1.0
             elif c == ml.MAV_CMD_REQUEST_MESSAGE:
-                if int(p[0]) == 49:
+                if int(p[0]) == 49 and self.send_origin:
                     self._send("gps_global_origin_send", -353632610, 1491652350, 584000, 0)
                 elif int(p[0]) == 242:
                     self._send("home_position_send", -353632610, 1491652350, 584000, 0, 0, 0,

@@ -38,9 +38,10 @@ LAND, LOITER, GUIDED_NOGPS = 9, 5, 20
 
 def make_cfg(port: int, tmp_path: Any, **behaviour: Any) -> ServiceConfig:
     fs = behaviour.pop("failsafe", {})
+    mission = behaviour.pop("mission", {"file": "unused.waypoints"})
     return ServiceConfig(
         link=LinkConfig(connection=f"udpout:127.0.0.1:{port}", time_scale=SPEEDUP),
-        mission=MissionConfig(file="unused.waypoints"),
+        mission=MissionConfig(**mission),
         behaviour=BehaviourConfig(**behaviour),
         failsafe=FailsafeConfig(**fs),
         log=LogConfig(directory=str(tmp_path / "logs")),
@@ -323,15 +324,23 @@ def test_vehicle_restart_in_flight_commands_the_failsafe_mode(tmp_path: Any, pat
         svc = Service(make_cfg(v.port, tmp_path), guidance_factory=toy_factory(), out=lines.append,
                       startup_timeout_s=10)
 
+        at: dict[str, Any] = {}
+
         async def script() -> None:
             await until(lambda: v.p[2] < -1.0)
+            at["old_ms"], at["n"] = int(v.t * 1000), len(v.targets)
             v.reboot_clock()
             await until(lambda: LAND in v.modes_requested)
+            await heartbeats_pass(v, 1)                   # 1 vehicle s of the new boot's samples
             v.armed = False
 
         code = asyncio.run(run_with(svc, script))
     assert code == EXIT_REFUSED
     assert any("vehicle restarted" in ln for ln in lines)
+    # stopped at once: no target answers a sample of the new boot (its clock restarted from 0); at
+    # most the one on the wire at the restart arrived after it
+    after = v.targets[at["n"]:]
+    assert len(after) <= 1 and all(t.boot_ms >= at["old_ms"] - 200 for t in after), after
 
 
 def test_a_crashing_monitor_task_is_not_silent(tmp_path: Any, patched_plan: Any,
@@ -529,6 +538,8 @@ def test_a_disarm_in_the_guided_mode_mid_mission_is_a_failure(tmp_path: Any, pat
         code = asyncio.run(run_with(svc, script))
     assert code == EXIT_REFUSED, lines
     assert any(ln.startswith("FAILSAFE") and "disarmed" in ln for ln in lines), lines
+    # hands off (no target beyond the heartbeat's delay) and no mode commanded to a disarmed vehicle
+    assert not commanded_while_not_guided(v) and v.modes_requested == [GUIDED_NOGPS], v.modes_requested
 
 
 @pytest.mark.parametrize("comes_back_armed", [False, True])
@@ -663,3 +674,181 @@ def test_sigterm_while_the_link_is_reopening_still_commands_the_failsafe_mode(
         code = asyncio.run(run_with(svc, script))
         assert v.mode == LAND
     assert code == EXIT_OK and len(tries) >= 2
+
+
+# -- issue 14: every refusal before anything is commanded -----------------------------------------
+def run_refused(v: FakeVehicle, tmp_path: Any, why: str, **behaviour: Any) -> list[str]:
+    """Run the service against ``v`` (entered): it must refuse with ``why`` in an ERROR line, say that
+    nothing was commanded, exit 1 and have sent no attitude target; returns what it said."""
+    lines: list[str] = []
+    svc = Service(make_cfg(v.port, tmp_path, **behaviour), guidance_factory=toy_factory(), out=lines.append,
+                  startup_timeout_s=10)
+    code = asyncio.run(run_with(svc, timeout_s=60))
+    assert code == EXIT_REFUSED, lines
+    assert any(ln.startswith("ERROR:") and why in ln for ln in lines), lines
+    assert lines[-1] == "not flying: nothing was commanded", lines
+    assert not v.targets and not v.armed
+    return lines
+
+
+def bundled_mission(**more: Any) -> dict[str, Any]:
+    from mavguide.files import bundled_path
+
+    return {"file": str(bundled_path("paper.waypoints")), **more}
+
+
+def test_no_ekf_origin_is_refused_before_anything_is_commanded(tmp_path: Any) -> None:
+    """The real plan (the bundled mission's global waypoints) needs the EKF origin: a vehicle that
+    never sends GPS_GLOBAL_ORIGIN is refused, neither armed nor switched to any mode."""
+    with FakeVehicle(speedup=SPEEDUP, send_origin=False) as v:
+        run_refused(v, tmp_path, "did not send its EKF origin (GPS_GLOBAL_ORIGIN)", mission=bundled_mission())
+    assert v.modes_requested == [] and v.arm_requests == []
+
+
+def test_waypoints_outside_the_fence_are_refused_before_anything_is_commanded(tmp_path: Any) -> None:
+    """An inclusion circle of 3 m around home: the bundled mission's w2..w4 (about 12 m out) lie
+    outside it; refused naming them, nothing armed or switched."""
+    fence = tmp_path / "fence.waypoints"
+    fence.write_text("QGC WPL 110\n0\t0\t3\t5003\t3\t0\t0\t0\t-35.363261\t149.165230\t0\t1\n")
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        lines = run_refused(v, tmp_path, "waypoints outside the fence: ",
+                            mission=bundled_mission(fence=str(fence)))
+    said = next(ln for ln in lines if "outside the fence" in ln)
+    assert said.endswith("#2, #3, #4"), said
+    assert v.modes_requested == [] and v.arm_requests == []
+
+
+@pytest.mark.parametrize("hover", [None, 0.0], ids=["unanswered", "implausible"])
+def test_an_unreadable_mot_thst_hover_is_refused(tmp_path: Any, patched_plan: Any,
+                                                 hover: float | None) -> None:
+    """No hover throttle (MOT_THST_HOVER unanswered, or outside 0.05..0.95) and none in the config:
+    refused, saying to give vehicle.hover_throttle; nothing armed or switched."""
+    v = FakeVehicle(speedup=SPEEDUP)
+    if hover is None:
+        del v.params["MOT_THST_HOVER"]
+    else:
+        v.params["MOT_THST_HOVER"] = hover
+    with v:
+        run_refused(v, tmp_path, "MOT_THST_HOVER unreadable; give vehicle.hover_throttle")
+    assert v.modes_requested == [] and v.arm_requests == []
+
+
+def test_a_mode_change_the_vehicle_refuses_is_refused_and_it_is_never_armed(tmp_path: Any,
+                                                                           patched_plan: Any) -> None:
+    """`arm: auto`: the vehicle rejects GUIDED_NOGPS (COMMAND_ACK TEMPORARILY_REJECTED, as ArduCopter
+    with no position): asked again for 5 s, then refused; the arming is never asked for."""
+    with FakeVehicle(speedup=SPEEDUP, ignore_mode_commands=True) as v:
+        run_refused(v, tmp_path, "the vehicle did not switch to GUIDED_NOGPS")
+    assert len(v.modes_requested) >= 2 and set(v.modes_requested) == {GUIDED_NOGPS}
+    assert v.arm_requests == [] and v.mode == 0
+
+
+def test_an_arming_the_vehicle_refuses_is_refused(tmp_path: Any, patched_plan: Any) -> None:
+    """`arm: auto`: in GUIDED_NOGPS, the vehicle denies the arming (a pre-arm check): refused with
+    its MAV_RESULT after the one answer (a denial is not retried); disarmed, nothing commanded."""
+    with FakeVehicle(speedup=SPEEDUP, refuse_arming=True) as v:
+        run_refused(v, tmp_path, f"refused to arm (MAV_RESULT {mavutil.mavlink.MAV_RESULT_DENIED})")
+    assert v.modes_requested == [GUIDED_NOGPS] and v.arm_requests == [1.0]
+
+
+def test_a_guid_options_write_that_is_not_confirmed_is_refused(tmp_path: Any, patched_plan: Any) -> None:
+    """`set_guid_options: true` and GUID_OPTIONS 0: the write is never confirmed (no PARAM_VALUE with
+    the new value): refused, the vehicle neither switched nor armed."""
+    with FakeVehicle(speedup=SPEEDUP, guid_options=0, ignore_param_set=True) as v:
+        run_refused(v, tmp_path, "could not set GUID_OPTIONS to 8 (no confirmation", set_guid_options=True)
+    assert v.modes_requested == [] and v.arm_requests == [] and v.params["GUID_OPTIONS"] == 0.0
+
+
+async def heartbeats_pass(v: FakeVehicle, n: int) -> None:
+    """Until ``n`` more of the vehicle's 1 Hz heartbeats (vehicle time) have gone out."""
+    t0 = v.t
+    await until(lambda: v.t >= t0 + n + 0.05, timeout_s=30)
+
+
+async def pilot_reselects_guided(svc: Service, v: FakeVehicle) -> float:
+    """The pilot selects LOITER, waits until the service heard it, then GUIDED_NOGPS; returns the
+    vehicle time of that selection."""
+    v.pilot_mode(LOITER)
+    await until(lambda: svc.tracker.state.custom_mode == LOITER)
+    assert not v.targets
+    v.pilot_mode(GUIDED_NOGPS)
+    return v.t
+
+
+@pytest.mark.parametrize("mode", [LOITER, GUIDED_NOGPS], ids=["loiter", "guided"])
+def test_arm_auto_never_takes_a_vehicle_armed_at_start(tmp_path: Any, patched_plan: Any, mode: int) -> None:
+    """`arm: auto` and the vehicle already armed in the air (the pilot flies it, or a run that exited
+    3 left it in the guided mode): neither armed, nor switched, nor commanded for 3 heartbeats; it is
+    flown only once the pilot selects GUIDED_NOGPS (from another mode, when it was in it already)."""
+    lines: list[str] = []
+    v = FakeVehicle(speedup=SPEEDUP)
+    v.p = np.array([0.0, 0.0, -2.0])
+    v.mode, v.armed = mode, True
+    with v:
+        svc = Service(make_cfg(v.port, tmp_path, exit_when_hovering_s=0.5), guidance_factory=toy_factory(),
+                      out=lines.append, startup_timeout_s=10)
+        handed: list[float] = []
+
+        async def script() -> None:
+            await until(lambda: svc.phase.value == "waiting")
+            await heartbeats_pass(v, 3)
+            assert not v.targets and v.modes_requested == [] and v.arm_requests == [], lines
+            if mode == GUIDED_NOGPS:
+                handed.append(await pilot_reselects_guided(svc, v))
+            else:
+                v.pilot_mode(GUIDED_NOGPS)
+                handed.append(v.t)
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_OK, lines
+    assert any("already armed" in ln and "not taking it" in ln for ln in lines), lines
+    assert v.modes_requested == [] and v.arm_requests == []
+    assert v.targets and min(s.t for s in v.targets) >= handed[0]
+
+
+def test_a_vehicle_back_from_a_restart_armed_in_guided_is_not_taken(tmp_path: Any, patched_plan: Any) -> None:
+    """Waiting for the pilot (`arm: pilot`, disarmed on the ground); the autopilot restarts and comes
+    back armed in GUIDED_NOGPS: nobody's hand-over. Nothing is sent until the pilot selects another
+    mode and GUIDED_NOGPS again; then the mission is flown."""
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        svc = Service(make_cfg(v.port, tmp_path, arm="pilot", exit_when_hovering_s=0.5),
+                      guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+        handed: list[float] = []
+
+        async def script() -> None:
+            await until(lambda: svc.phase.value == "waiting")
+            v.restart(armed=True, mode=GUIDED_NOGPS)
+            await until(lambda: any("came back from a restart armed in GUIDED_NOGPS" in ln for ln in lines))
+            await heartbeats_pass(v, 3)
+            handed.append(await pilot_reselects_guided(svc, v))
+
+        code = asyncio.run(run_with(svc, script))
+    assert code == EXIT_OK, lines
+    assert v.modes_requested == [] and v.arm_requests == []
+    assert v.targets and min(s.t for s in v.targets) >= handed[0]
+
+
+def test_an_emergency_failsafe_the_vehicle_never_confirms(tmp_path: Any, patched_plan: Any) -> None:
+    """An internal error in flight and a vehicle that rejects every mode change: LAND is asked for
+    for 3 s (re-sent every second), no target after the error, `WARNING: no confirmation of LAND`,
+    exit 3 (the vehicle stays in GUIDED_NOGPS: its GUID_TIMEOUT levels it)."""
+    lines: list[str] = []
+    at_error: list[int] = []
+
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        class Deaf(Exploding):
+            def step(self, p_ned: Any, v_ned: Any) -> Any:
+                if self.steps >= 10 and not at_error:
+                    v.ignore_mode_commands = True
+                    at_error.append(len(v.targets))
+                return super().step(p_ned, v_ned)
+
+        svc = Service(make_cfg(v.port, tmp_path),
+                      guidance_factory=lambda s: Deaf(s.waypoints_ned, s.guidance_config.hover_throttle),
+                      out=lines.append, startup_timeout_s=10)
+        code = asyncio.run(run_with(svc))
+    assert code == EXIT_INTERNAL, lines
+    assert "WARNING: no confirmation of LAND" in lines, lines
+    assert v.modes_requested.count(LAND) >= 3 and v.mode == GUIDED_NOGPS
+    assert len(v.targets) - at_error[0] <= 1              # at most the one on the wire at the error
