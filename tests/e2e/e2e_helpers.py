@@ -162,3 +162,22 @@ def commands_outside_guided(truth: dict[str, Any], grace_s: float = 1.1) -> np.n
     tc = np.asarray(truth["cmd_t_s"])
     bad = ~ok[idx] & (tc - last_ok[idx] > grace_s)
     return tc[bad]
+
+
+def read_csv_truth(path: Path) -> dict[str, np.ndarray]:
+    """A CSV ground-truth log (``log="truth.csv"``, streamed to disk; the demo's ``sitl-truth.csv``)
+    as ``read_truth``'s arrays ``t_s``, ``p_ned``, ``mode``, ``armed`` and the commands' ``cmd_t_s``
+    (from ``<name>.commands.csv`` beside it). Complete once the SITL has stopped."""
+    a = np.loadtxt(path, delimiter=",", skiprows=1, usecols=(0, 1, 2, 3, 19, 20), ndmin=2)
+    commands = path.with_name(path.name[: -len(path.suffix)] + ".commands.csv")
+    c = np.loadtxt(commands, delimiter=",", skiprows=1, usecols=(0,), ndmin=1)
+    return {"t_s": a[:, 0], "p_ned": a[:, 1:4], "mode": a[:, 4].astype(int), "armed": a[:, 5], "cmd_t_s": c}
+
+
+def assert_commanded_only_when_armed_and_guided(truth: dict[str, Any], grace_s: float = 1.1) -> None:
+    """The README's first guarantee, in the SITL's ground truth: no attitude target arrived while the
+    vehicle was disarmed or not in a guided mode (beyond the 1 Hz heartbeat's ``grace_s``), and the
+    run did command it (else the check says nothing)."""
+    assert len(truth["cmd_t_s"]) > 0, "no attitude target arrived at all"
+    bad = commands_outside_guided(truth, grace_s)
+    assert len(bad) == 0, f"{len(bad)} targets while disarmed or not guided, the first at {bad[:5]} s"

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-from e2e_helpers import read_truth, tilt_deg
+from e2e_helpers import assert_commanded_only_when_armed_and_guided, read_truth, tilt_deg
 from service_runs import fly_until
 
 from mavguide.service.flightlog import read_flight_csv
@@ -55,6 +55,8 @@ def test_thrust_is_compensated_for_the_angle_boost(tmp_path: Path, sitl_factory:
     z_off, log_off, out_off = fly(tmp_path, sitl_factory, "off")
     assert "ATC_ANGLE_BOOST = 1: thrust sent x cos(tilt)" in out_on
     assert "angle boost: off" in out_off
+    for z in (z_on, z_off):
+        assert_commanded_only_when_armed_and_guided(z)
     r_on, tilt_on, asked_on = applied_over_wanted(z_on, log_on)
     r_off, tilt_off, _ = applied_over_wanted(z_off, log_off)
     assert len(r_on) > 20 and len(r_off) > 20     # at >= 12 deg, 1/cos >= 1.022: well apart from 1

@@ -25,7 +25,9 @@ from e2e_helpers import (
     MODES,
     Gcs,
     Proc,
+    assert_commanded_only_when_armed_and_guided,
     commands_outside_guided,
+    read_csv_truth,
     read_truth,
     start_service,
     tilt_deg,
@@ -49,8 +51,8 @@ def _bundled(name: str) -> Path:
 
 def test_paper_mission_demo_flies_to_the_end(tmp_path: Path) -> None:
     mission, obstacles = _bundled("paper.waypoints"), _bundled("paper-obstacles.yaml")
-    if not (mission.is_file() and obstacles.is_file()):
-        pytest.skip("the bundled paper mission/obstacles are not in missions/ yet")
+    # a failure, not a skip: missing bundled files are a packaging break the demo would hit too
+    assert mission.is_file() and obstacles.is_file(), "the bundled paper mission/obstacles are missing"
     out = tmp_path / "demo"
     gcs = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)     # a ground station that asks for nothing
     gcs.bind(("127.0.0.1", 0))
@@ -76,8 +78,9 @@ def test_paper_mission_demo_flies_to_the_end(tmp_path: Path) -> None:
     # every waypoint in order: the index only ever steps by one, up to the last
     wi = log["waypoint_index"][log["waypoint_index"] >= 0].astype(int)
     assert set(np.diff(wi)) <= {0, 1} and wi[0] == 0 and wi[-1] == 3
-    with np.load(out / "sitl-truth.npz") if (out / "sitl-truth.npz").exists() else _csv_truth(out) as z:
-        p = np.asarray(z["p_ned"])
+    truth = read_csv_truth(out / "sitl-truth.csv")
+    assert_commanded_only_when_armed_and_guided(truth)
+    p = truth["p_ned"]
     # hover at w4 = (1, 13, 1) Z-up = (1, 13, -1) NED
     assert np.linalg.norm(p[-1] - PAPER_W_NED[3]) < 0.5
     # each waypoint passed within its radius (0.5 m), in order
@@ -113,20 +116,6 @@ def _mavlink_types(sock: socket.socket) -> set[str]:
             return seen
         for m in parser.parse_buffer(data) or []:
             seen.add(m.get_type())
-
-
-class _csv_truth:
-    """sitl-truth.csv read as the npz's p_ned (the demo writes CSV)."""
-
-    def __init__(self, out: Path) -> None:
-        a = np.loadtxt(out / "sitl-truth.csv", delimiter=",", skiprows=1, usecols=(1, 2, 3))
-        self.d = {"p_ned": a}
-
-    def __enter__(self) -> dict[str, np.ndarray]:
-        return self.d
-
-    def __exit__(self, *a: object) -> None:
-        pass
 
 
 def test_real_mission_file_global_frame_land_at_the_end(tmp_path: Path, sitl_factory: Any) -> None:
@@ -275,6 +264,7 @@ def test_sigterm_hands_the_vehicle_to_land_then_exits_0(tmp_path: Path, sitl_fac
     assert states[0].startswith(b"READY=1")
     assert states.count(b"WATCHDOG=1") >= 2                # every 0.5 s with WatchdogSec=1
     assert states[-1] == b"STOPPING=1"
+    assert_commanded_only_when_armed_and_guided(read_truth(sitl))
 
 
 def test_latency_command_prints_one_json_object() -> None:

@@ -22,7 +22,12 @@ from typing import Any
 
 import numpy as np
 import pytest
-from e2e_helpers import start_service, write_config
+from e2e_helpers import (
+    assert_commanded_only_when_armed_and_guided,
+    read_csv_truth,
+    start_service,
+    write_config,
+)
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -60,7 +65,8 @@ def test_soak_repeated_laps_no_memory_growth_latency_drift_or_stuck_tasks(tmp_pa
     minutes = float(os.environ.get("MAVGUIDE_SOAK_MIN", "5"))
     laps = max(2, int(round(minutes * 60.0 / LAP_S)))
     mission = _laps_mission(tmp_path / "laps.waypoints", laps)
-    sitl = sitl_factory("--quick-boot", "--speedup", f"{SPEEDUP:g}")   # no ground-truth log: it would grow
+    # the ground truth streamed to CSV (an npz would grow in the SITL's memory)
+    sitl = sitl_factory("--quick-boot", "--speedup", f"{SPEEDUP:g}", log="truth.csv")
     cfg = write_config(tmp_path, sitl.port, mission, time_scale=SPEEDUP,
                        extra="behaviour: {set_guid_options: true, exit_when_hovering_s: 2}")
     svc = start_service(tmp_path, cfg)
@@ -79,6 +85,8 @@ def test_soak_repeated_laps_no_memory_growth_latency_drift_or_stuck_tasks(tmp_pa
         svc.stop()
     text = svc.text()
     assert code == 0, text[-3000:]
+    sitl.stop()
+    assert_commanded_only_when_armed_and_guided(read_csv_truth(sitl.log_path))
     assert f"waypoint {4 * laps}/{4 * laps} reached: mission complete" in text
     assert "FAILSAFE" not in text and "WARNING: position jump" not in text
     from mavguide.service.flightlog import read_flight_csv

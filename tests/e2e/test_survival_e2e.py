@@ -20,6 +20,7 @@ import pytest
 from e2e_helpers import (
     MODES,
     Gcs,
+    assert_commanded_only_when_armed_and_guided,
     commands_outside_guided,
     read_truth,
     start_service,
@@ -328,3 +329,4 @@ def test_sigkill_in_flight_guid_timeout_levels_and_holds_altitude(tmp_path: Path
     assert d.max() - d.min() < 0.3 and np.abs(z["v_ned"][held, 2]).max() < 0.2   # altitude held
     assert -d.mean() > 0.3                                        # still in the air
     assert np.all(z["armed"][held]) and np.all(np.isin(z["mode"][held], (MODES["GUIDED_NOGPS"],)))
+    assert_commanded_only_when_armed_and_guided(z)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 
 import pytest
@@ -9,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from mavguide.config import ConfigError
-from mavguide.files.mission import Mission, MissionError, load_mission, parse_mission
+from mavguide.files.mission import MAX_ABS_VALUE, Mission, MissionError, load_mission, parse_mission
 
 DATA = Path(__file__).parent / "data"
 REAL_MISSIONS = [
@@ -178,7 +179,13 @@ def test_fuzz_rows_only_mission_errors(rows: list[str], header: bool) -> None:
     except MissionError as e:
         assert str(e).startswith("f")
         return
-    assert all(len(str(i.seq)) > 0 for i in m.items)
+    # what was accepted is what the rows said: finite values within the parser's range, each item
+    # from a line of the text
+    n_lines = len(text.splitlines())
+    for it in [*m.items, *([m.home] if m.home is not None else [])]:
+        values = (it.param1, it.param2, it.param3, it.param4, it.x, it.y, it.z)
+        assert all(math.isfinite(v) and abs(v) <= MAX_ABS_VALUE for v in values), it
+        assert 1 <= it.line <= n_lines, it
 
 
 @settings(max_examples=300, deadline=None)
