@@ -8,7 +8,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -141,9 +140,11 @@ def test_a_signal_stops_it_cleanly_and_the_npz_log_holds_the_flight(sitl_factory
     assert arm(c) == 0
     fly(c, [1, 0, 0, 0], 0.8, 5.0, speedup)  # 2.5 s of arming delay and spool-up, then climbing
     attitude(c, [1, 0, 0, 0], 0.5, mask=7 | ML.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE)  # one rejected
-    time.sleep(0.3)
+    for _ in range(2):   # two heartbeats later (vehicle time) the SITL has read the datagram before them
+        assert c.recv_match(type="HEARTBEAT", blocking=True, timeout=30) is not None
     s.proc.send_signal(stop_signal)
-    assert s.proc.wait(10) == 0
+    # writing the npz log takes a while when the machine is busy: a generous bound, not a timing claim
+    assert s.proc.wait(60) == 0
     assert "SITL stopped" in s.output()
     with np.load(s.log_path) as z:
         t, p, v, armed, mode = z["t_s"], z["p_ned"], z["v_ned"], z["armed"], z["mode"]

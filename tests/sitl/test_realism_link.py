@@ -94,8 +94,12 @@ def test_boot_timeline_origin_pre_arm_and_position_as_on_real_sitl(sitl_factory,
 def test_nothing_but_heartbeat_until_asked_then_what_was_asked(sitl_factory, mav_client):
     s = sitl_factory("--speedup", "4", "--quick-boot")
     c = mav_client(s.port)
-    kinds = {m.get_type() for m in vehicle_messages(c, 4)}
-    assert kinds <= {"HEARTBEAT", "STATUSTEXT"}, kinds
+    seen = [m.get_type() for m in vehicle_messages(c, 4)]
+    # no stream before it is asked for; GPS_GLOBAL_ORIGIN and HOME_POSITION are announced once when
+    # set (as ArduPilot does), which a client sees when it was there first (on a busy machine it is)
+    once = {"GPS_GLOBAL_ORIGIN", "HOME_POSITION"}
+    assert set(seen) <= {"HEARTBEAT", "STATUSTEXT"} | once, set(seen)
+    assert all(seen.count(k) <= 1 for k in once), seen
     # EXTENDED_SYS_STATE (245) by SET_MESSAGE_INTERVAL: the service detects the take-off with it
     interval(c, ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE, 2)
     assert recv(c, "EXTENDED_SYS_STATE").landed_state == ML.MAV_LANDED_STATE_ON_GROUND
