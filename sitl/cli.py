@@ -541,7 +541,11 @@ def run_sitl(args: argparse.Namespace) -> int:
     def _on_signal(signum: int, frame: FrameType | None) -> None:
         sitl.stop()
 
+    # SIGINT too, explicitly: a process started in the background of a non-interactive shell (nohup,
+    # `cmd &` in a script, some CI runners) inherits SIGINT ignored, and Python then never raises
+    # KeyboardInterrupt, so Ctrl-C / kill -INT would not stop it (seen in a fresh-clone .ci/run)
     old_term = signal.signal(signal.SIGTERM, _on_signal)
+    old_int = signal.signal(signal.SIGINT, _on_signal)
     code = 0
     try:
         print(fmt_info(cfg, sitl.vehicle, sitl), flush=True)
@@ -558,6 +562,7 @@ def run_sitl(args: argparse.Namespace) -> int:
         pass
     finally:
         signal.signal(signal.SIGTERM, old_term)
+        signal.signal(signal.SIGINT, old_int)
         try:
             sitl.close()
         except LogError as e:
