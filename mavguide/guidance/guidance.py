@@ -248,16 +248,16 @@ class Guidance:
             return self._command(u, SolverStatus.BRAKING, 0.0, 0.0, avoiding=False)
         j = self._switcher.update(p)                                        # (24) first
         w_j = self._w[j]
+        speed = math.sqrt(float(v @ v))
         beta = cfg.perception_m
         if cfg.perception_mode == "braking" and beta > 0.0:   # see "Beyond the paper" in the module
-            beta = max(beta, stopping_distance_m(float(np.sqrt(v @ v)), cfg) + cfg.perception_margin_m)
+            beta = max(beta, stopping_distance_m(speed, cfg) + cfg.perception_margin_m)
         self.perception_radius_m = beta
         rows = obstacle_constraints(self._obstacle_set, p, self._switcher.previous_ned, w_j,
                                     beta)                                   # (14)-(18)
         avoiding = rows.count > 0
         approach = None
         if self._approach_v is not None:
-            speed = float(np.sqrt(v @ v))
             dw = w_j - p
             dist = float(np.sqrt(dw @ dw))
             along = float(v @ dw) / dist if dist > 1e-9 else 0.0

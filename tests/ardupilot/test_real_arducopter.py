@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -29,10 +30,11 @@ FLIGHT_LEVEL = 1.0    # the paper mission's height (m above home)
 LAND = 9
 
 
-def test_paper_mission_on_real_arducopter(tmp_path: Path, netns: tuple[Path, Path]) -> None:
-    run = fly_mission_real(*netns, env_speedup(), tmp_path, PAPER, PAPER_OBSTACLES, PAPER_HOME,
-                           ", exit_when_hovering_s: 2")
-    f = mission_figures(run, PAPER, PAPER_OBSTACLES, LAMBDA)
+def _assert_paper_square_flown(run: Any, obstacles: Path, min_clearance_m: float) -> dict[str, Any]:
+    """What both paper-square flights assert: exit 0, waypoints in order, no ground strike, the
+    height band after the climb, the tilt within the vehicle's limit, no obstacle entered (in its
+    declared frame) with at least ``min_clearance_m``, hovering within lambda of w4 at the end."""
+    f = mission_figures(run, PAPER, obstacles, LAMBDA)
     print(run.out[-3000:])
     print(json.dumps(f, indent=1, default=str))
     assert run.code == 0, run.out[-3000:]
@@ -47,11 +49,17 @@ def test_paper_mission_on_real_arducopter(tmp_path: Path, netns: tuple[Path, Pat
     assert run.angle_max is not None
     name, amax = run.angle_max
     assert f["tilt_max_deg"] <= amax + 0.5, f"tilt {f['tilt_max_deg']:.1f} deg beyond {name} = {amax:g}"
-    # obstacles in their declared frame: never inside one, closest approach >= 0.5 m
     assert max(f["inside_depth_m"].values()) <= 0.0, f["inside_depth_m"]
-    assert f["min_clearance_m"] >= 0.5, f["clearance_m"]
+    assert f["min_clearance_m"] >= min_clearance_m, f["clearance_m"]
     # hovering within lambda of the last waypoint at the end
     assert f["end_error_m"] < LAMBDA
+    return f
+
+
+def test_paper_mission_on_real_arducopter(tmp_path: Path, netns: tuple[Path, Path]) -> None:
+    run = fly_mission_real(*netns, env_speedup(), tmp_path, PAPER, PAPER_OBSTACLES, PAPER_HOME,
+                           ", exit_when_hovering_s: 2")
+    _assert_paper_square_flown(run, PAPER_OBSTACLES, 0.5)
 
 
 def test_4belito_takeoff_and_land_on_real_arducopter(tmp_path: Path, netns: tuple[Path, Path]) -> None:
@@ -90,25 +98,11 @@ def test_recommended_profile_on_real_arducopter(tmp_path: Path, netns: tuple[Pat
     obstacles = REPO / "missions" / layout
     run = fly_mission_real(*netns, env_speedup(), tmp_path, PAPER, obstacles, PAPER_HOME,
                            ", exit_when_hovering_s: 2", profile="recommended")
-    f = mission_figures(run, PAPER, obstacles, LAMBDA)
-    print(run.out[-3000:])
-    print(json.dumps(f, indent=1, default=str))
-    assert run.code == 0, run.out[-3000:]
+    f = _assert_paper_square_flown(run, obstacles, 0.3)
     assert "Traceback" not in run.out
-    assert f["index_in_order"]
-    assert f["waypoints_reached"] == f["waypoints"] == 4
-    assert not f["hits"], f"ground strike after take-off: {f['hits']}"
-    assert f["min_height_after_climb_m"] >= FLIGHT_LEVEL - 0.4
-    assert f["max_height_after_climb_m"] <= FLIGHT_LEVEL + 0.5
-    assert run.angle_max is not None
-    name, amax = run.angle_max
-    assert f["tilt_max_deg"] <= amax + 0.5, f"tilt {f['tilt_max_deg']:.1f} deg beyond {name} = {amax:g}"
-    assert max(f["inside_depth_m"].values()) <= 0.0, f["inside_depth_m"]
-    assert f["min_clearance_m"] >= 0.3, f["clearance_m"]
     # once at the last waypoint the vehicle stays within its ball (the paper's end overshoots by metres)
     w4 = np.asarray(f["last_waypoint_ned"])
     i_end = int(np.argmax(np.linalg.norm(run.p_home - w4, axis=1) < LAMBDA))
     after = np.linalg.norm(run.p_home[i_end:] - w4, axis=1)
     print(f"after reaching w4: farthest {after.max():.2f} m")
     assert after.max() <= LAMBDA + 0.1
-    assert f["end_error_m"] < LAMBDA
