@@ -191,17 +191,16 @@ def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance
     from mavguide.config import ConfigError
     from mavguide.files import bundled_path
     from mavguide.files.geodesy import GeoPoint
-    from mavguide.files.mission import GLOBAL_FRAMES, load_mission
+    from mavguide.files.mission import load_mission
     from mavguide.files.obstacles import load_obstacles
-    from mavguide.files.plan import DEFAULT_BOX_MARGIN_M, mission_box, plan_mission
+    from mavguide.files.plan import DEFAULT_BOX_MARGIN_M, mission_box, needs_global_origin, plan_mission
 
     mpath = str(bundled_path(PAPER_MISSION)) if mission_path is None else mission_path
     mission = load_mission(mpath)
     h = mission.home
     if origin is None and h is not None and h.frame in (0, 5, 3, 6):
         origin = GeoPoint(h.x, h.y, h.z if h.frame in (0, 5) else 0.0)
-    needs_geo = any(it.command in (0, 16, 21) and it.frame in GLOBAL_FRAMES
-                    and not (it.x == 0.0 and it.y == 0.0) for it in mission.items)
+    needs_geo = needs_global_origin(mission)
     if origin is None and needs_geo:
         raise ConfigError(f"{mpath}: the mission has no home row to take the origin from")
     origin_geo = origin if origin is not None else GeoPoint(0.0, 0.0, 0.0)

@@ -44,7 +44,6 @@ from mavguide.files.frames import (
 )
 from mavguide.files.geodesy import GeoPoint
 from mavguide.files.mission import (
-    GLOBAL_FRAMES,
     Mission,
     MissionError,
     Problem,
@@ -58,6 +57,7 @@ from mavguide.files.plan import (
     DEFAULT_MIN_HEIGHT_M,
     FlightPlan,
     mission_box,
+    needs_global_origin,
     plan_mission,
 )
 from mavguide.guidance.polytope import Polytope
@@ -333,10 +333,7 @@ def build_report(args: argparse.Namespace) -> Report:
     else:
         origin, origin_source = None, "none"
     findings_w: list[Finding] = []
-    needs_geo = any(  # a position given as latitude/longitude
-        it.command in (0, 16, 21) and it.frame in GLOBAL_FRAMES and not (it.x == 0.0 and it.y == 0.0)
-        for it in mission.items
-    )
+    needs_geo = needs_global_origin(mission)  # a position given as latitude/longitude
     if origin is None:
         if needs_geo:
             raise UsageError(

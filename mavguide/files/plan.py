@@ -41,7 +41,15 @@ import numpy.typing as npt
 
 from mavguide.config import GuidanceConfig
 from mavguide.files.geodesy import GeoModel, GeoPoint, geodetic_to_ned
-from mavguide.files.mission import Mission, MissionItem, Problem, command_label, format_problem, frame_label
+from mavguide.files.mission import (
+    GLOBAL_FRAMES,
+    Mission,
+    MissionItem,
+    Problem,
+    command_label,
+    format_problem,
+    frame_label,
+)
 
 FloatArray = npt.NDArray[np.float64]
 EndAction = Literal["hover", "land", "rtl"]
@@ -54,6 +62,7 @@ __all__ = [
     "Problem",
     "format_problem",
     "mission_box",
+    "needs_global_origin",
     "plan_mission",
 ]
 
@@ -148,6 +157,15 @@ class FlightPlan:
     @property
     def flyable(self) -> bool:
         return not self.problems and len(self.lines) > 0
+
+
+def needs_global_origin(mission: Mission) -> bool:
+    """Whether placing the mission needs the EKF origin's latitude and longitude: some waypoint or
+    LAND has a latitude/longitude (a global frame with lat, lon not both 0). A mission of local-NED
+    items (frame 1), or of "where the vehicle is" items (lat = lon = 0) with relative altitudes,
+    flies without one (GPS-denied: the vehicle's EKF runs on external navigation, no origin)."""
+    return any(it.command in (0, 16, 21) and it.frame in GLOBAL_FRAMES and not (it.x == 0.0 and it.y == 0.0)
+               for it in mission.items)
 
 
 def _item_ned(

@@ -115,11 +115,52 @@ class VehicleConfig(_Section):
         "auto", description="the vehicle divides our thrust by cos(tilt) (ArduCopter ATC_ANGLE_BOOST): "
         "send thrust x cos(tilt) to undo it; auto: read ATC_ANGLE_BOOST (unreadable: off)")
 
+    set_origin: tuple[float, float, float] | None = Field(
+        None, description="GPS-denied flight: \"LAT,LON,ALT\" (degrees, degrees, metres AMSL). When the "
+        "vehicle has no EKF origin, send SET_GPS_GLOBAL_ORIGIN with it and wait for GPS_GLOBAL_ORIGIN, so "
+        "global (lat/lon) missions, obstacles and fences can be placed. Never sent to a vehicle that has "
+        "an origin. None: a vehicle without an origin flies local-NED missions only")
+    set_home: bool = Field(
+        False, description="with set_origin: also set the vehicle's home there (SET_HOME_POSITION) when it "
+        "has none, and wait for HOME_POSITION")
+
     @field_validator("angle_boost", mode="before")
     @classmethod
     def _yaml_on_off(cls, v: object) -> object:
         # YAML 1.1 reads a bare on / off as true / false
         return {True: "on", False: "off"}.get(v, v) if isinstance(v, bool) else v
+
+    @field_validator("set_origin", mode="before")
+    @classmethod
+    def _lat_lon_alt(cls, v: object) -> object:
+        """\"LAT,LON,ALT\" (or a list of three numbers) -> (lat, lon, alt), range-checked."""
+        if v is None:
+            return None
+        parts: list[object]
+        if isinstance(v, str):
+            parts = [p.strip() for p in v.split(",")]
+        elif isinstance(v, list | tuple):
+            parts = list(v)
+        else:
+            raise ValueError(f"expected \"LAT,LON,ALT\", got {v!r}")
+        if len(parts) != 3:
+            raise ValueError(f"expected three numbers \"LAT,LON,ALT\", got {v!r}")
+        try:
+            lat, lon, alt = (float(p) for p in parts)     # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ValueError(f"expected three numbers \"LAT,LON,ALT\", got {v!r}") from None
+        if not all(math.isfinite(x) for x in (lat, lon, alt)):
+            raise ValueError(f"not finite: {v!r}")
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and -1000.0 <= alt <= 10_000.0):
+            raise ValueError(f"latitude in [-90, 90], longitude in [-180, 180] degrees, altitude in "
+                             f"[-1000, 10000] m AMSL; got {v!r}")
+        return (lat, lon, alt)
+
+    @model_validator(mode="after")
+    def _home_needs_origin(self) -> VehicleConfig:
+        if self.set_home and self.set_origin is None:
+            raise ValueError("set_home needs set_origin (the home is set at the origin given there)")
+        return self
 
 
 class BehaviourConfig(_Section):

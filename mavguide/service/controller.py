@@ -376,8 +376,43 @@ class Service:
         if self.tracker.state.home is None:
             self.link.command_long(mavlink.MAV_CMD_GET_HOME_POSITION)
             await asyncio.sleep(0.5)
+        if self.tracker.state.origin is None and self.cfg.vehicle.set_origin is not None:
+            await self._set_origin_home()
         s = self.tracker.state
         self.out(f"EKF origin: {s.origin or 'unknown'}; home: {s.home or 'unknown'}")
+
+    async def _set_origin_home(self) -> None:
+        """GPS-denied: the vehicle has no EKF origin, so give it ``vehicle.set_origin``
+        (SET_GPS_GLOBAL_ORIGIN, as ArduPilot's non-GPS navigation guides do) and wait for its
+        GPS_GLOBAL_ORIGIN; with ``vehicle.set_home`` also set its home there (MAV_CMD_DO_SET_HOME:
+        ArduPilot has no SET_HOME_POSITION handler) when it has none. Refused when the vehicle never
+        confirms: nothing is flown on an origin the vehicle does not use."""
+        v = self.cfg.vehicle
+        assert v.set_origin is not None
+        lat, lon, alt = v.set_origin
+        self.out(f"the vehicle has no EKF origin: setting it to {lat:.7f}, {lon:.7f}, {alt:.2f} m "
+                 "(vehicle.set_origin)")
+        for _ in range(LINK_RETRIES):
+            waiter = asyncio.ensure_future(self.link.wait_message("GPS_GLOBAL_ORIGIN", 1.0))
+            await asyncio.sleep(0)
+            self.link.set_gps_global_origin(lat, lon, alt)
+            if await waiter is not None or self.tracker.state.origin is not None:
+                break
+        if self.tracker.state.origin is None:
+            raise Refused("the vehicle did not confirm the EKF origin sent with vehicle.set_origin (no "
+                          "GPS_GLOBAL_ORIGIN came back): is its EKF running on external navigation?")
+        got = self.tracker.state.origin
+        if abs(got[0] - lat) > 1e-6 or abs(got[1] - lon) > 1e-6:
+            self.out(f"WARNING: the vehicle's EKF origin is {got}, not the one sent: it had one already")
+        if v.set_home and self.tracker.state.home is None:
+            res = await self.link.command_int(mavlink.MAV_CMD_DO_SET_HOME, (0.0, 0.0, 0.0, 0.0),
+                                              lat, lon, alt, retries=LINK_RETRIES)
+            if res != mavlink.MAV_RESULT_ACCEPTED:
+                raise Refused(f"the vehicle did not accept its home at the origin (MAV_CMD_DO_SET_HOME: "
+                              f"{'no answer' if res is None else f'MAV_RESULT {res}'})")
+            if not await self._wait_state(lambda st: st.home is not None, float(LINK_RETRIES),
+                                          lambda: self.link.request_message(MSG_HOME_POSITION)):
+                raise Refused("the vehicle accepted its home but sent no HOME_POSITION")
 
     async def _take_control(self) -> None:
         c, gm = self.cfg, self.cfg.guided_mode

@@ -359,6 +359,38 @@ class Link:
             self._send(self.conn.mav.command_long_send, self.cfg.target_system, self.cfg.target_component,
                        command, confirmation, *p)
 
+    def set_gps_global_origin(self, lat_deg: float, lon_deg: float, alt_m: float) -> None:
+        """SET_GPS_GLOBAL_ORIGIN: the EKF origin of a vehicle without one (ArduPilot ignores it when it has
+        one, and announces a new one with GPS_GLOBAL_ORIGIN)."""
+        if self.conn is not None:
+            self._send(self.conn.mav.set_gps_global_origin_send, self.cfg.target_system,
+                       round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000.0), 0)
+
+    def named_value_float(self, time_boot_ms: int, name: str, value: float) -> None:
+        """NAMED_VALUE_FLOAT (a ground station's status view and graphs); ``name`` at most 10 characters."""
+        if self.conn is not None:
+            self._send(self.conn.mav.named_value_float_send, int(time_boot_ms) & 0xFFFFFFFF,
+                       name[:10].encode("ascii", "replace"), float(value))
+
+    async def command_int(self, command: int, params: tuple[float, float, float, float],
+                          lat_deg: float, lon_deg: float, alt_m: float, *,
+                          frame: int = mavlink.MAV_FRAME_GLOBAL, timeout_s: float = 1.0,
+                          retries: int = 3) -> int | None:
+        """COMMAND_INT with a position (degE7 latitude / longitude: no float32 rounding) until its
+        COMMAND_ACK; returns MAV_RESULT or None (no answer)."""
+        for _ in range(retries):
+            waiter = asyncio.ensure_future(self.wait_message(
+                "COMMAND_ACK", timeout_s, lambda m: m.command == command))
+            await asyncio.sleep(0)
+            if self.conn is not None:
+                self._send(self.conn.mav.command_int_send, self.cfg.target_system, self.cfg.target_component,
+                           frame, command, 0, 0, *[float(p) for p in params],
+                           round(lat_deg * 1e7), round(lon_deg * 1e7), float(alt_m))
+            ack = await waiter
+            if ack is not None:
+                return int(ack.result)
+        return None
+
     def set_mode(self, custom_mode: int) -> None:
         self.command_long(mavlink.MAV_CMD_DO_SET_MODE, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
                           float(custom_mode))

@@ -87,19 +87,36 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         mission = mission_mod.load_mission(cfg.path(cfg.mission.file))
     except ConfigError as e:
         raise Refused(str(e)) from None
-    if origin is None:
-        raise Refused("the vehicle did not send its EKF origin (GPS_GLOBAL_ORIGIN), so global waypoints "
-                      "cannot be placed in LOCAL_POSITION_NED: wait for a GPS fix or set the origin "
-                      "(SET_GPS_GLOBAL_ORIGIN)")
-    geo_origin = _geopoint(origin)
-    vehicle_home = _geopoint(home) if home is not None else None
-    frames = Frames(geo_origin, vehicle_home, mission_home_point(mission, relative_to=vehicle_home))
-    info = offset_lines(frames)
-    far = home_row_problem(frames, cfg.mission.max_home_distance_m)
     mission_path = cfg.path(cfg.mission.file)
-    if far is not None:
-        raise Refused(f"{mission_path}: {far} (the wrong mission for this field? "
-                      f"mission.max_home_distance_m = {cfg.mission.max_home_distance_m:g} m)")
+    frames: Frames | None
+    if origin is None:
+        # GPS-denied (external navigation, no origin): a local-NED mission flies in LOCAL_POSITION_NED
+        # as it is; anything given by latitude/longitude cannot be placed
+        if plan_mod.needs_global_origin(mission):
+            raise Refused(
+                f"{mission_path}: the mission has latitude/longitude waypoints, but the vehicle has no EKF "
+                "origin (GPS_GLOBAL_ORIGIN) to place them in LOCAL_POSITION_NED: wait for a GPS fix, give "
+                "vehicle.set_origin: LAT,LON,ALT (GPS-denied flight), or fly a mission in local NED "
+                "(frame 1, MAV_FRAME_LOCAL_NED)")
+        if cfg.mission.fence:
+            raise Refused(f"{cfg.path(cfg.mission.fence)}: a fence is given by latitude/longitude, but the "
+                          "vehicle has no EKF origin (GPS_GLOBAL_ORIGIN): give vehicle.set_origin: "
+                          "LAT,LON,ALT, or fly without the fence")
+        from mavguide.files.geodesy import GeoPoint
+
+        frames, vehicle_home = None, None
+        geo_origin = GeoPoint(0.0, 0.0, 0.0)   # a datum for relative altitudes only: no lat/lon is placed
+        info = ["no EKF origin (GPS-denied): the mission is flown in the vehicle's local NED frame as it is; "
+                "obstacle files must be in frame ekf_origin (their default without an origin)"]
+    else:
+        geo_origin = _geopoint(origin)
+        vehicle_home = _geopoint(home) if home is not None else None
+        frames = Frames(geo_origin, vehicle_home, mission_home_point(mission, relative_to=vehicle_home))
+        info = offset_lines(frames)
+        far = home_row_problem(frames, cfg.mission.max_home_distance_m)
+        if far is not None:
+            raise Refused(f"{mission_path}: {far} (the wrong mission for this field? "
+                          f"mission.max_home_distance_m = {cfg.mission.max_home_distance_m:g} m)")
 
     mass = cfg.vehicle.mass_kg if cfg.vehicle.mass_kg is not None else cfg.guidance.mass_kg
     base = GuidanceConfig.model_validate(
@@ -115,7 +132,7 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
             raise Refused(f"guidance.limits = vehicle: {e}") from None
     elif angle_max_deg is not None:
         base, tilt_warnings = limit_tilt(base, float(angle_max_deg))
-    extra_warnings = [] if home is not None else [
+    extra_warnings = [] if vehicle_home is not None else [
         "no HOME_POSITION from the vehicle: relative altitudes are taken above the EKF origin"]
     geo_home = vehicle_home if vehicle_home is not None else geo_origin
     try:
@@ -134,7 +151,7 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     if landed:
         ground_d = float(start[2])
     else:
-        g = frames.ground_d()
+        g = frames.ground_d() if frames is not None else None
         ground_d = float(g) if g is not None else float(start[2])
     min_h = float(cfg.mission.min_height_m)
     low = [i for i, w in enumerate(wps) if w[2] > ground_d - min_h + 1e-9]

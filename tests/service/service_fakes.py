@@ -98,6 +98,12 @@ class FakeVehicle:
     blackout: bool = False
     arming_delay_s: float = 0.0     # motors give no thrust this long after arming (ArduCopter: 2 s + spool)
     send_origin: bool = True        # answers a request for GPS_GLOBAL_ORIGIN (False: no EKF origin yet)
+    send_home: bool = True          # answers a request for HOME_POSITION (False: no home yet)
+    accept_origin: bool = True      # takes an origin by SET_GPS_GLOBAL_ORIGIN when it has none (ArduPilot)
+    origin_e7: tuple[int, int, int] = (-353632610, 1491652350, 584000)   # degE7, degE7, mm AMSL
+    home_e7: tuple[int, int, int] = (-353632610, 1491652350, 584000)
+    origins_received: list[tuple[int, int, int]] = field(default_factory=list)   # SET_GPS_GLOBAL_ORIGIN
+    homes_received: list[tuple[int, int, float]] = field(default_factory=list)   # DO_SET_HOME (COMMAND_INT)
     refuse_arming: bool = False     # MAV_RESULT_DENIED to an arming command (a pre-arm check failing)
     ignore_param_set: bool = False  # PARAM_SET unanswered and not applied (a write that never lands)
     targets: list[Sent] = field(default_factory=list)
@@ -252,11 +258,23 @@ class FakeVehicle:
                     self.armed = p[0] == 1.0
             elif c == ml.MAV_CMD_REQUEST_MESSAGE:
                 if int(p[0]) == 49 and self.send_origin:
-                    self._send("gps_global_origin_send", -353632610, 1491652350, 584000, 0)
-                elif int(p[0]) == 242:
-                    self._send("home_position_send", -353632610, 1491652350, 584000, 0, 0, 0,
-                               [1, 0, 0, 0], 0, 0, 0)
+                    self._send("gps_global_origin_send", *self.origin_e7, 0)
+                elif int(p[0]) == 242 and self.send_home:
+                    self._send("home_position_send", *self.home_e7, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
             self._send("command_ack_send", c, result)
+        elif t == "SET_GPS_GLOBAL_ORIGIN":
+            got = (int(m.latitude), int(m.longitude), int(m.altitude))  # type: ignore[attr-defined]
+            self.origins_received.append(got)
+            if self.accept_origin and not self.send_origin:      # ArduPilot: only when it has none
+                self.origin_e7, self.send_origin = got, True
+                self._send("gps_global_origin_send", *self.origin_e7, 0)
+        elif t == "COMMAND_INT" and int(m.command) == ml.MAV_CMD_DO_SET_HOME:  # type: ignore[attr-defined]
+            home = (int(m.x), int(m.y), float(m.z))  # type: ignore[attr-defined]
+            self.homes_received.append(home)
+            result = ml.MAV_RESULT_ACCEPTED if self.send_origin else ml.MAV_RESULT_FAILED
+            if self.send_origin:
+                self.home_e7, self.send_home = (home[0], home[1], round(home[2] * 1000)), True
+            self._send("command_ack_send", ml.MAV_CMD_DO_SET_HOME, result)
 
     # -- faults the tests inject ------------------------------------------------------------
     def reboot_clock(self) -> None:

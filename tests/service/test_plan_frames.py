@@ -120,3 +120,43 @@ def test_run_refuses_what_check_predicts_unsafe_and_flies_the_recommended_profil
     assert len(b.waypoints_ned) > 4 and len(b.lines) == len(b.waypoints_ned)
     assert set(b.lines) == {3, 4, 5, 6}          # inserted points carry the line of the leg's waypoint
     assert any("detour waypoint" in line for line in b.info)
+
+
+# -- issue 11: GPS-denied (no EKF origin) ---------------------------------------------------------
+def indoor_cfg(**mission: object) -> ServiceConfig:
+    return ServiceConfig(mission={"file": str(ROOT / "missions/indoor.waypoints"),
+                                  "obstacles": str(ROOT / "missions/indoor-obstacles.yaml"), **mission})
+
+
+def test_a_local_ned_mission_flies_without_an_ekf_origin() -> None:
+    """missions/indoor.waypoints: MAV_FRAME_LOCAL_NED items (x = N, y = E, z = D from the origin) and
+    obstacles in frame ekf_origin: nothing needs a latitude, so no origin is needed. The waypoints are
+    the file's numbers as they stand (rows 3-6: (0,0), (4,0), (4,4), (0,4) at D = -1.2), the obstacle
+    the file's box, and the startup log says how it is flown."""
+    s = prepare_flight(indoor_cfg(), origin=None, home=None, start_ned=np.zeros(3), hover_throttle=0.39,
+                       landed=True)
+    np.testing.assert_allclose(s.waypoints_ned, [[0, 0, -1.2], [4, 0, -1.2], [4, 4, -1.2], [0, 4, -1.2]],
+                               atol=1e-9)
+    assert np.asarray(s.speed_mps) == pytest.approx(1.0)        # the file's DO_CHANGE_SPEED 1 m/s
+    col = s.obstacles[s.obstacle_names.index("column")]
+    assert col.contains(np.array([2.0, -1.0, -1.2]))
+    assert not col.contains(np.array([2.0, -0.7, -1.2]))
+    assert s.ground_d_m == pytest.approx(0.0)                   # landed where it stands
+    assert any("no EKF origin" in line for line in s.info)
+
+
+def test_without_an_origin_a_global_mission_is_refused_naming_set_origin() -> None:
+    with pytest.raises(Refused, match=r"no EKF\s+origin.*vehicle.set_origin"):
+        prepare_flight(paper_cfg(), origin=None, home=None, start_ned=np.zeros(3), hover_throttle=0.39)
+
+
+def test_without_an_origin_a_fence_or_a_home_frame_obstacle_file_is_refused(tmp_path: Path) -> None:
+    fence = tmp_path / "fence.waypoints"
+    fence.write_text("QGC WPL 110\n0\t0\t3\t5003\t30\t0\t0\t0\t-35.363261\t149.165230\t0\t1\n")
+    with pytest.raises(Refused, match="fence is given by latitude/longitude"):
+        prepare_flight(indoor_cfg(fence=str(fence)), origin=None, home=None, start_ned=np.zeros(3),
+                       hover_throttle=0.39)
+    # the paper's obstacles are in frame mission_home: without an origin there is no such point
+    with pytest.raises(Refused, match="frame: mission_home"):
+        prepare_flight(indoor_cfg(obstacles=str(ROOT / "missions/paper-obstacles.yaml")), origin=None,
+                       home=None, start_ned=np.zeros(3), hover_throttle=0.39)

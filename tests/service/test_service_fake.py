@@ -24,6 +24,7 @@ from mavguide.service.config import (
     LogConfig,
     MissionConfig,
     ServiceConfig,
+    VehicleConfig,
 )
 from mavguide.service.controller import EXIT_INTERNAL, EXIT_OK, EXIT_REFUSED, Service
 from mavguide.service.flightlog import read_flight_csv
@@ -39,9 +40,11 @@ LAND, LOITER, GUIDED_NOGPS = 9, 5, 20
 def make_cfg(port: int, tmp_path: Any, **behaviour: Any) -> ServiceConfig:
     fs = behaviour.pop("failsafe", {})
     mission = behaviour.pop("mission", {"file": "unused.waypoints"})
+    vehicle = behaviour.pop("vehicle", {})
     return ServiceConfig(
         link=LinkConfig(connection=f"udpout:127.0.0.1:{port}", time_scale=SPEEDUP),
         mission=MissionConfig(**mission),
+        vehicle=VehicleConfig(**vehicle),
         behaviour=BehaviourConfig(**behaviour),
         failsafe=FailsafeConfig(**fs),
         log=LogConfig(directory=str(tmp_path / "logs")),
@@ -701,7 +704,7 @@ def test_no_ekf_origin_is_refused_before_anything_is_commanded(tmp_path: Any) ->
     """The real plan (the bundled mission's global waypoints) needs the EKF origin: a vehicle that
     never sends GPS_GLOBAL_ORIGIN is refused, neither armed nor switched to any mode."""
     with FakeVehicle(speedup=SPEEDUP, send_origin=False) as v:
-        run_refused(v, tmp_path, "did not send its EKF origin (GPS_GLOBAL_ORIGIN)", mission=bundled_mission())
+        run_refused(v, tmp_path, "has no EKF origin (GPS_GLOBAL_ORIGIN)", mission=bundled_mission())
     assert v.modes_requested == [] and v.arm_requests == []
 
 
@@ -852,3 +855,62 @@ def test_an_emergency_failsafe_the_vehicle_never_confirms(tmp_path: Any, patched
     assert "WARNING: no confirmation of LAND" in lines, lines
     assert v.modes_requested.count(LAND) >= 3 and v.mode == GUIDED_NOGPS
     assert len(v.targets) - at_error[0] <= 1              # at most the one on the wire at the error
+
+
+# -- issue 11: GPS-denied: vehicle.set_origin ------------------------------------------------------
+ORIGIN_GIVEN = (47.3977419, 8.5455938, 488.25)      # not the fake's own (Canberra) coordinates
+
+
+def run_with_origin(v: FakeVehicle, tmp_path: Any, monkeypatch: pytest.MonkeyPatch,
+                    **vehicle: Any) -> tuple[int, list[str], dict[str, Any]]:
+    """The service against ``v`` with ``vehicle`` settings; prepare_flight records what it was given."""
+    seen: dict[str, Any] = {}
+
+    def fake_prepare(cfg: ServiceConfig, *, origin: Any, home: Any, start_ned: Any, hover_throttle: float,
+                     **more: Any) -> FlightSetup:
+        seen.update(origin=origin, home=home)
+        return FlightSetup(guidance_config=GuidanceConfig(hover_throttle=hover_throttle),
+                           waypoints_ned=WAYPOINTS, obstacles=[], obstacle_names=[], end_action="hover")
+
+    monkeypatch.setattr(controller, "prepare_flight", fake_prepare)
+    cfg = make_cfg(v.port, tmp_path, exit_when_hovering_s=0.5, vehicle=vehicle)
+    lines: list[str] = []
+    svc = Service(cfg, guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+    code = asyncio.run(run_with(svc, timeout_s=60))
+    return code, lines, seen
+
+
+def test_set_origin_gives_a_vehicle_without_one_its_origin_and_home(tmp_path: Any,
+                                                                    monkeypatch: pytest.MonkeyPatch) -> None:
+    """A vehicle with no EKF origin and no home (GPS-denied): vehicle.set_origin sends
+    SET_GPS_GLOBAL_ORIGIN with the configured point in degE7 / mm, set_home a MAV_CMD_DO_SET_HOME
+    there (COMMAND_INT, degE7: no float32 rounding); the plan is made on what the vehicle then
+    reports, and the flight goes on."""
+    with FakeVehicle(speedup=SPEEDUP, send_origin=False, send_home=False) as v:
+        code, lines, seen = run_with_origin(v, tmp_path, monkeypatch,
+                                            set_origin="47.3977419, 8.5455938, 488.25", set_home=True)
+    assert code == EXIT_OK, lines
+    assert v.origins_received[:1] == [(473977419, 85455938, 488250)]
+    assert v.homes_received[:1] == [(473977419, 85455938, pytest.approx(488.25))]
+    assert seen["origin"] == pytest.approx(ORIGIN_GIVEN)
+    assert seen["home"] == pytest.approx(ORIGIN_GIVEN)
+    assert v.arm_requests[:1] == [1.0] and v.targets
+
+
+def test_set_origin_is_never_sent_to_a_vehicle_that_has_one(tmp_path: Any,
+                                                           monkeypatch: pytest.MonkeyPatch) -> None:
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        code, lines, seen = run_with_origin(v, tmp_path, monkeypatch, set_origin=list(ORIGIN_GIVEN))
+    assert code == EXIT_OK, lines
+    assert v.origins_received == [] and v.homes_received == []
+    assert seen["origin"] == pytest.approx((-35.363261, 149.165235, 584.0))     # the fake's own
+
+
+def test_an_origin_the_vehicle_does_not_confirm_is_refused(tmp_path: Any) -> None:
+    """The vehicle ignores SET_GPS_GLOBAL_ORIGIN (an EKF not on external navigation): refused, nothing
+    armed or switched, after the retries."""
+    with FakeVehicle(speedup=SPEEDUP, send_origin=False, accept_origin=False) as v:
+        run_refused(v, tmp_path, "did not confirm the EKF origin", mission=bundled_mission(),
+                    vehicle={"set_origin": "47.3977419,8.5455938,488.25"})
+        assert len(v.origins_received) >= 2
+    assert v.modes_requested == [] and v.arm_requests == []

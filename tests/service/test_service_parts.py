@@ -623,3 +623,31 @@ def test_a_full_log_queue_drops_the_oldest_records_counts_them_and_never_blocks(
     release.set()
     assert w.close()
     assert done == [0, *range(15, 25)]
+
+
+# -- issue 11: vehicle.set_origin in the YAML ------------------------------------------------------
+@pytest.mark.parametrize("value, word", [
+    ('"47.39, 8.54"', "three numbers"),
+    ('"47.39, 8.54, high"', "three numbers"),
+    ('"95, 8.54, 400"', "latitude in [-90, 90]"),
+    ("[47.39, .nan, 400]", "not a finite number"),
+])
+def test_a_bad_set_origin_names_the_file_and_the_field(tmp_path: Any, value: str, word: str) -> None:
+    f = tmp_path / "svc.yaml"
+    f.write_text(f"mission: {{file: m.waypoints}}\nvehicle:\n  set_origin: {value}\n")
+    with pytest.raises(ConfigError) as e:
+        load_service_config(f)
+    msg = str(e.value)
+    assert str(f) in msg and "vehicle.set_origin" in msg and word in msg, msg
+
+
+def test_set_origin_parses_and_set_home_needs_it(tmp_path: Any) -> None:
+    (tmp_path / "m.waypoints").write_text("QGC WPL 110\n")
+    f = tmp_path / "svc.yaml"
+    f.write_text("mission: {file: m.waypoints}\nvehicle: {set_origin: '-35.3632610, 149.1652350, 584', "
+                 "set_home: true}\n")
+    v = load_service_config(f).vehicle
+    assert v.set_origin == (-35.363261, 149.165235, 584.0) and v.set_home
+    f.write_text("mission: {file: m.waypoints}\nvehicle: {set_home: true}\n")
+    with pytest.raises(ConfigError, match="set_home needs set_origin"):
+        load_service_config(f)
