@@ -83,6 +83,10 @@ vehicle:
   #                         # tilt beyond it is commanded (a warning says when the thrust box implies more)
   angle_boost: auto       # the vehicle divides our thrust by cos(tilt) (ATC_ANGLE_BOOST): auto reads
                           # the parameter, on / off force it; when on, thrust is sent x cos(tilt)
+  # set_origin: "47.3977419, 8.5455938, 488.0"  # GPS-denied: a vehicle with no EKF origin gets this one
+  #                         # (SET_GPS_GLOBAL_ORIGIN), so lat/lon missions, obstacles and fences work;
+  #                         # default: none (a vehicle without an origin flies local-NED missions only)
+  # set_home: false         # with set_origin: also set home there (MAV_CMD_DO_SET_HOME) if it has none
 
 behaviour:
   mode: GUIDED_NOGPS      # or GUIDED
@@ -107,3 +111,8 @@ failsafe:
 log:
   directory: /var/log/mavguide   # one folder per flight: flight.csv, flight.npz, mavlink.tlog
   tlog: true
+
+telemetry:                # NAMED_VALUE_FLOAT to the ground station while commanding (docs/service.md)
+  enabled: true
+  rate_hz: 2.0            # per second of vehicle time
+  # names: {wp_dist: DIST}  # rename: waypoint, wp_dist, clearance, avoiding, solve_ms, status, phase

@@ -201,6 +201,34 @@ class LogConfig(_Section):
     tlog: bool = True
 
 
+class TelemetryConfig(_Section):
+    """NAMED_VALUE_FLOAT to the ground station (mavguide.service.telemetry lists the values)."""
+
+    enabled: bool = Field(True, description="send the guidance's values as NAMED_VALUE_FLOAT")
+    rate_hz: float = Field(2.0, ge=0.2, le=10.0, description="sends per second of vehicle time")
+    names: dict[str, str] = Field(
+        default_factory=dict, description="rename values: key (waypoint, wp_dist, clearance, avoiding, "
+        "solve_ms, status, phase) -> name on the wire, 1 to 10 printable ASCII characters")
+
+    @field_validator("names")
+    @classmethod
+    def _names(cls, v: dict[str, str]) -> dict[str, str]:
+        from mavguide.service.telemetry import DEFAULT_NAMES
+
+        unknown = sorted(set(v) - set(DEFAULT_NAMES))
+        if unknown:
+            raise ValueError(f"unknown value(s) {', '.join(unknown)}: the values are "
+                             f"{', '.join(DEFAULT_NAMES)}")
+        for key, name in v.items():
+            if not (1 <= len(name) <= 10 and name.isascii() and name.isprintable()):
+                raise ValueError(f"{key}: {name!r} is not 1 to 10 printable ASCII characters")
+        final = {**DEFAULT_NAMES, **v}
+        twice = sorted({n for n in final.values() if list(final.values()).count(n) > 1})
+        if twice:
+            raise ValueError(f"the name(s) {', '.join(twice)} would be sent for two values")
+        return v
+
+
 class ServiceConfig(_Section):
     link: LinkConfig = LinkConfig()
     mission: MissionConfig
@@ -210,6 +238,7 @@ class ServiceConfig(_Section):
     takeoff: TakeoffConfig = TakeoffConfig()
     failsafe: FailsafeConfig = FailsafeConfig()
     log: LogConfig = LogConfig()
+    telemetry: TelemetryConfig = TelemetryConfig()
     base_dir: str = Field(".", description="folder that relative paths are relative to (set by the loader)")
 
     def path(self, p: str) -> Path:

@@ -28,6 +28,7 @@ from mavguide.service.flightlog import FlightLog, LogWriter, Opener, Tlog, new_f
 from mavguide.service.link import Link, LinkError, mavlink
 from mavguide.service.plan import FlightSetup, Refused, prepare_flight
 from mavguide.service.sdnotify import SdNotify
+from mavguide.service.telemetry import TelemetrySender
 from mavguide.service.vehicle import (
     AUTOPILOT_COMPONENT,
     COMMANDING_PHASES,
@@ -109,6 +110,9 @@ class Service:
         self.log_writer: LogWriter | None = None
         self.link = Link(cfg.link, self._on_message, self._on_raw, out=self.out,
                          angle_boost=cfg.vehicle.angle_boost)
+        tc = cfg.telemetry
+        self.telemetry = (TelemetrySender(self.link.named_value_float, tc.rate_hz, tc.names)
+                          if tc.enabled else None)
         self.last_cmd: Command | None = None
         self.latencies_s: deque[float] = deque(maxlen=KEEP_LATENCIES)
         self.step_times_s: deque[float] = deque(maxlen=KEEP_LATENCIES)    # of which Guidance.step
@@ -783,6 +787,9 @@ class Service:
             self.flightlog.write(time_boot_s=s.time_boot_ms / 1000.0, phase=self.phase.value, p_ned=s.p_ned,
                                  v_ned=s.v_ned, cmd=cmd, sent=sent, latency_s=latency)
         self._events(prev, cmd)
+        if self.telemetry is not None and self.setup is not None and ok:
+            self.telemetry.tick(s.time_boot_ms, cmd, self.phase.value, s.p_ned, self.setup.waypoints_ned,
+                                self.setup.obstacles)
         self._status_line(s.time_boot_ms)
         if self.solver.record(cmd.solver_status):
             self._trip(f"{self.solver.consecutive} consecutive solver failures")

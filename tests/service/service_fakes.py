@@ -104,6 +104,7 @@ class FakeVehicle:
     home_e7: tuple[int, int, int] = (-353632610, 1491652350, 584000)
     origins_received: list[tuple[int, int, int]] = field(default_factory=list)   # SET_GPS_GLOBAL_ORIGIN
     homes_received: list[tuple[int, int, float]] = field(default_factory=list)   # DO_SET_HOME (COMMAND_INT)
+    named_values: list[tuple[int, str, float]] = field(default_factory=list)     # NAMED_VALUE_FLOAT
     refuse_arming: bool = False     # MAV_RESULT_DENIED to an arming command (a pre-arm check failing)
     ignore_param_set: bool = False  # PARAM_SET unanswered and not applied (a write that never lands)
     targets: list[Sent] = field(default_factory=list)
@@ -262,6 +263,8 @@ class FakeVehicle:
                 elif int(p[0]) == 242 and self.send_home:
                     self._send("home_position_send", *self.home_e7, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
             self._send("command_ack_send", c, result)
+        elif t == "NAMED_VALUE_FLOAT":
+            self.named_values.append((int(m.time_boot_ms), str(m.name), float(m.value)))  # type: ignore[attr-defined]
         elif t == "SET_GPS_GLOBAL_ORIGIN":
             got = (int(m.latitude), int(m.longitude), int(m.altitude))  # type: ignore[attr-defined]
             self.origins_received.append(got)

@@ -24,6 +24,7 @@ from mavguide.service.config import (
     LogConfig,
     MissionConfig,
     ServiceConfig,
+    TelemetryConfig,
     VehicleConfig,
 )
 from mavguide.service.controller import EXIT_INTERNAL, EXIT_OK, EXIT_REFUSED, Service
@@ -41,6 +42,7 @@ def make_cfg(port: int, tmp_path: Any, **behaviour: Any) -> ServiceConfig:
     fs = behaviour.pop("failsafe", {})
     mission = behaviour.pop("mission", {"file": "unused.waypoints"})
     vehicle = behaviour.pop("vehicle", {})
+    telemetry = behaviour.pop("telemetry", {})
     return ServiceConfig(
         link=LinkConfig(connection=f"udpout:127.0.0.1:{port}", time_scale=SPEEDUP),
         mission=MissionConfig(**mission),
@@ -48,6 +50,7 @@ def make_cfg(port: int, tmp_path: Any, **behaviour: Any) -> ServiceConfig:
         behaviour=BehaviourConfig(**behaviour),
         failsafe=FailsafeConfig(**fs),
         log=LogConfig(directory=str(tmp_path / "logs")),
+        telemetry=TelemetryConfig(**telemetry),
     )
 
 
@@ -914,3 +917,29 @@ def test_an_origin_the_vehicle_does_not_confirm_is_refused(tmp_path: Any) -> Non
                     vehicle={"set_origin": "47.3977419,8.5455938,488.25"})
         assert len(v.origins_received) >= 2
     assert v.modes_requested == [] and v.arm_requests == []
+
+
+# -- issue 11: the ground station sees the guidance ------------------------------------------------
+@pytest.mark.parametrize("enabled", [True, False], ids=["on", "off"])
+def test_named_value_floats_reach_the_vehicle_at_the_configured_rate(tmp_path: Any, patched_plan: Any,
+                                                                     enabled: bool) -> None:
+    """While it commands, the service sends its NAMED_VALUE_FLOATs every 0.5 s of vehicle time
+    (rate_hz 2, by their time_boot_ms), each tick all seven names; the waypoint is one of the plan's;
+    with telemetry.enabled false, none."""
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP) as v:
+        cfg = make_cfg(v.port, tmp_path, exit_when_hovering_s=1.0, telemetry={"enabled": enabled})
+        svc = Service(cfg, guidance_factory=toy_factory(), out=lines.append, startup_timeout_s=10)
+        code = asyncio.run(run_with(svc))
+    assert code == EXIT_OK, lines
+    if not enabled:
+        assert v.named_values == []
+        return
+    wp = [(t, x) for t, n, x in v.named_values if n == "MG_WP"]
+    assert len(wp) >= 4
+    gaps = np.diff([t for t, _ in wp])
+    assert np.all(gaps >= 499) and np.median(gaps) <= 600, gaps
+    assert {x for _, x in wp} <= {1.0, 2.0}
+    assert {n for _, n, _ in v.named_values} == {"MG_WP", "MG_WPDIST", "MG_CLEAR", "MG_AVOID", "MG_SOLVEMS",
+                                                 "MG_STATUS", "MG_PHASE"}
+    assert all(x == -1.0 for _, n, x in v.named_values if n == "MG_CLEAR")   # the toy plan has no obstacle
