@@ -156,7 +156,7 @@ def item_problems(items: tuple[VehicleItem, ...] | list[VehicleItem], mission_ty
     problems: list[Problem] = []
     for i, it in enumerate(items):
         line = i + 2
-        name = f"item {it.seq} ({it.label})" if isinstance(it.command, int) else f"item {it.seq}"
+        name = f"item {it.seq} {it.label}" if isinstance(it.command, int) else f"item {it.seq}"
         for field, top in _INT_RANGES:
             v = getattr(it, field)
             if not isinstance(v, int) or isinstance(v, bool) or not 0 <= v <= top:
