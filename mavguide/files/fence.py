@@ -10,6 +10,8 @@ Two formats are read (detected from the first line):
   and has 4) is tolerated with a warning and the vertices present are used.
 * The legacy format: one ``lat lon`` per line, no header, ``#`` comments; point 0 is the return
   point, the rest is the inclusion polygon, whose last point repeats the first.
+* A QGroundControl ``.plan`` (suffix ``.plan`` or JSON text): its ``geoFence`` polygons and circles
+  (:func:`mavguide.files.qgc_plan.parse_plan_fence`), with the same rules as the QGC WPL items.
 
 Altitudes: a Mission Planner fence is horizontal only. Its vertices are latitude/longitude (global,
 placed with the EKF origin); the altitude column of its rows is ignored, as ArduPilot ignores it (the
@@ -41,6 +43,7 @@ from mavguide.files.mission import (
     MissionError,
     MissionItem,
     Problem,
+    is_plan_file,
     parse_mission,
     parse_number,
     read_text_file,
@@ -131,6 +134,9 @@ def parse_fence(
     d_top, d_bottom = float(d_range[0]), float(d_range[1])
     if not d_top < d_bottom:
         raise ValueError(f"d_range must be (d_top, d_bottom) with d_top < d_bottom, got {d_range}")
+    if is_plan_file(path, text):
+        excl, incl, warnings = _parse_plan_fence(text, path, origin, model)
+        return _fence_set(path, excl, incl, warnings, d_top, d_bottom, margin_m)
     lines = split_lines(text)
     first = next((ln.strip() for ln in lines if ln.strip() and not ln.lstrip().startswith("#")), None)
     if first is None:
@@ -139,6 +145,19 @@ def parse_fence(
         excl, incl, warnings = _parse_wpl_fence(text, path, origin, model)
     else:
         excl, incl, warnings = _parse_legacy_fence(lines, path, origin, model)
+    return _fence_set(path, excl, incl, warnings, d_top, d_bottom, margin_m)
+
+
+def _fence_set(
+    path: str,
+    excl: list[Area],
+    incl: list[Area],
+    warnings: list[Problem],
+    d_top: float,
+    d_bottom: float,
+    margin_m: float,
+) -> FenceSet:
+    """The areas of any fence format -> prisms over [d_top, d_bottom] (margin applied) and the box."""
     obstacles: list[NamedObstacle] = []
     problems: list[Problem] = []
     for name, line, poly in excl:
@@ -232,11 +251,7 @@ def _parse_wpl_fence(
             elif bad:
                 problems.extend(bad)
             else:
-                c, r = _ne(it.x, it.y, origin, model), it.param1
-                if kind == "exclusion":  # covers the disc: conservative
-                    poly = _circumscribed(c, r)
-                else:  # only its bounding box is used: exactly the disc's
-                    poly = c + r * np.array([[-1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [1.0, -1.0]])
+                poly = _circle_polygon(kind, _ne(it.x, it.y, origin, model), it.param1)
                 area = (f"{kind} circle (line {it.line})", it.line, poly)
                 (incl if kind == "inclusion" else excl).append(area)
         elif it.command == RETURN_POINT:
@@ -249,6 +264,35 @@ def _parse_wpl_fence(
     if problems:
         raise MissionError(path, problems)
     return excl, incl, warnings
+
+
+def _circle_polygon(kind: str, center_ne: FloatArray, radius_m: float) -> FloatArray:
+    """An exclusion circle as the polygon circumscribed about it (covers the disc: conservative); an
+    inclusion circle as the square around it (only its bounding box is used: exactly the disc's)."""
+    if kind == "exclusion":
+        return _circumscribed(center_ne, radius_m)
+    return center_ne + radius_m * np.array([[-1.0, -1.0], [-1.0, 1.0], [1.0, 1.0], [1.0, -1.0]])
+
+
+def _parse_plan_fence(
+    text: str, path: str, origin: GeoPoint, model: GeoModel
+) -> tuple[list[Area], list[Area], list[Problem]]:
+    from mavguide.files.qgc_plan import parse_plan_fence
+
+    fence = parse_plan_fence(text, path)
+    excl: list[Area] = []
+    incl: list[Area] = []
+    for a in fence.areas:
+        kind = "inclusion" if a.inclusion else "exclusion"
+        line = a.line if a.line is not None else 1
+        if a.center is not None:
+            poly = _circle_polygon(kind, _ne(a.center[0], a.center[1], origin, model), a.radius_m)
+            name = f"{kind} circle ({a.json_path}, line {line})"
+        else:
+            poly = np.array([_ne(lat, lon, origin, model) for lat, lon in a.vertices])
+            name = f"{kind} polygon ({a.json_path}, line {line})"
+        (incl if a.inclusion else excl).append((name, line, poly))
+    return excl, incl, list(fence.warnings)
 
 
 def _check_latlon(items: list[MissionItem]) -> list[Problem]:
@@ -293,4 +337,11 @@ def _parse_legacy_fence(
     return [], [(f"inclusion polygon (lines {verts[0][0]}-{verts[-1][0]})", verts[0][0], poly)], []
 
 
-__all__ = ["FenceSet", "load_fence", "parse_fence"]
+__all__ = ["FenceSet", "load_fence", "parse_fence", "plan_has_fence"]
+
+
+def plan_has_fence(path: str | Path) -> bool:
+    """Whether ``path`` is a QGroundControl ``.plan`` with a geofence (:func:`load_fence` reads it)."""
+    from mavguide.files.qgc_plan import plan_has_fence as has_fence
+
+    return has_fence(path)

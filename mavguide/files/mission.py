@@ -19,6 +19,9 @@ exactly 12 fields, text in a number field, NaN or infinity, a value out of range
 +-90 deg, longitude beyond +-180 deg in a global frame, any number beyond 1e9), binary junk, an
 empty file. A mission is loaded completely or not at all. What the items *mean* (which commands
 can be flown) is decided by :mod:`mavguide.files.plan`.
+
+:func:`load_mission` also reads QGroundControl ``.plan`` files (:mod:`mavguide.files.qgc_plan`) into
+the same types; :func:`parse_mission` reads only QGC WPL 110 text.
 """
 
 from __future__ import annotations
@@ -173,18 +176,23 @@ class Problem:
     """One finding about an input file: ``line`` is the 1-based file line (None: the file as a whole).
 
     ``message`` names the command concerned but never the file path, so that the same input gives the
-    same messages wherever it lies; :func:`format_problem` adds the path for humans.
+    same messages wherever it lies; :func:`format_problem` adds the path for humans. ``json_path``
+    (JSON files: a QGroundControl ``.plan``) names the value concerned, e.g.
+    ``mission.items[3].params[4]``; None for text files.
     """
 
     line: int | None
     message: str
+    json_path: str | None = None
 
 
 def format_problem(path: str | Path, problem: Problem) -> str:
-    """``FILE:LINE: message`` (``FILE: message`` without a line)."""
-    if problem.line is None:
-        return f"{path}: {problem.message}"
-    return f"{path}:{problem.line}: {problem.message}"
+    """``FILE:LINE: message`` (``FILE: message`` without a line); with a JSON path
+    ``FILE:LINE: JSON.PATH: message`` (``FILE: JSON.PATH: message`` without a line)."""
+    where = f"{path}" if problem.line is None else f"{path}:{problem.line}"
+    if problem.json_path is not None:
+        return f"{where}: {problem.json_path}: {problem.message}"
+    return f"{where}: {problem.message}"
 
 
 class MissionError(ConfigError):
@@ -201,7 +209,12 @@ class MissionError(ConfigError):
 
 @dataclass(frozen=True, slots=True)
 class MissionItem:
-    """One row of a QGC WPL 110 file, as written (no unit conversion); ``line`` is the 1-based file line."""
+    """One row of a QGC WPL 110 file, as written (no unit conversion); ``line`` is the 1-based file line.
+
+    An item of a QGroundControl ``.plan`` holds what the same item would hold in a Mission Planner
+    file; its ``line`` is the line of the item's ``{`` in the JSON text and ``json_path`` its place
+    (``mission.items[3]``, ``mission.plannedHomePosition`` for the home item; None for text files).
+    """
 
     line: int
     seq: int
@@ -216,6 +229,7 @@ class MissionItem:
     y: float
     z: float
     autocontinue: int
+    json_path: str | None = None
 
     @property
     def label(self) -> str:
@@ -323,16 +337,20 @@ def _parse_row(fields: list[str], line_no: int) -> tuple[MissionItem | None, lis
         z=values[10],
         autocontinue=int(values[11]),
     )
+    problems += [Problem(line_no, m) for m in latlon_range_problems(item, fields[8], fields[9])]
+    return (None, problems) if problems else (item, [])
+
+
+def latlon_range_problems(item: MissionItem, lat_text: str, lon_text: str) -> list[str]:
+    """Messages for a latitude / longitude out of range in a global frame (0, 0 means "here": allowed);
+    ``lat_text`` / ``lon_text`` are the values as the file wrote them."""
+    out: list[str] = []
     if item.frame in GLOBAL_FRAMES and not (item.x == 0.0 and item.y == 0.0):
         if not -90.0 <= item.x <= 90.0:
-            problems.append(
-                Problem(line_no, f"{item.label}: latitude {fields[8]} is outside [-90, 90] degrees")
-            )
+            out.append(f"{item.label}: latitude {lat_text} is outside [-90, 90] degrees")
         if not -180.0 <= item.y <= 180.0:
-            problems.append(
-                Problem(line_no, f"{item.label}: longitude {fields[9]} is outside [-180, 180] degrees")
-            )
-    return (None, problems) if problems else (item, [])
+            out.append(f"{item.label}: longitude {lon_text} is outside [-180, 180] degrees")
+    return out
 
 
 def _header_problem(first: str) -> str:
@@ -398,6 +416,19 @@ def parse_mission(text: str, path: str | Path = "<mission>") -> Mission:
     return Mission(path=path, home=home, items=tuple(items), warnings=tuple(warnings))
 
 
+def is_plan_file(path: str | Path, text: str) -> bool:
+    """Whether a file is a QGroundControl ``.plan`` (JSON): its suffix is ``.plan`` or its first
+    non-blank character is ``{``."""
+    return Path(path).suffix.lower() == ".plan" or text.lstrip("\ufeff \t\r\n").startswith("{")
+
+
 def load_mission(path: str | Path) -> Mission:
-    """Load a Mission Planner waypoint file (QGC WPL 110); raise MissionError ("FILE:LINE: problem")."""
-    return parse_mission(read_text_file(path, what="mission file"), path)
+    """Load a Mission Planner waypoint file (QGC WPL 110) or a QGroundControl ``.plan``
+    (:mod:`mavguide.files.qgc_plan`, chosen by :func:`is_plan_file`); raise MissionError
+    ("FILE:LINE: problem")."""
+    text = read_text_file(path, what="mission file")
+    if is_plan_file(path, text):
+        from mavguide.files.qgc_plan import parse_plan_mission
+
+        return parse_plan_mission(text, path)
+    return parse_mission(text, path)

@@ -24,7 +24,9 @@ CASES = {  # file -> (line named in the message, words in it)
     "no_header.waypoints": (1, "first line should be 'QGC WPL 110'"),
     "binary_junk.waypoints": (None, "binary data"),
     "empty.waypoints": (None, "empty file"),
-    "qgc_plan.plan": (1, "QGroundControl .plan"),
+    "qgc_plan_truncated.plan": (8, "invalid JSON: Expecting ',' delimiter (line 8, column 1: the end"),
+    "qgc_plan_text_in_param.plan": (13, 'mission.items[1].params[5]: NAV_WAYPOINT (16): longitude / y: '
+                                        'expected a number, got a string "149.1653 E"'),
     "crlf_wrong_count.waypoints": (3, "found 11"),
 }
 
@@ -45,7 +47,7 @@ def test_broken_file_exit_2_names_file_and_line(name: str, capsys: pytest.Captur
     assert words in cap.err and "Traceback" not in cap.err
 
 
-@pytest.mark.parametrize("name", ["nan.waypoints", "binary_junk.waypoints", "qgc_plan.plan"])
+@pytest.mark.parametrize("name", ["nan.waypoints", "binary_junk.waypoints", "qgc_plan_truncated.plan"])
 def test_broken_file_as_a_process(name: str) -> None:
     r = subprocess.run(
         [sys.executable, "-m", "mavguide", "check", "--mission", str(BROKEN / name), "--json"],

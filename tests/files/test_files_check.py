@@ -201,7 +201,8 @@ def test_exit_2_for_unreadable_input_never_a_traceback(tmp_path: Path) -> None:
         assert "Traceback" not in r.stderr and r.stderr.strip()
     r = run("--mission", plan, "--json")
     err = json.loads(r.stdout)["error"]
-    assert r.returncode == 2 and err.startswith("mission:1: this is a JSON file") and str(tmp_path) not in err
+    assert r.returncode == 2 and err.startswith("mission:1: 'version' is missing")
+    assert str(tmp_path) not in err
     assert f"{plan}:1:" in r.stderr
     r = run("--mission", str(PAPER), "--obstacles", bad_obs, "--json")
     err = json.loads(r.stdout)["error"]
