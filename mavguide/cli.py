@@ -17,6 +17,7 @@ SUBCOMMANDS: dict[str, tuple[str, str]] = {
     "demo": ("mavguide.service.demo", "start the bundled SITL and fly the bundled paper mission"),
     "bench": ("mavguide.bench", "benchmark the guidance core and print JSON"),
     "latency": ("mavguide.service.latency", "time LOCAL_POSITION_NED in -> SET_ATTITUDE_TARGET out"),
+    "mission": ("mavguide.mission_cli", "download the mission and fence a vehicle holds (mission download)"),
 }
 
 

@@ -7,7 +7,7 @@ by pymavlink's own ``has_location``; the fence has no home row). The rows it ser
 Mission Planner file by :func:`read_rows`, a plain split of the text written here, independent of
 the code under test. Faults the tests script: dropped requests and answers (deterministic patterns),
 duplicated items, answers as MISSION_ITEM, a refusal (MISSION_ACK error), silence after some items,
-no heartbeat at all.
+slow answers, no heartbeat at all.
 """
 
 from __future__ import annotations
@@ -61,6 +61,7 @@ class MissionVehicle:
     drop_answer: Callable[[int], bool] = lambda n: False    # n-th item about to be sent -> drop it
     duplicate_items: bool = False                # every item sent twice
     silent_after: int | None = None              # stop answering item requests from this seq on
+    item_delay_s: float = 0.0                    # a slow vehicle: each item this long after its request
     requests: list[tuple[str, int, int]] = field(default_factory=list)  # (type, mission_type, seq)
     acks: list[tuple[int, int]] = field(default_factory=list)           # (result, mission_type) received
     items_sent: int = 0
@@ -141,6 +142,8 @@ class MissionVehicle:
         if not 0 <= seq < len(rows):
             self._send("mission_ack_send", src, comp, ml.MAV_MISSION_INVALID_SEQUENCE, mission_type)
             return
+        if self.item_delay_s:
+            time.sleep(self.item_delay_s)        # the vehicle's own slowness, not a synchronisation
         k = self.items_sent
         self.items_sent += 1
         if self.drop_answer(k):
