@@ -33,7 +33,7 @@ import numpy as np
 import numpy.typing as npt
 
 from mavguide.config import ConfigError, GuidanceConfig, load_model, load_yaml_file
-from mavguide.files.fence import load_fence
+from mavguide.files.fence import fence_source, load_fence
 from mavguide.files.frames import (
     DEFAULT_MAX_HOME_DISTANCE_M,
     Frames,
@@ -396,6 +396,10 @@ def build_report(args: argparse.Namespace) -> Report:
     far = home_row_problem(frames, max_home) if frames is not None else None
     home_findings = [Finding("mission", Problem(h.line if h else None, far))] if far else []
     fence_obstacles: list[NamedObstacle] = []
+    fence_path = fence_source(args.mission, args.fence)   # a .plan mission brings its own geofence
+    if fence_path is not None and args.fence is None:
+        findings_w.append(Finding("fence", Problem(None, f"the geofence of {args.mission} is used")))
+        args.fence = fence_path
     if args.fence:
         if frames is None:
             raise UsageError(f"{args.fence}: a fence needs the origin: give --origin lat,lon,alt")

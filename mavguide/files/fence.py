@@ -337,7 +337,7 @@ def _parse_legacy_fence(
     return [], [(f"inclusion polygon (lines {verts[0][0]}-{verts[-1][0]})", verts[0][0], poly)], []
 
 
-__all__ = ["FenceSet", "load_fence", "parse_fence", "plan_has_fence"]
+__all__ = ["FenceSet", "fence_source", "load_fence", "parse_fence", "plan_has_fence"]
 
 
 def plan_has_fence(path: str | Path) -> bool:
@@ -345,3 +345,14 @@ def plan_has_fence(path: str | Path) -> bool:
     from mavguide.files.qgc_plan import plan_has_fence as has_fence
 
     return has_fence(path)
+
+
+def fence_source(mission_path: str | Path, fence_path: str | Path | None) -> str | None:
+    """The fence file a flight uses: ``fence_path`` when given, else the mission's own geofence when the
+    mission is a QGroundControl ``.plan`` that has one (a .plan holds mission and fence together), else
+    None. Shared by ``mavguide check`` and the service, so both fly the same fence."""
+    if fence_path is not None:
+        return str(fence_path)
+    if Path(mission_path).suffix.lower() == ".plan" and plan_has_fence(mission_path):
+        return str(mission_path)
+    return None

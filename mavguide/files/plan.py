@@ -159,6 +159,12 @@ class FlightPlan:
         return not self.problems and len(self.lines) > 0
 
 
+def _with_json_path(p: Problem, paths: dict[int, str]) -> Problem:
+    if p.json_path is not None or p.line is None or p.line not in paths:
+        return p
+    return Problem(p.line, p.message, paths[p.line])
+
+
 def needs_global_origin(mission: Mission) -> bool:
     """Whether placing the mission needs the EKF origin's latitude and longitude: some waypoint or
     LAND has a latitude/longitude (a global frame with lat, lon not both 0). A mission of local-NED
@@ -371,6 +377,11 @@ def plan_mission(
             speed[i] = cap
     if not pts and not problems:
         problems.append(Problem(None, "the mission has no waypoint to fly"))
+    # a .plan's items carry their JSON path: every finding on an item names it too
+    paths = {it.line: it.json_path for it in mission.items if it.json_path}
+    if paths:
+        warnings = [_with_json_path(w, paths) for w in warnings]
+        problems = [_with_json_path(p, paths) for p in problems]
     return FlightPlan(
         waypoints_ned=np.array(pts, dtype=float).reshape(-1, 3),
         radius_m=np.array(radius, dtype=float),

@@ -88,6 +88,12 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     except ConfigError as e:
         raise Refused(str(e)) from None
     mission_path = cfg.path(cfg.mission.file)
+    from mavguide.files.fence import fence_source
+
+    try:   # the fence file, else a .plan mission's own geofence
+        fence_path = fence_source(mission_path, cfg.path(cfg.mission.fence) if cfg.mission.fence else None)
+    except ConfigError as e:
+        raise Refused(str(e)) from None
     frames: Frames | None
     if origin is None:
         # GPS-denied (external navigation, no origin): a local-NED mission flies in LOCAL_POSITION_NED
@@ -98,8 +104,8 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
                 "origin (GPS_GLOBAL_ORIGIN) to place them in LOCAL_POSITION_NED: wait for a GPS fix, give "
                 "vehicle.set_origin: LAT,LON,ALT (GPS-denied flight), or fly a mission in local NED "
                 "(frame 1, MAV_FRAME_LOCAL_NED)")
-        if cfg.mission.fence:
-            raise Refused(f"{cfg.path(cfg.mission.fence)}: a fence is given by latitude/longitude, but the "
+        if fence_path is not None:
+            raise Refused(f"{fence_path}: a fence is given by latitude/longitude, but the "
                           "vehicle has no EKF origin (GPS_GLOBAL_ORIGIN): give vehicle.set_origin: "
                           "LAT,LON,ALT, or fly without the fence")
         from mavguide.files.geodesy import GeoPoint
@@ -181,12 +187,13 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         info.append(f"obstacles in frame {_frame_name(oset.frame)}: moved by NED "
                     f"({off[0]:.2f}, {off[1]:.2f}, {off[2]:.2f}) m into the EKF-origin frame")
     fence_warnings: list[str] = []
-    if cfg.mission.fence:
+    if fence_path is not None:
         from mavguide.files.fence import load_fence
 
+        if not cfg.mission.fence:
+            info.append(f"fence: the geofence of {mission_path}")
         try:
-            fence = load_fence(cfg.path(cfg.mission.fence), frames=frames,
-                               d_range=(float(lo[2]), float(hi[2])))
+            fence = load_fence(fence_path, frames=frames, d_range=(float(lo[2]), float(hi[2])))
         except ConfigError as e:
             raise Refused(str(e)) from None
         for ob in getattr(fence, "exclusions", []) or []:
@@ -199,7 +206,7 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
         if fence_box is not None:            # the inclusion fence's N and E; up and down as above
             lo = np.array([fence_box[0][0], fence_box[0][1], lo[2]])
             hi = np.array([fence_box[1][0], fence_box[1][1], hi[2]])
-        fence_warnings = [_fmt(cfg.path(cfg.mission.fence), w) for w in getattr(fence, "warnings", ())]
+        fence_warnings = [_fmt(fence_path, w) for w in getattr(fence, "warnings", ())]
     extra_warnings += replaced_guidance_settings(cfg) + fence_warnings + tilt_warnings
     outside = [i for i, w in enumerate(wps) if np.any(w < lo) or np.any(w > hi)]
     if outside:

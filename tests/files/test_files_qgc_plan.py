@@ -243,10 +243,45 @@ def test_check_a_plan_with_its_own_fence_end_to_end() -> None:
     assert f"{PAPER_PLAN}:136: rallyPoints.points: 2 rally points ignored" in text.stdout
 
 
+def test_check_takes_a_plans_own_fence_without_being_told_and_says_so() -> None:
+    """The same .plan given only as --mission: its geofence is the flight's fence all the same (a
+    .plan holds mission and fence together), with a warning saying so."""
+    r = _check("--mission", str(PAPER_PLAN), "--start", "1,1,-1", "--json")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    assert [o["name"] for o in doc["obstacles"]] == ["exclusion circle (geoFence.circles[0], line 5)"]
+    assert any(w["message"] == f"the geofence of {PAPER_PLAN} is used" for w in doc["warnings"])
+
+
+def test_the_plan_rules_name_the_json_path_of_the_item() -> None:
+    """The HKU file's first item is a command 530 that plan.py refuses: the problem names
+    mission.items[0] as well as the item's line 136."""
+    m = load_mission(HKU)
+    home = GeoPoint(38.14479831252449, -76.42773638527646, 0.0)
+    plan = plan_mission(m, origin=home, home=home, start_ned=np.zeros(3), config=GuidanceConfig())
+    assert [(p.line, p.json_path) for p in plan.problems] == [(136, "mission.items[0]")]
+    assert format_problem(HKU, plan.problems[0]).startswith(f"{HKU}:136: mission.items[0]: ")
+
+
+def test_the_service_flies_a_plans_own_fence() -> None:
+    """prepare_flight on the hand-made paper .plan: its inclusion polygon is the position box and its
+    exclusion circle an obstacle, with no mission.fence given."""
+    from mavguide.service.config import ServiceConfig
+    from mavguide.service.plan import prepare_flight
+
+    cfg = ServiceConfig(mission={"file": str(PAPER_PLAN)})
+    home = (-35.363261, 149.16523, 584.0)
+    s = prepare_flight(cfg, origin=home, home=home, start_ned=np.zeros(3), hover_throttle=0.39, landed=True)
+    assert s.obstacle_names == ["exclusion circle (geoFence.circles[0], line 5)"]
+    lo, hi = s.guidance_config.r_min_ned, s.guidance_config.r_max_ned
+    assert (lo[0], lo[1], hi[0], hi[1]) == pytest.approx((-10.0, -10.0, 25.0, 25.0), abs=0.01)
+    assert any("geofence of" in line for line in s.info)
+
+
 def test_check_refuses_the_real_unflyable_plan_with_lines() -> None:
     r = _check("--mission", str(HKU), "--fence", str(HKU))
     assert r.returncode == 1 and "Traceback" not in r.stderr
-    assert f"{HKU}:136: command 530" in r.stdout
+    assert f"{HKU}:136: mission.items[0]: command 530" in r.stdout
     assert "exclusion circle (geoFence.circles[5], line 60)" in r.stdout
 
 
