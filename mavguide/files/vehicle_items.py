@@ -55,7 +55,7 @@ MISSION_TYPE_NAMES = {
     MISSION_TYPE_MISSION: "mission", MISSION_TYPE_FENCE: "fence", MISSION_TYPE_RALLY: "rally",
 }
 
-# MAV_CMD values whose x/y are a position (pymavlink 2.4.50, ardupilotmega: has_location="true";
+# MAV_CMD values whose x/y are a position (pymavlink 2.4.50, dialect "all": has_location="true";
 # tests/files/test_files_vehicle_items.py checks this against the installed pymavlink)
 LOCATION_COMMANDS = frozenset({
     16, 17, 18, 19, 21, 22, 23, 24, 25, 31, 34, 35, 36, 80, 81, 82, 84, 85, 94, 179, 188, 189, 192,

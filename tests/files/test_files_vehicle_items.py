@@ -52,8 +52,17 @@ def _as_vehicle_sends(row: list[float], mission_type: int = 0) -> VehicleItem:
 
 
 def test_location_commands_are_pymavlinks_has_location() -> None:
-    enums = mavutil.mavlink.enums["MAV_CMD"]
-    assert {k for k, v in enums.items() if getattr(v, "has_location", False)} == LOCATION_COMMANDS
+    """Those of pymavlink's "all" dialect (mavutil.mavlink until a connection picks another), which
+    holds ardupilotmega's (the service's dialect)."""
+    from pymavlink.dialects.v20 import all as all_dialect
+    from pymavlink.dialects.v20 import ardupilotmega
+
+    def located(module: object) -> set[int]:
+        enums = module.enums["MAV_CMD"]   # type: ignore[attr-defined]
+        return {k for k, v in enums.items() if getattr(v, "has_location", False)}
+
+    assert located(all_dialect) == LOCATION_COMMANDS
+    assert located(ardupilotmega) <= LOCATION_COMMANDS
 
 
 @pytest.mark.parametrize("name", ["ardupilot_autotest_DO_CHANGE_SPEED_mission.txt",
