@@ -246,6 +246,23 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "NED coordinates in it are taken around home (--home), not around the EKF origin",
     )
     p.add_argument(
+        "--mission",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="preload the vehicle's mission storage with a Mission Planner file (QGC WPL 110; what "
+        "mavguide's mission loader reads): a ground station downloads its rows, item 0 being the "
+        "vehicle's home",
+    )
+    p.add_argument(
+        "--fence",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="preload the fence storage with a Mission Planner fence file in QGC WPL 110 (rows 5001-5004, "
+        "5000; 5100 rows go to the rally points); legacy 'lat lon' fence files are refused",
+    )
+    p.add_argument(
         "--log",
         type=Path,
         default=None,
@@ -483,6 +500,23 @@ def _load_obstacles(path: Path, home: Any) -> list[Any]:
     return out
 
 
+def _load_store_files(args: argparse.Namespace) -> dict[str, Any]:
+    """SitlConfig's mission_items / fence_items / rally_items from --mission and --fence;
+    ConfigError with the file and the problem."""
+    from sitl.mission_store import StoreFileError, fence_items_from_file, mission_items_from_file
+
+    out: dict[str, Any] = {}
+    try:
+        if args.mission is not None:
+            out["mission_items"] = tuple(mission_items_from_file(str(args.mission)))
+        if args.fence is not None:
+            fence, rally = fence_items_from_file(str(args.fence))
+            out["fence_items"], out["rally_items"] = tuple(fence), tuple(rally)
+    except StoreFileError as e:
+        raise ConfigError(str(e)) from None
+    return out
+
+
 def run_sitl(args: argparse.Namespace) -> int:
     """The real-time SITL (the default command)."""
     from sitl.groundtruth import LogError
@@ -500,6 +534,7 @@ def run_sitl(args: argparse.Namespace) -> int:
     faults = fault_config(args)
     try:
         obstacles = _load_obstacles(args.obstacles, home) if args.obstacles is not None else []
+        stored = _load_store_files(args)
     except ConfigError as e:
         print(f"mavguide-sitl: error: {e}", file=sys.stderr)
         return 2
@@ -528,6 +563,7 @@ def run_sitl(args: argparse.Namespace) -> int:
         params=dict(args.param),
         faults=faults,
         signing_key=key,
+        **stored,
     )
     try:
         sitl = Sitl(cfg)
@@ -553,6 +589,10 @@ def run_sitl(args: argparse.Namespace) -> int:
             print(faults.describe(), flush=True)
         if obstacles:
             print(f"SITL obstacles: {len(obstacles)} from {args.obstacles}", flush=True)
+        preloads = (("mission", "mission_items", args.mission), ("fence", "fence_items", args.fence))
+        for what, field_name, path in preloads:
+            if path is not None:
+                print(f"SITL {what}: {len(stored[field_name])} items from {path}", flush=True)
         if args.log is not None:
             print(f"SITL ground-truth log: {args.log}", flush=True)
         outs = "".join(f", out {h}:{p}" for h, p in cfg.outs)

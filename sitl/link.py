@@ -26,6 +26,7 @@ SYSTEM_TIME           1      12 EXTRA3
 EXTENDED_SYS_STATE    1      12 EXTRA3
 HOME_POSITION         1      (none)                  once home is set; also on change
 GPS_GLOBAL_ORIGIN     1      (none)                  once the origin is set; also when set
+MISSION_CURRENT       2      2 EXTENDED_STATUS       as ArduCopter's MSG_CURRENT_WAYPOINT
 ====================  =====  ======================  =======================================
 
 LOCAL_POSITION_NED is relative to the EKF origin (``origin``, set at "GPS lock" away from home, see
@@ -41,7 +42,10 @@ MAV_CMD_SET_MESSAGE_INTERVAL (511: interval us, -1 off, 0 default), MAV_CMD_GET_
 (510), MAV_CMD_REQUEST_MESSAGE (512), REQUEST_DATA_STREAM (rate Hz, start_stop 0 stops the group)
 change a channel's rates. STATUSTEXT, PARAM_VALUE after PARAM_SET, HOME_POSITION and
 GPS_GLOBAL_ORIGIN on change go to every channel; other replies go to the channel asked on.
-Messages addressed to another system id are ignored (0 = broadcast is accepted).
+Messages addressed to another system id are ignored (0 = broadcast is accepted). The MISSION_*
+messages go to :class:`sitl.mission_store.MissionProtocol` (ArduPilot's mission protocol over the
+mission, fence and rally storage, which the server keeps across reboots); its replies go to the
+channel asked on (or the channel of the running upload), its STATUSTEXTs to every channel.
 
 Faults (``sitl.faults``). With datagram faults configured, every datagram sent or received goes
 through one :class:`sitl.faults.DatagramFilter` (a flow per channel and peer); what it releases is
@@ -88,6 +92,7 @@ from sitl.autopilot import (
     euler_from_quat,
 )
 from sitl.faults import DOWN, UP, DatagramFilter, FaultConfig
+from sitl.mission_store import Home, MissionProtocol, MissionStore, Reply
 
 ML = mavlink
 
@@ -104,10 +109,12 @@ DEFAULT_RATES_HZ: dict[int, float] = {
     ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 1.0,
     ML.MAVLINK_MSG_ID_HOME_POSITION: 1.0,
     ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 1.0,
+    ML.MAVLINK_MSG_ID_MISSION_CURRENT: 2.0,
 }
 
 STREAM_GROUPS: dict[int, tuple[int, ...]] = {
-    ML.MAV_DATA_STREAM_EXTENDED_STATUS: (ML.MAVLINK_MSG_ID_SYS_STATUS,),
+    # ArduCopter's STREAM_EXTENDED_STATUS also carries MSG_CURRENT_WAYPOINT (MISSION_CURRENT)
+    ML.MAV_DATA_STREAM_EXTENDED_STATUS: (ML.MAVLINK_MSG_ID_SYS_STATUS, ML.MAVLINK_MSG_ID_MISSION_CURRENT),
     ML.MAV_DATA_STREAM_POSITION: (
         ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
         ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
@@ -123,6 +130,12 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
 
 # messages MAV_CMD_REQUEST_MESSAGE can produce beyond the streams
 _ON_REQUEST = (ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
+
+#: the mission protocol's messages (sitl.mission_store)
+_MISSION_MESSAGES = frozenset({
+    "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_COUNT",
+    "MISSION_ITEM_INT", "MISSION_ITEM", "MISSION_ACK", "MISSION_CLEAR_ALL", "MISSION_SET_CURRENT",
+})
 
 MAX_PEERS = 16
 #: accepted without a valid signature when signing is on (ArduPilot GCS_Signing accept_unsigned_callback)
@@ -267,6 +280,7 @@ class Link:
         say: Callable[[str], None] | None = None,
         stream_defaults: bool = True,
         gcs_heartbeats: bool = False,
+        store: MissionStore | None = None,
     ) -> None:
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError("a MAVLink 2 signing key has 32 bytes")
@@ -289,6 +303,9 @@ class Link:
         self._gcs_next_s = OTHER_GCS_PHASE_S
         rates = DEFAULT_RATES_HZ if stream_defaults else ASKED_ONLY_RATES_HZ
         self.sysid = autopilot.sysid
+        #: the mission, fence and rally storage (kept across reboots) and the protocol over it
+        self.store = store if store is not None else MissionStore()
+        self.mission = MissionProtocol(self.store, self.sysid, COMPID)
         self.on_attitude_target = on_attitude_target
         self.unix_boot_s = time.time() if unix_time_at_boot_s is None else unix_time_at_boot_s
         self.channels: list[Channel] = []
@@ -363,6 +380,8 @@ class Link:
         self._msg_cache.clear()
         self._cache_t = -1.0
         self._gcs_next_s = OTHER_GCS_PHASE_S
+        # an upload that ran is lost with the autopilot's RAM; the storage stays
+        self.mission = MissionProtocol(self.store, self.sysid, COMPID)
 
     # --- the fault filter -------------------------------------------------------------------------
     def _emit_down(self, ch: Channel, buf: bytes, dest: tuple[str, int]) -> None:
@@ -494,17 +513,29 @@ class Link:
                 self._statustext(Event(MAV_SEVERITY_WARNING, f"Unknown parameter {name}"))
         elif t == "REQUEST_DATA_STREAM":
             self._request_data_stream(ch, int(m.req_stream_id), int(m.req_message_rate), int(m.start_stop))
-        elif t == "MISSION_REQUEST_LIST":
-            # no mission storage: an empty list keeps ground stations happy
-            ch.send(
-                ch.mav.mission_count_encode(
-                    m.get_srcSystem(), m.get_srcComponent(), 0, getattr(m, "mission_type", 0)
-                )
-            )
+        elif t in _MISSION_MESSAGES:
+            now = self._vs.t_s if self._vs is not None else 0.0
+            self._mission_out(self.mission.handle(ch, m, now, self._home()))
         elif t == "FILE_TRANSFER_PROTOCOL":
             ch.send(self._ftp_nak(m))
         elif t == "TIMESYNC" and int(m.tc1) == 0:
             ch.send(ch.mav.timesync_encode(self._time_ns(), int(m.ts1)))
+
+    def _home(self) -> Home:
+        """The current home for mission item 0 (zeros until home and the origin are set)."""
+        if not (self.ap.home_set and self.ap.origin_set):
+            return Home()
+        lat, lon, alt = ned_to_lla(self.ap.home_ned, self.origin)
+        return Home(int(round(lat * 1e7)), int(round(lon * 1e7)), alt)
+
+    def _mission_out(self, outputs: list[Reply | Event]) -> None:
+        for o in outputs:
+            if isinstance(o, Reply):
+                o.channel.send(o.msg)
+            else:
+                self._statustext(o)
+                if self.say is not None:
+                    self.say(o.text)
 
     def _ftp_nak(self, m: Any) -> Any:
         """No MAVFTP here: NAK every request (FileNotFound for an open) so that ground stations fall
@@ -621,10 +652,12 @@ class Link:
         )
 
     def send_events(self, vs: VehicleState, events: list[Event]) -> None:
-        """STATUSTEXTs (from :meth:`Autopilot.drain_events`) and origin/home news, to every channel."""
+        """STATUSTEXTs (from :meth:`Autopilot.drain_events`) and origin/home news, to every channel;
+        the mission protocol's re-requests and timeouts (every autopilot tick)."""
         self._vs = vs
         for ev in events:
             self._statustext(ev)
+        self._mission_out(self.mission.update(vs.t_s))
         for flag, msg_id in (
             ("origin_changed", ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN),
             ("home_changed", ML.MAVLINK_MSG_ID_HOME_POSITION),
@@ -742,11 +775,19 @@ class Link:
                 | ML.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | ML.MAV_PROTOCOL_CAPABILITY_SET_ATTITUDE_TARGET
                 | ML.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
+                # the mission protocol with MISSION_ITEM_INT, fences and rally points as mission items
+                # (MAVProxy and QGroundControl then use it instead of FENCE_POINT / RALLY_POINT)
+                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_FLOAT
+                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_INT
+                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_FENCE
+                | ML.MAV_PROTOCOL_CAPABILITY_MISSION_RALLY
             )
             version = (4 << 24) | (5 << 16) | (0 << 8) | ML.FIRMWARE_VERSION_TYPE_OFFICIAL
             return mav.autopilot_version_encode(
                 caps, version, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, self.sysid
             )
+        if msg_id == ML.MAVLINK_MSG_ID_MISSION_CURRENT:
+            return self.mission.mission_current()
         o = self.origin
         if msg_id == ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             if not ap.origin_set:

@@ -15,9 +15,11 @@ altitude) carries the sum of past position jumps while the autopilot keeps flyin
 restart time the AUTOPILOT reboots while the physics continues: a fresh
 :class:`sitl.autopilot.Autopilot` (time_boot_ms from 0, STABILIZE, disarmed, motors stopped, the
 origin, pre-arm and position estimate again on the boot timeline, home re-set; parameters keep
-their current values, as if stored in EEPROM), and the link's sequence numbers and stream rates
-start afresh. A vehicle in the air therefore falls to the ground, as a real flight controller that
-reboots in flight would let it. The ground-truth log keeps the process's simulated time.
+their current values, as if stored in EEPROM, and so do the mission, the fence and the rally points
+of :class:`sitl.mission_store.MissionStore`, while an upload that ran is lost), and the link's
+sequence numbers and stream rates start afresh. A vehicle in the air therefore falls to the ground,
+as a real flight controller that reboots in flight would let it. The ground-truth log keeps the
+process's simulated time.
 
 Like the real one (docs/ardupilot-sitl.md), by default; each has an option to switch it off:
 
@@ -85,6 +87,7 @@ from sitl.autopilot import (
 from sitl.faults import FaultConfig
 from sitl.groundtruth import GroundTruthLog
 from sitl.link import ML, GeoOrigin, Link, ned_to_lla
+from sitl.mission_store import FENCE, MISSION, RALLY, MissionStore, StoredItem
 from sitl.params import (
     DRAG_SITL_N_PER_MPS,
     TRUE_HOVER_PER_MOT_THST_HOVER,
@@ -153,6 +156,10 @@ class SitlConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     #: 32-byte MAVLink 2 signing key (``sitl.link.load_signing_key``, the service's reader), or None
     signing_key: bytes | None = None
+    #: what the mission, fence and rally storage holds at start (``--mission``, ``--fence``)
+    mission_items: Sequence[StoredItem] = ()
+    fence_items: Sequence[StoredItem] = ()
+    rally_items: Sequence[StoredItem] = ()
 
 
 def _disturbance(cfg: SitlConfig) -> Callable[[float], FloatArray | None]:
@@ -225,6 +232,11 @@ class Sitl:
         self._last_hit_report_s = -math.inf
         self.ground_strikes: list[tuple[float, float]] = []
         self.ap = self._new_autopilot(cfg.params)
+        #: the mission, fence and rally storage: the vehicle's EEPROM, kept across autopilot restarts
+        self.store = MissionStore()
+        for kind, items in ((MISSION, cfg.mission_items), (FENCE, cfg.fence_items), (RALLY, cfg.rally_items)):
+            if items:
+                self.store.set_items(kind, items)
         #: simulated time of the autopilot's (last) boot: time_boot_ms counts from here
         self.boot_t_s = 0.0
         self._restarts = sorted(cfg.faults.restarts_s)
@@ -245,6 +257,7 @@ class Sitl:
                 say=self.say,
                 stream_defaults=cfg.stream_defaults,
                 gcs_heartbeats=cfg.gcs_heartbeats,
+                store=self.store,
             )
         except OSError:
             if self.log is not None:

@@ -117,3 +117,43 @@ def test_mavproxy_connects_shows_mode_lists_params_arms_and_changes_mode(sitl_fa
         mp.stop()
     out = s.output()
     assert "Arming motors" in out and "mode LOITER, armed" in out
+
+
+def test_mavproxy_uploads_a_mission_planner_mission_and_a_fence(sitl_factory, mav_client, tmp_path):
+    """`wp load` and `fence load` as a pilot types them; the vehicle's storage, downloaded with pymavlink,
+    holds the files' rows (read with pymavlink's loader)."""
+    from test_mission_protocol import (
+        FENCE,
+        MISSION,
+        MISSION_FILE,
+        assert_fence_equal,
+        assert_items_equal,
+        consistent_fence,
+        download,
+        file_rows,
+        home_args,
+        items_of,
+    )
+
+    exe = _mavproxy()
+    if exe is None:
+        pytest.skip("MAVProxy is importable but its mavproxy.py script is not on PATH nor next to python")
+    fence_path = consistent_fence(tmp_path)
+    s = sitl_factory("--quick-boot", "--speedup", "2", *home_args(MISSION_FILE))
+    mp = MavProxy(exe, s.port, tmp_path)
+    try:
+        mp.until(r"online system 1")
+        mp.until(r"Mode STABILIZE")
+        mp.send(f"wp load {MISSION_FILE}")
+        n_rows = len(file_rows(MISSION_FILE))
+        mp.until(rf"Loaded {n_rows} waypoints from")
+        mp.until(r"Flight plan received", 60)
+        mp.send(f"fence load {fence_path}")
+        mp.until(r"Loaded 4 (geo)?fence items from", 30)
+        mp.until(r"Sent all 4 fence items", 60)
+        c = mav_client(s.port)
+        assert_items_equal(download(c, MISSION), items_of(MISSION_FILE, MISSION), skip_seq0=True)
+        assert_fence_equal(download(c, FENCE), items_of(fence_path, FENCE))
+    finally:
+        mp.stop()
+    assert "Fence validation failed" not in s.output()
