@@ -21,7 +21,9 @@ link:
   # require_signed: true     # default with a key: only correctly signed vehicle messages are used
 
 mission:
-  file: paper.waypoints
+  source: file                  # file: the files below. vehicle: download the mission and fence the
+                                # vehicle holds (uploaded from a ground station) before taking control
+  file: paper.waypoints         # Mission Planner .waypoints or QGroundControl .plan (its geofence too)
   obstacles: paper-obstacles.yaml
   # fence: fence.waypoints      # inclusion fence = position box; exclusions = obstacles (lat/lon;
   #                             # their height is the position box's, in the EKF origin's NED)
@@ -32,6 +34,8 @@ mission:
   max_home_distance_m: 100.0    # a home row farther than this from the vehicle's home is refused
   predict: true                 # fly the plan on the design model first (as mavguide check does);
                                 # a predicted entry into an obstacle or its margin refuses the flight
+  vehicle_poll_s: 3.0           # source: vehicle, waiting for the pilot: look for a new upload this
+                                # often and plan it (never in flight)
 
 guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (mavguide check --config
                           # FILE checks this section with the mission)

@@ -86,9 +86,14 @@ class LinkConfig(_Section):
 
 
 class MissionConfig(_Section):
-    file: str = Field(..., description="Mission Planner waypoint file (QGC WPL 110)")
+    source: Literal["file", "vehicle"] = Field(
+        "file", description="file: mission.file. vehicle: download the mission and the fence the vehicle "
+        "holds (MAVLink mission protocol) before taking control, as a ground station uploaded them")
+    file: str | None = Field(None, description="Mission Planner waypoint file (QGC WPL 110) or "
+                             "QGroundControl .plan; needed with source: file")
     obstacles: str | None = Field(None, description="obstacle YAML file")
-    fence: str | None = Field(None, description="Mission Planner fence file")
+    fence: str | None = Field(None, description="Mission Planner fence file (or a .plan's geofence); "
+                              "with source: vehicle the vehicle's fence is flown instead")
     box_margin_m: float = Field(5.0, gt=0.0, le=10_000.0,
                                 description="position box = mission bounding box + this")
     max_speed_mps: float | None = Field(None, gt=0.0, le=100.0, description="cap on the mission's speeds")
@@ -101,6 +106,20 @@ class MissionConfig(_Section):
     predict: bool = Field(
         True, description="before taking control, fly the plan on the design model (as mavguide check "
         "does) and refuse it when the predicted flight enters an obstacle or its margin")
+    vehicle_poll_s: float = Field(
+        3.0, ge=0.5, le=600.0, description="source: vehicle, while waiting for the pilot: download the "
+        "vehicle's plan again this often (s) and plan the new one if it changed; never in flight")
+
+    @model_validator(mode="after")
+    def _one_source(self) -> MissionConfig:
+        if self.source == "file" and not self.file:
+            raise ValueError("file: a mission file is needed (or source: vehicle)")
+        if self.source == "vehicle" and self.file:
+            raise ValueError("source: vehicle downloads the mission: remove file (or use source: file)")
+        if self.source == "vehicle" and self.fence:
+            raise ValueError("source: vehicle flies the vehicle's own fence: remove fence (upload it to the "
+                             "vehicle instead)")
+        return self
 
 
 class VehicleConfig(_Section):

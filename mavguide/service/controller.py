@@ -141,6 +141,8 @@ class Service:
         self._finish_at: float | None = None
         self.vehicle_restarts = 0
         self.takeoff: Takeoff | None = None
+        self.vehicle_plan: Any = None               # mission.source vehicle: what was downloaded
+        self._plan_inputs: tuple[float, float | None] = (0.0, None)   # hover throttle, ANGLE_MAX
         self._takeoff_start_ms = 0
         self._handover_end: str | None = None      # LAND/RTL to hand over to once still at the end
         self._handover_hold_since_ms = 0
@@ -312,10 +314,10 @@ class Service:
         self.out(f"hover throttle {hover:.3f}{src}")
         angle_max = await self._vehicle_angle_max_deg()
         await self._get_origin_home()
-        s = self.tracker.state
-        assert s.p_ned is not None
-        self.setup = prepare_flight(c, origin=s.origin, home=s.home, start_ned=s.p_ned, hover_throttle=hover,
-                                    angle_max_deg=angle_max, landed=self._landed(s))
+        if c.mission.source == "vehicle":
+            self.vehicle_plan = await self._download_plan()
+        self._plan_inputs = (hover, angle_max)
+        self.setup = self._plan()
         for w in self.setup.warnings:
             self.out(f"WARNING: {w}")
         self._describe_plan(self.setup)
@@ -326,6 +328,57 @@ class Service:
                 raise Refused(f"could not set GUID_OPTIONS to {gi | 8} (no confirmation from the vehicle)")
             self.out(f"GUID_OPTIONS set to {gi | 8} (thrust as thrust)")
         await self._take_control()
+
+    def _plan(self) -> FlightSetup:
+        """prepare_flight on what the vehicle said (its origin, home, position, limits; with
+        mission.source vehicle, its mission and fence)."""
+        s = self.tracker.state
+        assert s.p_ned is not None
+        hover, angle_max = self._plan_inputs
+        return prepare_flight(self.cfg, origin=s.origin, home=s.home, start_ned=s.p_ned, hover_throttle=hover,
+                              angle_max_deg=angle_max, landed=self._landed(s), vehicle_plan=self.vehicle_plan)
+
+    async def _download_plan(self, *, quiet: bool = False) -> Any:
+        """The mission and fence the vehicle holds (mission.source: vehicle), with progress lines;
+        Refused when the download fails (the reason says which item and why)."""
+        from mavguide.service.mission_protocol import MissionDownloadError, download_plan
+
+        said: dict[str, int] = {}
+
+        def progress(kind: str, received: int, count: int) -> None:
+            if not quiet and (received == count or received - said.get(kind, 0) >= 10):
+                said[kind] = received
+                self.out(f"downloading the vehicle's {kind}: {received}/{count} items")
+
+        try:
+            plan = await download_plan(self.link, progress=progress)
+        except MissionDownloadError as e:
+            raise Refused(f"could not download the mission from the vehicle: {e}") from None
+        if not quiet:
+            self.out(f"the vehicle holds a mission of {max(len(plan.items) - 1, 0)} items and a fence of "
+                     f"{len(plan.fence_items)} (plan {plan.digest[:12]})")
+        return plan
+
+    async def _vehicle_plan_changed(self) -> bool:
+        """While waiting for the pilot (source: vehicle): download the vehicle's plan again; if it is not
+        the one planned, plan the new one (refused as at the start when it cannot be flown)."""
+        from mavguide.files.vehicle_items import VehicleMission
+
+        new = await self._download_plan(quiet=True)
+        old = self.vehicle_plan
+        # item 0 is the vehicle's home, which ArduPilot moves when it arms: not a change of the plan
+        if old is not None and VehicleMission(new.items[1:], new.fence_items).same_plan(
+                VehicleMission(old.items[1:], old.fence_items)):
+            return False
+        self.out(f"the vehicle's mission changed (plan {new.digest[:12]}): planning it")
+        self.vehicle_plan = new
+        self.setup = self._plan()
+        for w in self.setup.warnings:
+            self.out(f"WARNING: {w}")
+        self._describe_plan(self.setup)
+        self.guidance = self.guidance_factory(self.setup)
+        self.link.statustext("mavguide: new mission planned")
+        return True
 
     async def _vehicle_angle_max_deg(self) -> float:
         """The vehicle's lean-angle limit: vehicle.angle_max_deg, else ANGLE_MAX (centidegrees), else
@@ -453,9 +506,16 @@ class Service:
                     await asyncio.sleep(0.05)
             # the hand-over as of a clock message of this boot: a restarted autopilot's first heartbeat
             # (armed in the guided mode after a watchdog reset) comes before its clock says it restarted
+            polled = time.monotonic()
             while not (self.tracker.confirmed.armed and self.tracker.confirmed.in_mode(gm)):
+                if c.mission.source == "vehicle" and time.monotonic() - polled >= c.mission.vehicle_poll_s:
+                    await self._vehicle_plan_changed()      # a new upload before the hand-over is flown
+                    polled = time.monotonic()
                 await asyncio.sleep(0.05)
             self.out("pilot handed over")
+            if c.mission.source == "vehicle" and self._on_the_ground():
+                # still on the ground: one last look (an upload since the last poll); never in the air
+                await self._vehicle_plan_changed()
         self._start_flying("flying the mission")
 
     def _start_flying(self, why: str) -> None:

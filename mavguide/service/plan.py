@@ -64,7 +64,7 @@ def _box_from_fence(fence: Any) -> tuple[FloatArray, FloatArray] | None:
 def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | None,
                    home: tuple[float, float, float] | None, start_ned: FloatArray,
                    hover_throttle: float, angle_max_deg: float | None = None,
-                   landed: bool | None = None) -> FlightSetup:
+                   landed: bool | None = None, vehicle_plan: Any = None) -> FlightSetup:
     """Load and check mission, obstacles and fence; raise Refused listing every problem.
 
     Frames: everything ends in the EKF-origin NED that LOCAL_POSITION_NED uses
@@ -81,17 +81,34 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     position box's bottom is ``mission.min_height_m`` above that ground."""
     from mavguide.files import mission as mission_mod
     from mavguide.files import plan as plan_mod
+    from mavguide.files.fence import fence_source
     from mavguide.files.frames import Frames, home_row_problem, mission_home_point, offset_lines
 
+    fence_items: Any = None     # the vehicle's fence (source: vehicle), else a file's
+    fence_path: Any
     try:
-        mission = mission_mod.load_mission(cfg.path(cfg.mission.file))
-    except ConfigError as e:
-        raise Refused(str(e)) from None
-    mission_path = cfg.path(cfg.mission.file)
-    from mavguide.files.fence import fence_source
+        if cfg.mission.source == "vehicle":
+            from mavguide.files.vehicle_items import MISSION_TYPE_FENCE, mission_from_vehicle, vehicle_label
 
-    try:   # the fence file, else a .plan mission's own geofence
-        fence_path = fence_source(mission_path, cfg.path(cfg.mission.fence) if cfg.mission.fence else None)
+            if vehicle_plan is None:
+                raise Refused("mission.source is vehicle, but no mission was downloaded from the vehicle")
+            mission_path = vehicle_label(cfg.link.connection, 0)
+            mission = mission_from_vehicle(vehicle_plan.items, mission_path)
+            if not mission.items:
+                raise Refused(f"{mission_path}: the vehicle holds no mission: upload one from the ground "
+                              "station (Mission Planner: Write WPs; MAVProxy: wp load FILE)")
+            if vehicle_plan.fence_items:
+                fence_items = vehicle_plan.fence_items
+                fence_path = vehicle_label(cfg.link.connection, MISSION_TYPE_FENCE)
+            else:
+                fence_path = None
+        else:
+            assert cfg.mission.file is not None
+            mission_path = str(cfg.path(cfg.mission.file))
+            mission = mission_mod.load_mission(mission_path)
+            # the fence file, else a .plan mission's own geofence
+            fence_file = cfg.path(cfg.mission.fence) if cfg.mission.fence else None
+            fence_path = fence_source(mission_path, fence_file)
     except ConfigError as e:
         raise Refused(str(e)) from None
     frames: Frames | None
@@ -189,11 +206,16 @@ def prepare_flight(cfg: ServiceConfig, *, origin: tuple[float, float, float] | N
     fence_warnings: list[str] = []
     if fence_path is not None:
         from mavguide.files.fence import load_fence
+        from mavguide.files.vehicle_items import fence_from_vehicle
 
-        if not cfg.mission.fence:
+        if fence_items is not None:
+            info.append(f"fence: the vehicle's ({len(fence_items)} items)")
+        elif not cfg.mission.fence:
             info.append(f"fence: the geofence of {mission_path}")
+        d_range = (float(lo[2]), float(hi[2]))
         try:
-            fence = load_fence(fence_path, frames=frames, d_range=(float(lo[2]), float(hi[2])))
+            fence = (fence_from_vehicle(fence_items, fence_path, frames=frames, d_range=d_range)
+                     if fence_items is not None else load_fence(fence_path, frames=frames, d_range=d_range))
         except ConfigError as e:
             raise Refused(str(e)) from None
         for ob in getattr(fence, "exclusions", []) or []:

@@ -39,6 +39,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="Mission Planner waypoint file (replaces mission.file; needed without --config)")
     p.add_argument("--obstacles", metavar="FILE", help="obstacle YAML file (replaces mission.obstacles)")
     p.add_argument("--fence", metavar="FILE", help="Mission Planner fence file (replaces mission.fence)")
+    p.add_argument("--from-vehicle", action="store_true",
+                   help="fly the mission and fence the vehicle holds (mission.source: vehicle): a ground "
+                   "station uploaded them; downloaded before taking control")
     p.add_argument("--check-config", action="store_true",
                    help="validate the configuration (file and options) and exit")
 
@@ -69,10 +72,16 @@ def build_config(args: argparse.Namespace) -> ServiceConfig:
         field: _file_option(option, getattr(args, option[2:]))
         for option, field in FILE_OPTIONS.items() if getattr(args, option[2:]) is not None
     }
+    if getattr(args, "from_vehicle", False):
+        if "file" in mission or "fence" in mission:
+            raise ConfigError("--from-vehicle flies the vehicle's mission and fence: give no --mission or "
+                              "--fence")
+        mission = {**mission, "source": "vehicle", "file": None, "fence": None}
     if args.config is not None:
         cfg = load_service_config(args.config, overrides={"mission": mission} if mission else None)
     elif "file" not in mission:
-        raise ConfigError("--mission: a mission file is needed (or --config FILE that names one)")
+        raise ConfigError("--mission: a mission file is needed (or --config FILE that names one, or "
+                          "--from-vehicle)")
     else:
         try:
             cfg = ServiceConfig(mission=MissionConfig(**mission), base_dir=str(Path.cwd()))

@@ -160,3 +160,58 @@ def test_without_an_origin_a_fence_or_a_home_frame_obstacle_file_is_refused(tmp_
     with pytest.raises(Refused, match="frame: mission_home"):
         prepare_flight(indoor_cfg(obstacles=str(ROOT / "missions/paper-obstacles.yaml")), origin=None,
                        home=None, start_ned=np.zeros(3), hover_throttle=0.39)
+
+
+# -- issue 11: mission.source vehicle ---------------------------------------------------------------
+def rows_as_vehicle_items(path: Path, mission_type: int = 0) -> tuple:
+    """A Mission Planner file's rows as a vehicle sends them (MISSION_ITEM_INT: lat/lon x 1e7)."""
+    from mavguide.files.vehicle_items import VehicleItem
+
+    out = []
+    for ln in path.read_text().splitlines()[1:]:
+        f = ln.split()
+        seq, cur, frame, cmd, ac = int(f[0]), int(f[1]), int(f[2]), int(f[3]), int(f[11])
+        p1, p2, p3, p4, x, y, z = (float(v) for v in f[4:11])
+        out.append(VehicleItem(seq, frame, cmd, cur, ac, p1, p2, p3, p4, round(x * 1e7), round(y * 1e7), z,
+                               mission_type=mission_type))
+    return tuple(out)
+
+
+def test_the_vehicles_mission_is_planned_as_the_same_file_would_be(tmp_path: Path) -> None:
+    from mavguide.files.vehicle_items import VehicleMission
+
+    plan = VehicleMission(rows_as_vehicle_items(ROOT / "missions/paper.waypoints"))
+    cfg = ServiceConfig(mission={"source": "vehicle",
+                                 "obstacles": str(ROOT / "missions/paper-obstacles.yaml")})
+    got = prepare_flight(cfg, origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39,
+                         vehicle_plan=plan)
+    want = prepare_flight(paper_cfg(), origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39)
+    np.testing.assert_allclose(got.waypoints_ned, want.waypoints_ned, atol=0.01)
+    assert got.obstacle_names == want.obstacle_names
+    # the vehicle's fence: an inclusion circle of 3 m around home leaves w2..w4 outside
+    fence = VehicleMission(plan.items, rows_as_vehicle_items(_circle_fence(tmp_path), mission_type=1))
+    with pytest.raises(Refused, match="waypoints outside the fence: #2, #3, #4"):
+        prepare_flight(cfg, origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39,
+                       vehicle_plan=fence)
+    # only a home (item 0): nothing to fly, and the message says how to upload one
+    with pytest.raises(Refused, match="the vehicle holds no mission: upload one"):
+        prepare_flight(cfg, origin=HOME, home=HOME, start_ned=np.zeros(3), hover_throttle=0.39,
+                       vehicle_plan=VehicleMission(plan.items[:1]))
+
+
+def _circle_fence(tmp_path: Path) -> Path:
+    f = tmp_path / "fence.waypoints"
+    f.write_text("QGC WPL 110\n0\t0\t0\t5003\t3\t0\t0\t0\t-35.363261\t149.165230\t0\t1\n")
+    return f
+
+
+@pytest.mark.parametrize("mission, word", [
+    ({"source": "vehicle", "file": "m.waypoints"}, "remove file"),
+    ({"source": "vehicle", "fence": "f.waypoints"}, "remove fence"),
+    ({}, "a mission file is needed"),
+])
+def test_the_mission_source_settings_that_contradict_are_refused(mission: dict, word: str) -> None:
+    from pydantic import ValidationError
+
+    with pytest.raises(ValidationError, match=word):
+        ServiceConfig(mission=mission)
