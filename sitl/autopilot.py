@@ -50,6 +50,13 @@ What it copies from ArduCopter (measured on the real ArduCopter SITL: docs/ardup
   cos(tilt), as ``set_throttle_out(thrust, true, ...)`` in mode_guided.cpp does). After
   GUID_TIMEOUT (3 s, simulated time) without a new target: level at the target yaw, climb rate 0
   (the mode does not change).
+* Without GPS (``no_gps``, ``mavguide-sitl --no-gps``: the position comes from an external
+  navigation source, as motion capture or visual odometry feeds ArduPilot): the pre-arm checks pass
+  and the local position estimate exists on the timeline ("EKF3 IMU0 is using external nav data"),
+  but there is no EKF origin until :meth:`Autopilot.set_gps_origin` (SET_GPS_GLOBAL_ORIGIN): then
+  "EKF3 IMU0 origin set" and home is set where the vehicle is, as ArduCopter sets home once the AHRS
+  has a location. The modes that need a position (GUIDED, LOITER, RTL, BRAKE) are refused until
+  then ("Mode change to GUIDED failed: requires position"); STABILIZE, LAND and GUIDED_NOGPS are not.
 * STABILIZE has no pilot here: it behaves as with centred sticks (level, hover throttle
   MOT_THST_HOVER with angle boost; on the ground the motors idle).
 
@@ -398,8 +405,11 @@ class Autopilot:
         params: dict[str, float] | None = None,
         timeline: BootTimeline | None = None,
         arming_delay_s: float = ARMING_DELAY_S,
+        no_gps: bool = False,
     ) -> None:
         self.specs = default_param_specs(hover_throttle_param)
+        #: no GPS: position from external navigation, the origin only by :meth:`set_gps_origin`
+        self.no_gps = bool(no_gps)
         self.params: dict[str, float] = {k: float(s.default) for k, s in self.specs.items()}
         for k, v in (params or {}).items():
             self.param_set(k, v)
@@ -540,7 +550,7 @@ class Autopilot:
         except ValueError:
             self._say(MAV_SEVERITY_WARNING, f"No such mode {number}")
             return MAV_RESULT_FAILED
-        if mode in REQUIRES_POSITION and not self.ekf_ready:
+        if mode in REQUIRES_POSITION and not self.position_ok:
             self._say(MAV_SEVERITY_WARNING, f"Mode change to {mode.name} failed: requires position")
             return MAV_RESULT_FAILED
         if mode != self.mode:
@@ -557,13 +567,14 @@ class Autopilot:
             forced = force_param in FORCE_ARM_MAGIC
             if not forced:
                 if self.params["ARMING_CHECK"] != 0 and not self.prearm_ok:
-                    why = "EKF3 still initialising" if self.origin_set else "Need Position Estimate"
+                    initialising = self.origin_set or self.no_gps
+                    why = "EKF3 still initialising" if initialising else "Need Position Estimate"
                     self._say(MAV_SEVERITY_CRITICAL, f"PreArm: {why}")
                     return MAV_RESULT_FAILED
                 if self.mode in NOT_ARMABLE:
                     self._say(MAV_SEVERITY_CRITICAL, f"Arm: Mode not armable ({self.mode.name})")
                     return MAV_RESULT_FAILED
-                if self.mode in REQUIRES_POSITION and not self.ekf_ready:
+                if self.mode in REQUIRES_POSITION and not self.position_ok:
                     self._say(MAV_SEVERITY_CRITICAL, "Arm: Mode requires position")
                     return MAV_RESULT_FAILED
             self.armed = True
@@ -572,7 +583,7 @@ class Autopilot:
             self.spool = 0.0
             self.unlimited = False
             self.land_complete = True
-            if s is not None:
+            if s is not None and (self.origin_set or not self.no_gps):  # no location, no home
                 self.home_ned = s.p_ned.copy()
                 self.home_set = True
                 self.home_changed = True
@@ -706,8 +717,47 @@ class Autopilot:
         self._takeoff_d = None
         self._pc.reset()
 
+    @property
+    def position_ok(self) -> bool:
+        """The position estimate exists and is placed on the globe (what GUIDED, LOITER ... need)."""
+        return self.ekf_ready and self.origin_set
+
+    def set_gps_origin(self) -> bool:
+        """SET_GPS_GLOBAL_ORIGIN in the no-GPS mode: the origin is set (once; False if it was, or if
+        the vehicle has GPS, whose fix sets it) and home where the vehicle is."""
+        if not self.no_gps or self.origin_set:
+            return False
+        self.origin_set = True
+        self.origin_changed = True
+        self._say(MAV_SEVERITY_INFO, "EKF3 IMU0 origin set")
+        s = self._state
+        if not self.home_set:
+            self.home_ned = s.p_ned.copy() if s is not None else np.zeros(3)
+            self.home_set = True
+            self.home_changed = True
+        return True
+
+    def set_home(self, home_ned: FloatArray | None) -> int:
+        """MAV_CMD_DO_SET_HOME / SET_HOME_POSITION: home at ``home_ned`` (EKF-origin NED) or, None,
+        where the vehicle is; FAILED without an origin (ArduPilot's set_home needs one)."""
+        s = self._state
+        if not self.origin_set or (home_ned is None and s is None):
+            return MAV_RESULT_FAILED
+        self.home_ned = (s.p_ned.copy() if home_ned is None and s is not None
+                         else np.asarray(home_ned, dtype=float).reshape(3).copy())
+        self.home_set = True
+        self.home_changed = True
+        return MAV_RESULT_ACCEPTED
+
     def _check_ekf(self, s: VehicleState) -> None:
         tl = self.timeline
+        if self.no_gps:
+            if not self.prearm_ok and s.t_s >= tl.prearm_s:
+                self.prearm_ok = True
+            if not self.ekf_ready and self.prearm_ok and s.t_s >= tl.position_s:
+                self.ekf_ready = True
+                self._say(MAV_SEVERITY_INFO, "EKF3 IMU0 is using external nav data")
+            return
         if not self.origin_set and s.t_s >= tl.origin_s:
             self.origin_set = True
             self.origin_changed = True

@@ -314,6 +314,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         "(real SITL: 0.67 m east, 0.12 m south, 0.09 m up). LOCAL_POSITION_NED is relative to it",
     )
     r.add_argument(
+        "--no-gps",
+        action="store_true",
+        help="indoor: position from an external navigation source (LOCAL_POSITION_NED around where the "
+        "vehicle starts), no GPS, no EKF origin and no home until SET_GPS_GLOBAL_ORIGIN arrives; GUIDED, "
+        "LOITER, RTL and BRAKE are refused until then, GUIDED_NOGPS, STABILIZE and LAND are not",
+    )
+    r.add_argument(
         "--stream-defaults",
         action="store_true",
         help="stream position, attitude, status ... at their default rates from boot (the old SITL); "
@@ -563,6 +570,7 @@ def run_sitl(args: argparse.Namespace) -> int:
         params=dict(args.param),
         faults=faults,
         signing_key=key,
+        no_gps=args.no_gps,
         **stored,
     )
     try:

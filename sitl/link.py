@@ -75,7 +75,7 @@ import numpy as np
 # MAVLink 2 for everything we send; the v20 parser also reads MAVLink 1 packets.
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from mavguide.files.geodesy import GeoPoint, ned_to_geodetic
+from mavguide.files.geodesy import GeoPoint, geodetic_to_ned, ned_to_geodetic
 
 # the key file format is shared with the service (32 raw bytes or 64 hex digits, private file)
 from mavguide.service.signing import SigningKeyError as SigningKeyError
@@ -516,10 +516,38 @@ class Link:
         elif t in _MISSION_MESSAGES:
             now = self._vs.t_s if self._vs is not None else 0.0
             self._mission_out(self.mission.handle(ch, m, now, self._home()))
+        elif t == "SET_GPS_GLOBAL_ORIGIN":
+            self._set_gps_origin(m)
+        elif t == "SET_HOME_POSITION":
+            self._set_home(1.0 if m.latitude == 0 and m.longitude == 0 else 0.0,
+                           m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0)
         elif t == "FILE_TRANSFER_PROTOCOL":
             ch.send(self._ftp_nak(m))
         elif t == "TIMESYNC" and int(m.tc1) == 0:
             ch.send(ch.mav.timesync_encode(self._time_ns(), int(m.ts1)))
+
+    def _set_gps_origin(self, m: Any) -> None:
+        """SET_GPS_GLOBAL_ORIGIN (lat, lon * 1e7, alt mm AMSL): the no-GPS vehicle's EKF origin, once;
+        announced by the next :meth:`send_events` (GPS_GLOBAL_ORIGIN, then HOME_POSITION)."""
+        lat, lon, alt = m.latitude / 1e7, m.longitude / 1e7, m.altitude / 1000.0
+        if not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0 and math.isfinite(alt)):
+            return
+        if self.ap.no_gps and not self.ap.origin_set:
+            self.origin = GeoOrigin(lat, lon, alt)
+            self.ap.set_gps_origin()
+
+    def _set_home(self, use_current: float, lat: float, lon: float, alt: float) -> int:
+        """MAV_CMD_DO_SET_HOME / SET_HOME_POSITION: home where the vehicle is (use_current 1) or at
+        lat, lon, alt AMSL; FAILED without an EKF origin."""
+        if use_current == 1.0:
+            return self.ap.set_home(None)
+        if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(alt)) or not (
+            -90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0
+        ):
+            return MAV_RESULT_FAILED
+        if not self.ap.origin_set:
+            return MAV_RESULT_FAILED
+        return self.ap.set_home(geodetic_to_ned(lat, lon, alt, self.origin))
 
     def _home(self) -> Home:
         """The current home for mission item 0 (zeros until home and the origin are set)."""
@@ -618,6 +646,8 @@ class Link:
             if self._build(msg_id) is None:
                 return MAV_RESULT_FAILED  # e.g. no position estimate yet
             return MAV_RESULT_ACCEPTED
+        if cmd == ML.MAV_CMD_DO_SET_HOME:
+            return self._set_home(p[0], p[4], p[5], p[6])
         if cmd == ML.MAV_CMD_GET_HOME_POSITION:
             return MAV_RESULT_ACCEPTED if self.ap.home_set and self.ap.origin_set else MAV_RESULT_FAILED
         if cmd == ML.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES:
@@ -740,6 +770,8 @@ class Link:
                 | ML.MAV_SYS_STATUS_SENSOR_GPS
                 | ML.MAV_SYS_STATUS_AHRS
             )
+            if ap.no_gps:
+                sensors &= ~ML.MAV_SYS_STATUS_SENSOR_GPS
             health = (
                 sensors
                 if ap.ekf_ready
@@ -763,7 +795,8 @@ class Link:
         if msg_id == ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return mav.extended_sys_state_encode(ML.MAV_VTOL_STATE_UNDEFINED, ap.landed_state)
         if msg_id == ML.MAVLINK_MSG_ID_VFR_HUD:
-            lat, lon, alt = ned_to_lla(vs.p_ned, self.origin)
+            # without an origin (no GPS) the altitude is above the local origin
+            alt = ned_to_lla(vs.p_ned, self.origin)[2] if ap.origin_set else -float(vs.p_ned[2])
             gs = float(np.hypot(vs.v_ned[0], vs.v_ned[1]))
             hdg = int(round(math.degrees(yaw))) % 360
             return mav.vfr_hud_encode(
@@ -825,8 +858,10 @@ class Link:
                 tb, float(p[0]), float(p[1]), float(p[2]), float(v[0]), float(v[1]), float(v[2])
             )
         if msg_id == ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            lat, lon, alt = ned_to_lla(vs.p_ned, o)
-            rel = float(ap.home_ned[2] - vs.p_ned[2])
+            # GCS_Common.cpp send_global_position_int ignores whether the AHRS has a location ("we
+            # send stale data"): without an origin that is the unset location, zeros
+            lat, lon, alt = ned_to_lla(vs.p_ned, o) if ap.origin_set else (0.0, 0.0, 0.0)
+            rel = float(ap.home_ned[2] - vs.p_ned[2]) if ap.home_set else 0.0
             hdg = int(round(math.degrees(yaw) * 100)) % 36000
             v = vs.v_ned
             return mav.global_position_int_encode(

@@ -156,6 +156,9 @@ class SitlConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     #: 32-byte MAVLink 2 signing key (``sitl.link.load_signing_key``, the service's reader), or None
     signing_key: bytes | None = None
+    #: no GPS: position from external navigation, no EKF origin until SET_GPS_GLOBAL_ORIGIN
+    #: (``--no-gps``; the local origin is where the vehicle starts unless origin_offset_ned is given)
+    no_gps: bool = False
     #: what the mission, fence and rally storage holds at start (``--mission``, ``--fence``)
     mission_items: Sequence[StoredItem] = ()
     fence_items: Sequence[StoredItem] = ()
@@ -197,6 +200,8 @@ def origin_offset_and_yaw_error(cfg: SitlConfig) -> tuple[FloatArray, float]:
     yaw_err = float(np.radians(rng.uniform(1.0, 3.0)) * rng.choice([-1.0, 1.0]))
     if cfg.origin_offset_ned is not None:
         offset = np.asarray(cfg.origin_offset_ned, dtype=float).reshape(3)
+    elif cfg.no_gps:
+        offset = np.zeros(3)  # external navigation: its frame starts where the vehicle does
     else:
         offset = np.array([dist * np.cos(bearing), dist * np.sin(bearing), -up])
     return offset, (yaw_err if cfg.yaw_reset else 0.0)
@@ -294,6 +299,7 @@ class Sitl:
             params=params,
             timeline=self.timeline,
             arming_delay_s=self.cfg.arming_delay_s,
+            no_gps=self.cfg.no_gps,
         )
 
     def _log_command(self, t_boot_s: float, *args: Any) -> None:
@@ -333,6 +339,7 @@ class Sitl:
             "speedup": self.cfg.speedup,
             "faults": self.cfg.faults.describe(),
             "signing": self.cfg.signing_key is not None,
+            "no_gps": self.cfg.no_gps,
         }
 
     @property
@@ -616,4 +623,6 @@ def fmt_info(cfg: SitlConfig, vehicle: VehicleParams, sitl: Sitl) -> str:
         f"streams {'default' if cfg.stream_defaults else 'HEARTBEAT only until asked'}, "
         f"other GCS heartbeats {'on' if cfg.gcs_heartbeats else 'off'}, "
         f"signing {'on (commands need a signature)' if cfg.signing_key is not None else 'off'}"
+        + (", no GPS: position from external navigation, no EKF origin until SET_GPS_GLOBAL_ORIGIN"
+           if cfg.no_gps else "")
     )
