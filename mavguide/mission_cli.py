@@ -140,19 +140,22 @@ def wait_heartbeat(conn: Any, target_system: int, timeout_s: float, out: Callabl
             return hb
 
 
-def download(args: argparse.Namespace) -> int:
+def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_id: int,
+                       target_system: int, timeout_s: float, need_fence: bool,
+                       out: Callable[[str], None] = _err) -> tuple[Any, str]:
+    """Connect, wait for the vehicle's heartbeat and download its mission and fence (blocking).
+
+    Returns (VehicleMission, a note when there is no fence to have: unsupported or not downloadable);
+    raises CliError (exit code and one line). ``need_fence``: a fence that cannot be downloaded is an
+    error rather than a note. Shared by ``mission download`` and ``check --vehicle``."""
     os.environ.setdefault("MAVLINK20", "1")    # mission_type (fences) needs MAVLink 2
     from pymavlink import mavutil
 
-    from mavguide.files.mission import MissionError, parse_mission
     from mavguide.files.vehicle_items import (
         MISSION_TYPE_FENCE,
         MISSION_TYPE_MISSION,
         VehicleItem,
         VehicleMission,
-        items_to_wpl,
-        mission_from_vehicle,
-        vehicle_label,
     )
     from mavguide.service.mission_protocol import (
         MAV_MISSION_UNSUPPORTED,
@@ -161,38 +164,28 @@ def download(args: argparse.Namespace) -> int:
         download_mission_blocking,
     )
 
-    if not args.timeout > 0:
-        raise CliError(f"--timeout must be > 0, got {args.timeout:g}", EXIT_USAGE)
-    out_path = Path(args.out)
-    fence_path = Path(args.fence_out) if args.fence_out else None
-    _check_writable(out_path, "mission")
-    if fence_path is not None:
-        _check_writable(fence_path, "fence")
-        if fence_path.resolve() == out_path.resolve():
-            raise CliError("-o and --fence-out name the same file", EXIT_USAGE)
-
     try:
-        conn = mavutil.mavlink_connection(args.connection, baud=args.baud, source_system=args.system_id,
-                                          source_component=args.component_id, dialect="ardupilotmega")
+        conn = mavutil.mavlink_connection(connection, baud=baud, source_system=system_id,
+                                          source_component=component_id, dialect="ardupilotmega")
     except Exception as e:  # pymavlink raises many types for a bad string or device
-        raise CliError(f"cannot open {args.connection!r}: {e}", EXIT_USAGE) from None
+        raise CliError(f"cannot open {connection!r}: {e}", EXIT_USAGE) from None
     try:
-        _err(f"waiting for the heartbeat of vehicle {args.target_system} on {args.connection} ...")
-        wait_heartbeat(conn, args.target_system, args.timeout, _err)
-        _err(f"vehicle {args.target_system} is there; downloading its mission")
-        timeouts = DownloadTimeouts(total_s=args.timeout)
+        out(f"waiting for the heartbeat of vehicle {target_system} on {connection} ...")
+        wait_heartbeat(conn, target_system, timeout_s, out)
+        out(f"vehicle {target_system} is there; downloading its mission")
+        timeouts = DownloadTimeouts(total_s=timeout_s)
 
         def progress(kind: str) -> Callable[[int, int], None]:
             def report(n: int, count: int) -> None:
                 step = max(1, count // 10)
                 if n == 0:
-                    _err(f"{kind}: {count} items on the vehicle")
+                    out(f"{kind}: {count} items on the vehicle")
                 elif n == count or n % step == 0:
-                    _err(f"{kind}: {n}/{count} items")
+                    out(f"{kind}: {n}/{count} items")
             return report
 
         def fetch(mission_type: int, kind: str) -> tuple[VehicleItem, ...]:
-            return download_mission_blocking(conn, mission_type, target_system=args.target_system,
+            return download_mission_blocking(conn, mission_type, target_system=target_system,
                                              target_component=1, timeouts=timeouts, progress=progress(kind))
 
         def failed(e: MissionDownloadError) -> CliError:
@@ -208,14 +201,38 @@ def download(args: argparse.Namespace) -> int:
             fence_items = fetch(MISSION_TYPE_FENCE, "fence")
         except MissionDownloadError as e:
             unsupported = e.failure.kind == "refused" and e.failure.result == MAV_MISSION_UNSUPPORTED
-            if fence_path is not None and not unsupported:
+            if need_fence and not unsupported:
                 raise failed(e) from None
             fence_note = ("the vehicle keeps no fence it can send (MAV_MISSION_UNSUPPORTED)" if unsupported
                           else f"the fence could not be downloaded: {e}")
     finally:
         conn.close()
+    return VehicleMission(items, fence_items), fence_note
 
-    plan = VehicleMission(items, fence_items)
+
+def download(args: argparse.Namespace) -> int:
+    from mavguide.files.mission import MissionError, parse_mission
+    from mavguide.files.vehicle_items import (
+        MISSION_TYPE_FENCE,
+        MISSION_TYPE_MISSION,
+        items_to_wpl,
+        mission_from_vehicle,
+        vehicle_label,
+    )
+
+    if not args.timeout > 0:
+        raise CliError(f"--timeout must be > 0, got {args.timeout:g}", EXIT_USAGE)
+    out_path = Path(args.out)
+    fence_path = Path(args.fence_out) if args.fence_out else None
+    _check_writable(out_path, "mission")
+    if fence_path is not None:
+        _check_writable(fence_path, "fence")
+        if fence_path.resolve() == out_path.resolve():
+            raise CliError("-o and --fence-out name the same file", EXIT_USAGE)
+    plan, fence_note = fetch_vehicle_plan(
+        args.connection, baud=args.baud, system_id=args.system_id, component_id=args.component_id,
+        target_system=args.target_system, timeout_s=args.timeout, need_fence=fence_path is not None)
+    items, fence_items = plan.items, plan.fence_items
     label = vehicle_label(args.connection, MISSION_TYPE_MISSION)
     try:
         text = items_to_wpl(items, MISSION_TYPE_MISSION, label)

@@ -310,15 +310,46 @@ def apply_service_config(args: argparse.Namespace) -> None:
             args.min_height = float(v)
 
 
+def _vehicle_sources(args: argparse.Namespace) -> tuple[Mission, tuple[Any, ...]]:
+    """``--vehicle``: the mission (item 0, the vehicle's home, as the home row) and the fence items the
+    vehicle holds; ``args.mission`` becomes the vehicle's label, which every message names."""
+    from mavguide.files.vehicle_items import MISSION_TYPE_MISSION, mission_from_vehicle, vehicle_label
+    from mavguide.mission_cli import CliError, fetch_vehicle_plan
+    from mavguide.service.config import LinkConfig
+
+    if not (math.isfinite(args.timeout) and args.timeout > 0):
+        raise UsageError(f"--timeout must be a positive number of seconds, got {args.timeout}")
+    link = LinkConfig()
+    try:
+        plan, note = fetch_vehicle_plan(args.vehicle, baud=link.baud, system_id=link.system_id,
+                                        component_id=link.component_id, target_system=link.target_system,
+                                        timeout_s=args.timeout, need_fence=False,
+                                        out=lambda line: print(line, file=sys.stderr, flush=True))
+    except CliError as e:
+        raise UsageError(f"--vehicle {args.vehicle}: {e}") from None
+    if note:
+        print(f"no fence: {note}", file=sys.stderr)
+    args.mission = vehicle_label(args.vehicle, MISSION_TYPE_MISSION)
+    return mission_from_vehicle(plan.items, args.mission), tuple(plan.fence_items)
+
+
 def build_report(args: argparse.Namespace) -> Report:
     """Everything ``check`` prints; raises ConfigError / UsageError for unreadable input."""
+    vehicle_fence: tuple[Any, ...] = ()
+    mission_v: Mission | None = None
+    from_vehicle = getattr(args, "vehicle", None)
+    if from_vehicle and (args.mission or args.fence):
+        raise UsageError("--vehicle checks the vehicle's own mission and fence: give no --mission or --fence")
     apply_service_config(args)
+    if from_vehicle:
+        mission_v, vehicle_fence = _vehicle_sources(args)
+        args.fence = None
     if not args.mission:
         raise UsageError("give --mission FILE (or a --config whose mission: section names the file)")
     if args.box_margin is None:
         args.box_margin = DEFAULT_BOX_MARGIN_M
     config, config_box = load_guidance_config(args.config) if args.config else (GuidanceConfig(), False)
-    mission: Mission = load_mission(args.mission)
+    mission: Mission = mission_v if mission_v is not None else load_mission(args.mission)
     start = np.array(_parse_triple(args.start, "--start (N,E,D)") if args.start else (0.0, 0.0, 0.0))
     vehicle_home = parse_origin(args.home, "--home") if getattr(args, "home", None) else None
     h = mission.home
@@ -400,11 +431,18 @@ def build_report(args: argparse.Namespace) -> Report:
     if fence_path is not None and args.fence is None:
         findings_w.append(Finding("fence", Problem(None, f"the geofence of {args.mission} is used")))
         args.fence = fence_path
-    if args.fence:
+    if args.fence or vehicle_fence:
+        where = args.fence or f"{args.mission} fence"
         if frames is None:
-            raise UsageError(f"{args.fence}: a fence needs the origin: give --origin lat,lon,alt")
+            raise UsageError(f"{where}: a fence needs the origin: give --origin lat,lon,alt")
         d_range = (float(lo[2]), float(hi[2]))
-        fence = load_fence(args.fence, frames=frames, d_range=d_range)
+        if vehicle_fence:
+            from mavguide.files.vehicle_items import MISSION_TYPE_FENCE, fence_from_vehicle, vehicle_label
+
+            fence = fence_from_vehicle(vehicle_fence, vehicle_label(str(from_vehicle), MISSION_TYPE_FENCE),
+                                       frames=frames, d_range=d_range)
+        else:
+            fence = load_fence(args.fence, frames=frames, d_range=d_range)
         fence_obstacles = fence.obstacles
         findings_w += [Finding("fence", w) for w in fence.warnings]
         if fence.inclusion_box_ned is not None:
@@ -676,6 +714,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--mission", metavar="FILE", help="Mission Planner waypoint file (QGC WPL 110); default: the config's"
     )
+    parser.add_argument(
+        "--vehicle", metavar="CONNECTION",
+        help="check the mission and fence the vehicle holds (downloaded over MAVLink, e.g. "
+        "udpout:127.0.0.1:14550 or /dev/ttyACM0) instead of files; its home (item 0) is the home row")
+    parser.add_argument("--timeout", type=float, default=30.0, metavar="S",
+                        help="--vehicle: wait at most S s for its heartbeat and for each download")
     parser.add_argument("--obstacles", metavar="FILE", help="obstacle YAML file")
     parser.add_argument(
         "--fence", metavar="FILE", help="Mission Planner fence file (QGC WPL fence items or lat lon)"

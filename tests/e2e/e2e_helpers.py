@@ -181,3 +181,15 @@ def assert_commanded_only_when_armed_and_guided(truth: dict[str, Any], grace_s: 
     assert len(truth["cmd_t_s"]) > 0, "no attitude target arrived at all"
     bad = commands_outside_guided(truth, grace_s)
     assert len(bad) == 0, f"{len(bad)} targets while disarmed or not guided, the first at {bad[:5]} s"
+
+
+def waypoints_in_order(p_ned: np.ndarray, w_ned: np.ndarray, radius_m: float = 0.5) -> bool:
+    """Whether the track ``p_ned`` comes within ``radius_m`` of every waypoint, in the waypoints' order
+    (each waypoint's first visit after the previous one's)."""
+    hits = []
+    for w in w_ned:
+        near = np.linalg.norm(p_ned - w, axis=1) < radius_m + 1e-6
+        if not near.any():
+            return False
+        hits.append(int(np.argmax(near)))
+    return hits == sorted(hits)

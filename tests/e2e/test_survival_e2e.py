@@ -26,6 +26,7 @@ from e2e_helpers import (
     start_service,
     tilt_deg,
     wait_output,
+    waypoints_in_order,
     write_config,
 )
 from pymavlink import mavutil
@@ -73,16 +74,6 @@ def _penetration_depths(p_ned: np.ndarray, obstacles_file: Path) -> dict[str, fl
     return depths
 
 
-def _waypoints_in_order(p_ned: np.ndarray, w_ned: np.ndarray, radius_m: float = 0.5) -> bool:
-    hits = []
-    for w in w_ned:
-        near = np.linalg.norm(p_ned - w, axis=1) < radius_m + 1e-6
-        if not near.any():
-            return False
-        hits.append(int(np.argmax(near)))
-    return hits == sorted(hits)
-
-
 def test_lossy_slow_link_paper_mission_completes_without_penetration(tmp_path: Path,
                                                                      sitl_factory: Any) -> None:
     """20 % loss both ways and 50 ms +- 20 ms of latency both ways, real time. The stale bound is
@@ -109,7 +100,7 @@ def test_lossy_slow_link_paper_mission_completes_without_penetration(tmp_path: P
     assert "SITL faults (seed 3)" in sitl.output()
     z = read_truth(sitl)
     p, t = z["p_ned"], z["t_s"]
-    assert _waypoints_in_order(p, PAPER_W_NED)
+    assert waypoints_in_order(p, PAPER_W_NED)
     i_land = int(np.argmax(z["mode"] == MODES["LAND"]))                # SIGTERM: handed to LAND
     hover = (t > t[i_land] - 5.0) & (t < t[i_land])
     assert np.linalg.norm(p[hover] - PAPER_W_NED[3], axis=1).max() < 0.5   # hovering at w4

@@ -8,14 +8,7 @@ after the previous one has shown its effect.
 
 from __future__ import annotations
 
-import queue
 import re
-import shutil
-import subprocess
-import sys
-import threading
-import time
-from pathlib import Path
 
 import pytest
 
@@ -26,65 +19,11 @@ pytest.importorskip(
     "MAVProxy", reason="MAVProxy is not installed: pip install -e '.[gcs]' installs it (the `gcs` extra)"
 )
 
-
-def _mavproxy() -> str | None:
-    here = Path(sys.executable).parent / "mavproxy.py"
-    return str(here) if here.exists() else shutil.which("mavproxy.py")
-
-
-class MavProxy:
-    def __init__(self, exe: str, port: int, cwd: Path) -> None:
-        self.proc = subprocess.Popen(
-            [sys.executable, exe, "--master", f"udpout:127.0.0.1:{port}"],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            cwd=cwd,
-        )
-        self.lines: queue.Queue[str] = queue.Queue()
-        self.seen: list[str] = []
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.put(line)
-
-    def until(self, pattern: str, timeout: float = 20.0, seen_before: bool = False) -> str:
-        """The next line matching ``pattern`` (or, with ``seen_before``, one already printed)."""
-        if seen_before:
-            for line in self.seen:
-                if re.search(pattern, line):
-                    return line
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            try:
-                line = self.lines.get(timeout=0.1)
-            except queue.Empty:
-                continue
-            self.seen.append(line)
-            if re.search(pattern, line):
-                return line
-        pytest.fail(f"MAVProxy never printed /{pattern}/; it printed:\n{''.join(self.seen)}")
-
-    def send(self, command: str) -> None:
-        assert self.proc.stdin is not None
-        self.proc.stdin.write(command + "\n")
-        self.proc.stdin.flush()
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(5)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
+from mavproxy_gcs import MavProxy, mavproxy_script  # noqa: E402
 
 
 def test_mavproxy_connects_shows_mode_lists_params_arms_and_changes_mode(sitl_factory, tmp_path):
-    exe = _mavproxy()
+    exe = mavproxy_script()
     if exe is None:
         pytest.skip("MAVProxy is importable but its mavproxy.py script is not on PATH nor next to python")
     # the real stream behaviour (MAVProxy asks for its streams itself); origin and position at boot
@@ -135,7 +74,7 @@ def test_mavproxy_uploads_a_mission_planner_mission_and_a_fence(sitl_factory, ma
         items_of,
     )
 
-    exe = _mavproxy()
+    exe = mavproxy_script()
     if exe is None:
         pytest.skip("MAVProxy is importable but its mavproxy.py script is not on PATH nor next to python")
     fence_path = consistent_fence(tmp_path)
