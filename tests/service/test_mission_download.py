@@ -369,3 +369,57 @@ def test_async_driver_download_mission_returns_the_items() -> None:
     with MissionVehicle(_plans()) as vehicle:
         items = asyncio.run(_download_one(vehicle))
     _assert_rows(items, read_rows(MISSION_FILE))
+
+
+# -- fuzz: whatever the vehicle sends, the download ends cleanly --------------------------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+_F32 = st.floats(width=32, allow_nan=True, allow_infinity=True)
+_I32 = st.integers(-(2**31), 2**31 - 1)
+_vehicle_message = st.one_of(
+    st.builds(lambda n, t: _from(ml.MAVLink_mission_count_message(1, 191, n, t)),
+              st.integers(0, 65535), st.integers(0, 2)),
+    st.builds(lambda seq, frame, cmd, cur, ac, p, x, y, z, t: _from(ml.MAVLink_mission_item_int_message(
+        1, 191, seq, frame, cmd, cur, ac, *p, x, y, z, t)),
+        st.integers(0, 65535), st.integers(0, 255), st.integers(0, 65535), st.integers(0, 255),
+        st.integers(0, 255), st.tuples(_F32, _F32, _F32, _F32), _I32, _I32, _F32, st.integers(0, 2)),
+    st.builds(lambda r, t: _from(ml.MAVLink_mission_ack_message(1, 191, r, t)),
+              st.integers(0, 255), st.integers(0, 2)),
+)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(_vehicle_message, st.floats(0.0, 2.0)), max_size=40))
+def test_any_sequence_of_vehicle_messages_ends_done_or_failed_never_raises(
+        script: list[tuple[Any, float]]) -> None:
+    """Random MISSION_COUNT / MISSION_ITEM_INT / MISSION_ACK (any field value, NaN and infinities
+    included, any mission_type) at random times: the machine only ever asks to send the protocol's
+    messages, and after its timeouts it has either finished with as many items as the count it took or
+    failed with a reason; the items it gives convert to a Mission or a clear MissionError."""
+    from mavguide.files.mission import MissionError
+
+    m = MissionDownload(0, timeouts=FAST)
+    now = 0.0
+    outs = list(m.start(now))
+    for msg, dt in script:
+        now += dt
+        outs += m.receive(msg, now) + m.tick(now)
+        if m.finished:
+            break
+    for _ in range(200):            # the vehicle falls silent: the timeouts end it
+        if m.finished:
+            break
+        deadline = m.next_deadline()
+        now = max(now, deadline if deadline is not None else now) + 0.01
+        outs += m.tick(now)
+    assert m.finished and m.done != m.failed
+    assert all(isinstance(o, RequestList | RequestItem | SendAck) for o in outs)
+    if m.failed:
+        assert m.failure is not None and m.failure.reason
+    else:
+        assert len(m.items) == m.count
+        try:
+            mission_from_vehicle(m.items, "vehicle fuzz (mission)")
+        except MissionError as e:
+            assert str(e).startswith("vehicle fuzz (mission)")
