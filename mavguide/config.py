@@ -85,6 +85,17 @@ class GuidanceConfig(_Strict):
         "model predicts the paper mission's closest approach that the real ArduCopter SITL flew, "
         "1.04 m; docs/guidance.md; the recommended profile counts on 0.25 s)",
     )
+    delay_compensation: bool = Field(
+        False,
+        description="predict the state forward to when the command will act (the link's latency both "
+        "ways plus input_delay_s; mavguide.guidance.delay) and fly the MPC from there; off: the paper "
+        "takes the sample as the state at which the command acts",
+    )
+    input_delay_s: float = Field(
+        0.0, ge=0.0, le=0.5,
+        description="delay_compensation: the vehicle's own delay from receiving a command to acting on "
+        "it (s), added to the link's (the service measures that with TIMESYNC)",
+    )
     brake_fraction: float = Field(
         0.5, gt=0.0, le=1.0,
         description="the share of the lateral thrust box the braking rules count on (the rest is "

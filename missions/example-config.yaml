@@ -48,6 +48,9 @@ guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (
   # perception_margin_m: 0.5        # added to the stopping distance (m)
   # response_lag_s: 0.25            # the vehicle's response lag (s): braking, approach, prediction
   #                                 # (paper profile: 0.15, fitted to the real ArduCopter's flight)
+  # delay_compensation: false       # fly from the state predicted for when the command acts: the
+  #                                 # link's round trip (TIMESYNC) + input_delay_s (docs/guidance.md)
+  # input_delay_s: 0.0              # the vehicle's own delay from receiving a command to acting (s)
   # brake_fraction: 0.5             # share of the lateral bound the braking rules count on
   # approach: decelerate            # paper: v-bar up to each waypoint. decelerate: slow into each
   #                                 # waypoint to keep the overshoot within overshoot_max_m, stop at the last

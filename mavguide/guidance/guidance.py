@@ -64,6 +64,7 @@ import numpy.typing as npt
 
 from mavguide.config import GuidanceConfig
 from mavguide.guidance.attitude import command_limits, force_to_attitude
+from mavguide.guidance.delay import DelayPredictor
 from mavguide.guidance.limits import brake_accel_mps2, stopping_distance_m, vehicle_limits
 from mavguide.guidance.model import Prediction
 from mavguide.guidance.obstacles import ObstacleSet, obstacle_constraints
@@ -171,6 +172,7 @@ class Guidance:
         self._u_prev = np.zeros(3)
         self._last_solution: QpSolution | None = None
         self._last_problem: QpProblem | None = None
+        self._delay = DelayPredictor(config.sample_time_s) if config.delay_compensation else None
 
     # -- read-only state -----------------------------------------------------------------------------
     @property
@@ -234,10 +236,23 @@ class Guidance:
         no increment; the waypoint reached so far is kept."""
         self._x_prev = None
         self._u_prev = np.zeros(3)
+        if self._delay is not None:
+            self._delay.reset()
 
     # -- one step ------------------------------------------------------------------------------------
-    def step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike) -> Command:
-        """One guidance step at sample k from the NED position (m) and velocity (m/s)."""
+    def step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike, *, link_delay_s: float = 0.0) -> Command:
+        """One guidance step at sample k from the NED position (m) and velocity (m/s).
+
+        ``link_delay_s``: with ``delay_compensation``, the link's part of the delay from this sample's
+        measurement to its command acting (the sample's age plus the command's travel); the vehicle's
+        ``input_delay_s`` is added, and the step flies from the state predicted for then
+        (:mod:`mavguide.guidance.delay`). Ignored without ``delay_compensation``."""
+        cmd = self._step(p_ned, v_ned, link_delay_s)
+        if self._delay is not None:
+            self._delay.record(self._u_prev)        # what the vehicle gets: the clipped command's u
+        return cmd
+
+    def _step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike, link_delay_s: float) -> Command:
         cfg = self._config
         p = np.asarray(p_ned, dtype=float).reshape(3)
         v = np.asarray(v_ned, dtype=float).reshape(3)
@@ -246,6 +261,8 @@ class Guidance:
             self._x_prev = None
             self._last_problem = None
             return self._command(u, SolverStatus.BRAKING, 0.0, 0.0, avoiding=False)
+        if self._delay is not None:                # where the vehicle will be when this command acts
+            p, v = self._delay.predict(p, v, float(link_delay_s) + cfg.input_delay_s)
         j = self._switcher.update(p)                                        # (24) first
         w_j = self._w[j]
         speed = math.sqrt(float(v @ v))

@@ -29,6 +29,7 @@ from mavguide.service.link import Link, LinkError, mavlink
 from mavguide.service.plan import FlightSetup, Refused, prepare_flight
 from mavguide.service.sdnotify import SdNotify
 from mavguide.service.telemetry import TelemetrySender
+from mavguide.service.timesync import LinkDelay
 from mavguide.service.vehicle import (
     AUTOPILOT_COMPONENT,
     COMMANDING_PHASES,
@@ -110,6 +111,7 @@ class Service:
         self.log_writer: LogWriter | None = None
         self.link = Link(cfg.link, self._on_message, self._on_raw, out=self.out,
                          angle_boost=cfg.vehicle.angle_boost)
+        self.link_delay = LinkDelay(cfg.link.time_scale)
         tc = cfg.telemetry
         self.telemetry = (TelemetrySender(self.link.named_value_float, tc.rate_hz, tc.names)
                           if tc.enabled else None)
@@ -629,6 +631,8 @@ class Service:
                 self.stale.tick(int(msg.time_boot_ms))
             if mtype == "HEARTBEAT":
                 self._on_heartbeat()
+            elif mtype == "TIMESYNC":
+                self.link_delay.answer(int(msg.tc1), int(msg.ts1), time.monotonic_ns())
             if new_pos:
                 self.stale.feed(now, self.tracker.state.time_boot_ms)
                 if self.phase in COMMANDING_PHASES:
@@ -822,7 +826,10 @@ class Service:
         prev = self.last_cmd
         t_step = time.perf_counter()
         cmd: Command | None = self._takeoff_step(s) if self.phase == Phase.TAKEOFF else None
-        if cmd is None:
+        if cmd is None and self._delay_aware:
+            # the sample's age and the command's travel, measured (TIMESYNC); the core adds input_delay_s
+            cmd = self.guidance.step(s.p_ned, s.v_ned, link_delay_s=self.link_delay.delay_s())
+        elif cmd is None:
             cmd = self.guidance.step(s.p_ned, s.v_ned)
         self.step_times_s.append(time.perf_counter() - t_step)
         jumps = getattr(self.guidance, "position_jumps", 0)
@@ -853,6 +860,11 @@ class Service:
         self._status_line(s.time_boot_ms)
         if self.solver.record(cmd.solver_status):
             self._trip(f"{self.solver.consecutive} consecutive solver failures")
+
+    @property
+    def _delay_aware(self) -> bool:
+        """The plan flies with delay_compensation: each step gets the link's measured delay."""
+        return self.setup is not None and bool(self.setup.guidance_config.delay_compensation)
 
     def _takeoff_step(self, s: Any) -> Command | None:
         """The take-off's command, or None once airborne: then the MPC flies from this sample on, its
@@ -942,9 +954,12 @@ class Service:
             return
         recent = list(self.latencies_s)[-int(STATUS_EVERY_S / self.T):]
         lat = latency_summary(recent)
+        rtt = self.link_delay.rtt_s
+        link = (f", link round trip {rtt * 1000:.0f} ms" if self._delay_aware and rtt is not None else "")
         self.out(f"status: {self.steps} steps, waypoint {self.last_cmd.waypoint_index + 1}/"
                  f"{len(self.setup.waypoints_ned)}, latency median {lat['median_ms']:.2f} ms "
-                 f"p99 {lat['p99_ms']:.2f} ms, {len(asyncio.all_tasks())} tasks, rss {_rss_mb():.1f} MB")
+                 f"p99 {lat['p99_ms']:.2f} ms{link}, {len(asyncio.all_tasks())} tasks, "
+                 f"rss {_rss_mb():.1f} MB")
 
     _status_ms = -1
 
@@ -1050,6 +1065,8 @@ class Service:
     async def _heartbeat_task(self) -> None:
         while True:
             self.link.send_heartbeat()
+            if self.cfg.guidance.delay_compensation:
+                self.link.send_timesync(self.link_delay.request(time.monotonic_ns()))
             if self.notifier.watchdog_interval_s is not None and self._fatal is None:
                 self.notifier.watchdog()
             await asyncio.sleep(min(1.0, self.notifier.watchdog_interval_s or 1.0))

@@ -366,6 +366,11 @@ class Link:
             self._send(self.conn.mav.set_gps_global_origin_send, self.cfg.target_system,
                        round(lat_deg * 1e7), round(lon_deg * 1e7), round(alt_m * 1000.0), 0)
 
+    def send_timesync(self, ts1_ns: int) -> None:
+        """A TIMESYNC request (tc1 = 0): the vehicle answers with ts1 echoed (mavguide.service.timesync)."""
+        if self.conn is not None:
+            self._send(self.conn.mav.timesync_send, 0, int(ts1_ns))
+
     def named_value_float(self, time_boot_ms: int, name: str, value: float) -> None:
         """NAMED_VALUE_FLOAT (a ground station's status view and graphs); ``name`` at most 10 characters."""
         if self.conn is not None:

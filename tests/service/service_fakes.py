@@ -47,12 +47,14 @@ class ToyGuidance:
         self.steps = 0
         self.fail_from_step = fail_from_step
         self.first_p: np.ndarray | None = None
+        self.link_delays: list[float | None] = []   # what the service passed (None: not delay-aware)
 
     def set_hover_throttle(self, hover_throttle: float) -> None:
         self.hover = float(hover_throttle)
 
-    def step(self, p_ned: np.ndarray, v_ned: np.ndarray) -> Command:
+    def step(self, p_ned: np.ndarray, v_ned: np.ndarray, *, link_delay_s: float | None = None) -> Command:
         self.steps += 1
+        self.link_delays.append(link_delay_s)
         if self.first_p is None:
             self.first_p = np.array(p_ned, dtype=float)
         if np.linalg.norm(p_ned - self.w[self.j]) < self.radius and self.j < len(self.w) - 1:
@@ -105,6 +107,7 @@ class FakeVehicle:
     origins_received: list[tuple[int, int, int]] = field(default_factory=list)   # SET_GPS_GLOBAL_ORIGIN
     homes_received: list[tuple[int, int, float]] = field(default_factory=list)   # DO_SET_HOME (COMMAND_INT)
     named_values: list[tuple[int, str, float]] = field(default_factory=list)     # NAMED_VALUE_FLOAT
+    timesync_delay_s: float = 0.0   # wall seconds before a TIMESYNC request is answered (a slow link)
     refuse_arming: bool = False     # MAV_RESULT_DENIED to an arming command (a pre-arm check failing)
     ignore_param_set: bool = False  # PARAM_SET unanswered and not applied (a write that never lands)
     targets: list[Sent] = field(default_factory=list)
@@ -128,6 +131,7 @@ class FakeVehicle:
         self._have_target = False
         self.params = {"GUID_OPTIONS": float(self.guid_options), "MOT_THST_HOVER": self.hover,
                        "ANGLE_MAX": 3000.0}
+        self._timesync_due: list[tuple[float, int]] = []
         self._stop = threading.Event()
         self._th = threading.Thread(target=self._run, daemon=True)
 
@@ -166,6 +170,8 @@ class FakeVehicle:
                 if not self.blackout:
                     self._handle(m)
             self._physics(dt)
+            while self._timesync_due and self._timesync_due[0][0] <= time.monotonic():
+                self._send("timesync_send", time.monotonic_ns(), self._timesync_due.pop(0)[1])
             if self.t - last["hb"] >= 1.0:
                 last["hb"] = self.t
                 armed = ml.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
@@ -263,6 +269,8 @@ class FakeVehicle:
                 elif int(p[0]) == 242 and self.send_home:
                     self._send("home_position_send", *self.home_e7, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)
             self._send("command_ack_send", c, result)
+        elif t == "TIMESYNC" and int(m.tc1) == 0:  # type: ignore[attr-defined]
+            self._timesync_due.append((time.monotonic() + self.timesync_delay_s, int(m.ts1)))  # type: ignore[attr-defined]
         elif t == "NAMED_VALUE_FLOAT":
             self.named_values.append((int(m.time_boot_ms), str(m.name), float(m.value)))  # type: ignore[attr-defined]
         elif t == "SET_GPS_GLOBAL_ORIGIN":

@@ -943,3 +943,39 @@ def test_named_value_floats_reach_the_vehicle_at_the_configured_rate(tmp_path: A
     assert {n for _, n, _ in v.named_values} == {"MG_WP", "MG_WPDIST", "MG_CLEAR", "MG_AVOID", "MG_SOLVEMS",
                                                  "MG_STATUS", "MG_PHASE"}
     assert all(x == -1.0 for _, n, x in v.named_values if n == "MG_CLEAR")   # the toy plan has no obstacle
+
+
+# -- issue 14 part 1: the delay-aware guidance gets the link's measured delay ------------------------
+def test_the_delay_aware_guidance_gets_the_round_trip_measured_with_timesync(
+        tmp_path: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    """delay_compensation on: the service sends TIMESYNC and passes each step the median round trip
+    in vehicle seconds; the fake answers TIMESYNC 0.08 wall seconds late at speed-up 3, so the delay
+    is 0.24 vehicle seconds (plus the localhost round trip and the fake's 10 ms loop); off: no
+    TIMESYNC is needed and the guidance is called as the paper's."""
+    toys: list[Any] = []
+
+    def factory(setup: FlightSetup) -> Any:
+        toys.append(ToyGuidance(setup.waypoints_ned, setup.guidance_config.hover_throttle))
+        return toys[-1]
+
+    def fake_prepare(cfg: ServiceConfig, *, hover_throttle: float, **more: Any) -> FlightSetup:
+        return FlightSetup(guidance_config=GuidanceConfig(hover_throttle=hover_throttle,
+                                                          delay_compensation=cfg.guidance.delay_compensation),
+                           waypoints_ned=WAYPOINTS, obstacles=[], obstacle_names=[], end_action="hover")
+
+    monkeypatch.setattr(controller, "prepare_flight", fake_prepare)
+    for on in (True, False):
+        lines: list[str] = []
+        with FakeVehicle(speedup=SPEEDUP, timesync_delay_s=0.08) as v:
+            cfg = make_cfg(v.port, tmp_path / str(on), exit_when_hovering_s=1.0)
+            cfg = cfg.model_copy(update={"guidance": GuidanceConfig(delay_compensation=on)})
+            svc = Service(cfg, guidance_factory=factory, out=lines.append, startup_timeout_s=10)
+            code = asyncio.run(run_with(svc))
+        assert code == EXIT_OK, lines
+        delays = toys[-1].link_delays
+        if not on:
+            assert set(delays) == {None}
+            continue
+        measured = [d for d in delays if d]
+        assert measured and len(measured) > len(delays) // 2, delays
+        assert np.median(measured) == pytest.approx(0.08 * SPEEDUP, abs=0.06)
