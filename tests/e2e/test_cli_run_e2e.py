@@ -10,7 +10,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from e2e_helpers import DATA, Proc
+from e2e_helpers import DATA, Proc, assert_commanded_only_when_armed_and_guided, read_truth
 
 pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
@@ -39,7 +39,7 @@ def mavguide_run(cwd: Path, monkeypatch: pytest.MonkeyPatch, port: int, *argv: s
 
 def test_run_with_options_and_no_config_file(sitl_factory, tmp_path: Path, monkeypatch) -> None:
     # the vehicle is set up for thrust as thrust, as the service asks when it may not set it itself
-    sitl = sitl_factory("--quick-boot", "--param", "GUID_OPTIONS=8")
+    sitl = sitl_factory("--quick-boot", "--param", "GUID_OPTIONS=8", log="truth.npz")
     shutil.copy(SQUARE, tmp_path / "m.waypoints")
     # the command line, the mission relative to the current directory
     out = mavguide_run(tmp_path, monkeypatch, sitl.port, "--connect", f"udpout:127.0.0.1:{sitl.port}",
@@ -47,10 +47,11 @@ def test_run_with_options_and_no_config_file(sitl_factory, tmp_path: Path, monke
     assert "mission: 4 waypoints" in out
     # built-in defaults: the logs go to ./logs
     assert list((tmp_path / "logs").glob("flight-*/flight.csv")), out[-3000:]
+    assert_commanded_only_when_armed_and_guided(read_truth(sitl))
 
 
 def test_run_with_a_behaviour_only_config_file_and_options(sitl_factory, tmp_path: Path, monkeypatch) -> None:
-    sitl = sitl_factory("--quick-boot", "--speedup", "4")
+    sitl = sitl_factory("--quick-boot", "--speedup", "4", log="truth.npz")
     cfg = tmp_path / "behaviour.yaml"
     # a connection that --connect replaces, no mission section (--mission fills it)
     cfg.write_text("link: {connection: 'udpout:127.0.0.1:9', time_scale: 4}\n"
@@ -60,3 +61,4 @@ def test_run_with_a_behaviour_only_config_file_and_options(sitl_factory, tmp_pat
                        until=r"mission complete", sigterm=False)
     assert [f"waypoint {i}/4 reached" in out for i in (1, 2, 3)] == [True] * 3
     assert "hovering at the last waypoint" in out
+    assert_commanded_only_when_armed_and_guided(read_truth(sitl))
