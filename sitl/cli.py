@@ -4,7 +4,10 @@ Connect with pymavlink ``udpout:127.0.0.1:5760`` (the default ``--udp``; MAVProx
 ``mavproxy.py --master udpout:127.0.0.1:5760``). 14550 is left free for ground stations, which
 ``--out udp:127.0.0.1:14550`` feeds as MAVProxy's ``--out`` does. The line
 ``SITL ready: udp HOST:PORT`` is printed once the endpoint listens (``--udp 127.0.0.1:0`` picks a
-free port and prints it). Ctrl-C or SIGTERM stop it and close the log.
+free port and prints it). ``--tcp HOST:PORT`` also serves MAVLink over TCP as ArduPilot's SITL
+serves ``--serial0 tcp:PORT`` (one client at a time, the next accepted when it goes away;
+pymavlink ``tcp:HOST:PORT``); the ready line then ends with ``, tcp HOST:PORT``. Ctrl-C or SIGTERM
+stop it and close the log.
 
 Subcommands ``montecarlo``, ``montecarlo-report``, ``montecarlo-paper`` and ``montecarlo-layouts`` run
 the Monte Carlo (``sitl.montecarlo_cli``) instead of the real-time SITL.
@@ -86,6 +89,29 @@ def _udp(text: str) -> tuple[str, int]:
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return host, port
+
+
+def _tcp(text: str) -> tuple[str, int]:
+    from sitl.link import parse_hostport
+
+    t = text[len("tcp:") :] if text.startswith("tcp:") else text
+    try:
+        return parse_hostport(t)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+
+
+def _tcp_drop(text: str) -> Any:
+    from sitl.faults import TcpDrop
+
+    parts = text.split(",")
+    if len(parts) not in (1, 2):
+        raise argparse.ArgumentTypeError(f"'{text}': expected T or T,REFUSE_S (simulated seconds)")
+    vals = _floats(text, len(parts), "T[,REFUSE_S] in simulated seconds")
+    try:
+        return TcpDrop(vals[0], vals[1] if len(vals) == 2 else 0.0)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"'{text}': {e}") from None
 
 
 def _out(text: str) -> tuple[str, int]:
@@ -189,6 +215,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="HOST:PORT",
         help="the MAVLink endpoint; serves whoever sends to it (default 127.0.0.1:5760; port 0 = "
         "any free port, printed in the ready line)",
+    )
+    p.add_argument(
+        "--tcp",
+        type=_tcp,
+        default=None,
+        metavar="HOST:PORT",
+        help="also serve MAVLink over TCP, as ArduPilot's SITL serves --serial0 tcp:PORT: listen, one "
+        "client at a time, the next accepted when it goes away (port 0 = any free port, printed in the "
+        "ready line)",
     )
     p.add_argument(
         "--out",
@@ -447,6 +482,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="reboot the autopilot at simulated T: time_boot_ms from 0, STABILIZE, disarmed (a vehicle "
         "in the air falls), parameters kept; the physics runs on (repeatable)",
     )
+    f.add_argument(
+        "--tcp-drop-at",
+        type=_tcp_drop,
+        action="append",
+        default=[],
+        metavar="T[,REFUSE_S]",
+        help="at simulated T the vehicle closes the --tcp connection (a cable pulled); with REFUSE_S, "
+        "new connections are refused for that many simulated s, else the next client is accepted at "
+        "once (repeatable)",
+    )
     f.add_argument("--fault-seed", type=_seed, default=0, metavar="N", help="seed of the fault draws (0)")
     p.add_argument(
         "--signing-key",
@@ -487,6 +532,7 @@ def fault_config(args: argparse.Namespace) -> Any:
         freeze_position=tuple(args.freeze_position),
         position_jumps=tuple(args.position_jump),
         restarts_s=tuple(args.restart_at),
+        tcp_drops=tuple(args.tcp_drop_at),
         seed=args.fault_seed,
     )
 
@@ -531,6 +577,10 @@ def run_sitl(args: argparse.Namespace) -> int:
     from sitl.server import DEFAULT_HOME, Sitl, SitlConfig, fmt_info
 
     home = args.home or DEFAULT_HOME
+    if args.tcp_drop_at and args.tcp is None:
+        print("mavguide-sitl: error: --tcp-drop-at needs --tcp HOST:PORT (it drops the TCP connection)",
+              file=sys.stderr)
+        return 2
     key = None
     if args.signing_key is not None:
         try:
@@ -547,6 +597,7 @@ def run_sitl(args: argparse.Namespace) -> int:
         return 2
     cfg = SitlConfig(
         udp=args.udp,
+        tcp=args.tcp,
         outs=list(args.out),
         home=home,
         seed=args.seed,
@@ -604,7 +655,8 @@ def run_sitl(args: argparse.Namespace) -> int:
         if args.log is not None:
             print(f"SITL ground-truth log: {args.log}", flush=True)
         outs = "".join(f", out {h}:{p}" for h, p in cfg.outs)
-        print(f"SITL ready: udp {cfg.udp[0]}:{sitl.port}{outs}", flush=True)
+        tcp = f", tcp {cfg.tcp[0]}:{sitl.link.tcp_port}" if cfg.tcp is not None else ""
+        print(f"SITL ready: udp {cfg.udp[0]}:{sitl.port}{tcp}{outs}", flush=True)
         sitl.run(duration_s=args.duration)
     except KeyboardInterrupt:
         pass

@@ -29,6 +29,12 @@ Two kinds of faults:
   message keeps flowing), position jumps (from ``t`` on the REPORTED position is offset by
   (dN, dE, dD) while the true vehicle does not move, like an EKF reset to a glitching GPS; the
   offset persists and jumps add up) and autopilot restarts (see ``sitl.server``).
+
+* **TCP drops** (:class:`TcpDrop`, ``--tcp-drop-at T[,REFUSE_S]``, applied by ``sitl.link``): at
+  simulated ``t_s`` the vehicle closes its TCP connection (a cable pulled: the client reads EOF); for
+  ``refuse_s`` simulated seconds after it, new connections are refused (the port does not listen),
+  then it listens and accepts the next client again (with ``refuse_s`` 0 at once, as ArduPilot's
+  SITL accepts the next client of ``--serial0 tcp:0`` when one goes away). UDP is not touched.
 """
 
 from __future__ import annotations
@@ -83,6 +89,20 @@ class PositionJump:
 
 
 @dataclass(frozen=True)
+class TcpDrop:
+    """At simulated ``t_s`` the TCP connection is closed; connections are refused for ``refuse_s``."""
+
+    t_s: float
+    refuse_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.t_s) and self.t_s >= 0.0):
+            raise ValueError(f"a TCP drop needs a time >= 0 s, not {self.t_s}")
+        if not (math.isfinite(self.refuse_s) and self.refuse_s >= 0.0):
+            raise ValueError(f"a TCP drop refuses connections for >= 0 s, not {self.refuse_s}")
+
+
+@dataclass(frozen=True)
 class DirectionFaults:
     """The datagram faults of one direction (percentages 0..100, milliseconds of wall time)."""
 
@@ -117,6 +137,7 @@ class FaultConfig:
     freeze_position: tuple[Window, ...] = ()
     position_jumps: tuple[PositionJump, ...] = ()
     restarts_s: tuple[float, ...] = ()
+    tcp_drops: tuple[TcpDrop, ...] = ()
     seed: int = 0
     reorder_hold_max_s: float = 0.5
 
@@ -127,7 +148,9 @@ class FaultConfig:
 
     @property
     def active(self) -> bool:
-        return self.link_active or bool(self.freeze_position or self.position_jumps or self.restarts_s)
+        return self.link_active or bool(
+            self.freeze_position or self.position_jumps or self.restarts_s or self.tcp_drops
+        )
 
     def direction(self, d: Direction) -> DirectionFaults:
         return self.up if d == UP else self.down
@@ -166,6 +189,11 @@ class FaultConfig:
             for j in self.position_jumps
         ]
         parts += [f"autopilot restart at {t:g} s" for t in self.restarts_s]
+        parts += [
+            f"TCP connection dropped at {d.t_s:g} s"
+            + (f", refused for {d.refuse_s:g} s" if d.refuse_s else "")
+            for d in self.tcp_drops
+        ]
         if not parts:
             return ""
         return "SITL faults (seed " + str(self.seed) + "): " + "; ".join(parts)

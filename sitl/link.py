@@ -5,6 +5,9 @@ address that has sent it something (a client connects with pymavlink ``udpout:HO
 stream rates are shared by those peers, as on one ArduPilot serial port. Each ``--out udp:HOST:PORT``
 is a channel of its own (own socket, own sequence numbers and rates) that sends to HOST:PORT
 whether or not anything answers, as MAVProxy's ``--out`` does; what arrives on it is served too.
+``--tcp HOST:PORT`` adds a TCP channel (:class:`TcpChannel`) served as ArduPilot's SITL serves
+``--serial0 tcp:PORT``: it listens, serves one client at a time (pymavlink ``tcp:HOST:PORT``), and
+when that client goes away accepts the next; MAVLink over the byte stream.
 
 Streams (rates in Hz of SIMULATED time; at ``--speedup K`` they arrive K times faster in wall time).
 As on a real ArduCopter (docs/ardupilot-sitl.md), a channel streams nothing but HEARTBEAT (1 Hz) until
@@ -64,6 +67,7 @@ still registered from the socket, so telemetry flows to unsigned peers, as on Ar
 from __future__ import annotations
 
 import contextlib
+import functools
 import math
 import socket
 import time
@@ -240,9 +244,163 @@ class Channel:
         self.intervals[msg_id] = interval_s
         self.next_due[msg_id] = now_s
 
+    def sockets(self) -> list[socket.socket]:
+        """What the server's select waits on for this channel."""
+        return [self.sock]
+
     def close(self) -> None:
         with contextlib.suppress(OSError):
             self.sock.close()
+
+
+#: what a TCP client that does not read may have waiting; beyond it whole messages are dropped
+TCP_OUT_MAX_BYTES = 256 * 1024
+
+
+class TcpChannel(Channel):
+    """The ``--tcp HOST:PORT`` channel, as ArduPilot's SITL serves ``--serial0 tcp:PORT``
+    (HAL_SITL UARTDriver: listen, ``_check_connection`` accepts only while nobody is connected, EOF
+    closes the connection and the next client is accepted; "New connection on serial port 0").
+
+    One client at a time; a second one waits in the listen backlog until the first goes away. The
+    stream rates belong to the port and survive reconnections, as on ArduPilot. Outgoing bytes are
+    buffered (a partial send never cuts a frame; beyond :data:`TCP_OUT_MAX_BYTES` waiting, whole
+    messages are dropped). Datagram faults do not apply (TCP is reliable); :meth:`drop` is the
+    ``--tcp-drop-at`` fault.
+    """
+
+    def __init__(
+        self,
+        addr: tuple[str, int],
+        sysid: int,
+        default_rates_hz: dict[int, float],
+        say: Callable[[str], None] | None = None,
+    ) -> None:
+        self.listener: socket.socket | None = self._listen(addr)
+        self.port = int(self.listener.getsockname()[1])
+        self.addr = (addr[0], self.port)
+        self.client: socket.socket | None = None
+        self.client_addr: tuple[str, int] | None = None
+        self._out = bytearray()
+        self._say = say
+        #: simulated time until which connections are refused (``--tcp-drop-at T,REFUSE_S``)
+        self.refuse_until_s = -math.inf
+        self.connections = 0
+        self.drops = 0
+        super().__init__(f"tcp {addr[0]}:{self.port}", self.listener, None, sysid, None, default_rates_hz)
+
+    @staticmethod
+    def _listen(addr: tuple[str, int]) -> socket.socket:
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            s.bind(addr)
+            s.listen(4)
+            s.setblocking(False)
+        except OSError as e:
+            s.close()
+            raise OSError(f"cannot listen on tcp {addr[0]}:{addr[1]}: {e.strerror or e}") from None
+        return s
+
+    def _tell(self, text: str) -> None:
+        if self._say is not None:
+            self._say(text)
+
+    def sockets(self) -> list[socket.socket]:
+        if self.client is not None:
+            return [self.client]
+        return [self.listener] if self.listener is not None else []
+
+    def write(self, buf: bytes) -> None:
+        if self.client is None:
+            return  # nobody connected: the bytes go nowhere, as on an unconnected serial port
+        if len(self._out) + len(buf) > TCP_OUT_MAX_BYTES:
+            self.send_errors += 1
+            return
+        self._out += buf
+        self._send_out()
+
+    def _send_out(self) -> None:
+        while self._out and self.client is not None:
+            try:
+                n = self.client.send(self._out)
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as e:
+                self.disconnect(f"send failed: {e.strerror or e}")
+                return
+            del self._out[:n]
+            self.sent += 1
+
+    def service(self, now_s: float, receive: Callable[[tuple[str, int], bytes], int]) -> int:
+        """Listen again after a refusal, accept a client if none, read what it sent (handed to
+        ``receive``), send what waits; returns the number of messages handled."""
+        if self.listener is None and now_s >= self.refuse_until_s:
+            self.listener = self.sock = self._listen(self.addr)
+            self._tell(f"TCP: listening on {self.addr[0]}:{self.port} again")
+        if self.client is None and self.listener is not None:
+            try:
+                client, caddr = self.listener.accept()
+            except (BlockingIOError, InterruptedError):
+                client = None
+            except OSError:
+                client = None
+            if client is not None:
+                client.setblocking(False)
+                client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+                self.client, self.client_addr = client, (str(caddr[0]), int(caddr[1]))
+                self.connections += 1
+                self._tell(f"TCP: new connection from {caddr[0]}:{caddr[1]}")
+        n = 0
+        for _ in range(64):
+            if self.client is None or self.client_addr is None:
+                break
+            try:
+                data = self.client.recv(65536)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as e:
+                self.disconnect(f"{e.strerror or e}")
+                break
+            if not data:
+                self.disconnect("closed by the client")
+                break
+            n += receive(self.client_addr, data)
+        self._send_out()
+        return n
+
+    def disconnect(self, why: str) -> None:
+        """Close the client's connection (the next client is accepted at the next service)."""
+        if self.client is None:
+            return
+        with contextlib.suppress(OSError):
+            self.client.close()
+        addr = self.client_addr
+        self.client = self.client_addr = None
+        self._out.clear()
+        if addr is not None:
+            self.parsers.pop(addr, None)
+            self.peers.pop(addr, None)
+            self._tell(f"TCP: connection from {addr[0]}:{addr[1]} closed ({why})")
+
+    def drop(self, refuse_s: float, now_s: float) -> None:
+        """The ``--tcp-drop-at`` fault: close the connection from the vehicle's side and refuse new
+        ones for ``refuse_s`` simulated seconds (0: accept the next client at once)."""
+        self.drops += 1
+        self.disconnect("dropped by the vehicle (fault injection)")
+        if refuse_s > 0.0 and self.listener is not None:
+            with contextlib.suppress(OSError):
+                self.listener.close()
+            self.listener = None
+            self.refuse_until_s = now_s + refuse_s
+            self._tell(f"TCP: refusing connections for {refuse_s:g} s (fault injection)")
+
+    def close(self) -> None:
+        self.disconnect("the SITL stops")
+        if self.listener is not None:
+            with contextlib.suppress(OSError):
+                self.listener.close()
+        self.listener = None
 
 
 def parse_hostport(text: str, default_host: str = "127.0.0.1") -> tuple[str, int]:
@@ -281,6 +439,7 @@ class Link:
         stream_defaults: bool = True,
         gcs_heartbeats: bool = False,
         store: MissionStore | None = None,
+        tcp: tuple[str, int] | None = None,
     ) -> None:
         if signing_key is not None and len(signing_key) != 32:
             raise ValueError("a MAVLink 2 signing key has 32 bytes")
@@ -328,6 +487,15 @@ class Link:
                 s.close()
                 raise OSError(f"cannot open --out udp:{host}:{port}: {e.strerror or e}") from None
             self.channels.append(Channel(f"out {host}:{port}", s, (host, port), self.sysid, emit, rates))
+        #: the ``--tcp`` channel, or None
+        self.tcp: TcpChannel | None = None
+        if tcp is not None:
+            try:
+                self.tcp = TcpChannel(tcp, self.sysid, rates, say)
+            except OSError:
+                self.close()
+                raise
+            self.channels.append(self.tcp)
         self._vs: VehicleState | None = None
         self._msg_cache: dict[int, mavlink.MAVLink_message | None] = {}
         self._cache_t = -1.0
@@ -343,8 +511,19 @@ class Link:
         """The bound port of the ``--udp`` endpoint (useful with port 0)."""
         return int(self.channels[0].sock.getsockname()[1])
 
+    @property
+    def tcp_port(self) -> int | None:
+        """The listening port of the ``--tcp`` channel (useful with port 0), or None."""
+        return self.tcp.port if self.tcp is not None else None
+
     def sockets(self) -> list[socket.socket]:
-        return [c.sock for c in self.channels]
+        """What to wait on now (a TCP channel's change as clients come and go)."""
+        return [s for c in self.channels for s in c.sockets()]
+
+    def drop_tcp(self, refuse_s: float) -> None:
+        """The ``--tcp-drop-at`` fault (:meth:`TcpChannel.drop`) at the current simulated time."""
+        if self.tcp is not None:
+            self.tcp.drop(refuse_s, self.sim_t_s)
 
     def close(self) -> None:
         for c in self.channels:
@@ -416,6 +595,9 @@ class Link:
         n = 0
         filt = self.filter
         for ch in self.channels:
+            if isinstance(ch, TcpChannel):
+                n += ch.service(self.sim_t_s, functools.partial(self._receive, ch))
+                continue
             for _ in range(256):
                 try:
                     data, addr = ch.sock.recvfrom(65535)

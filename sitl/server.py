@@ -123,6 +123,8 @@ class SitlConfig:
     """Everything the command line sets (see ``sitl.cli`` for the meaning of each)."""
 
     udp: tuple[str, int] = DEFAULT_UDP
+    #: also serve MAVLink over TCP here, as ArduPilot's ``--serial0 tcp:PORT`` (``--tcp``), or None
+    tcp: tuple[str, int] | None = None
     outs: list[tuple[str, int]] = field(default_factory=list)
     home: GeoOrigin = DEFAULT_HOME
     seed: int = 0
@@ -245,6 +247,7 @@ class Sitl:
         #: simulated time of the autopilot's (last) boot: time_boot_ms counts from here
         self.boot_t_s = 0.0
         self._restarts = sorted(cfg.faults.restarts_s)
+        self._tcp_drops = sorted(cfg.faults.tcp_drops, key=lambda d: d.t_s)
         self.restart_count = 0
         self.force = _disturbance(cfg)
         self.log: GroundTruthLog | None = None
@@ -263,6 +266,7 @@ class Sitl:
                 stream_defaults=cfg.stream_defaults,
                 gcs_heartbeats=cfg.gcs_heartbeats,
                 store=self.store,
+                tcp=cfg.tcp,
             )
         except OSError:
             if self.log is not None:
@@ -400,6 +404,12 @@ class Sitl:
         if self._restarts and self.t_s >= self._restarts[0]:
             self._restarts.pop(0)
             self.restart_autopilot()
+        if self._tcp_drops and self.t_s >= self._tcp_drops[0].t_s:
+            drop = self._tcp_drops.pop(0)
+            self.link.sim_t_s = self.t_s
+            self.link.drop_tcp(drop.refuse_s)
+            if self.log is not None:
+                self.log.event(self.t_s, "TCP connection dropped (fault injection)")
         faults = self.cfg.faults
         if faults.freeze_position:
             frozen = faults.position_frozen(self.t_s)
@@ -519,7 +529,6 @@ class Sitl:
     def run(self, duration_s: float | None = None) -> None:
         """Run in real time x speedup until :meth:`stop` (or ``duration_s`` of simulated time)."""
         speedup = float(self.cfg.speedup)
-        socks = self.link.sockets()
         self._next_due = 0.0
         wall0 = time.monotonic()
         sim0 = self.t_s
@@ -558,7 +567,7 @@ class Sitl:
             wait = next_wall - time.monotonic()
             if wait > 0.0005:
                 try:
-                    ready, _, _ = select.select(socks, [], [], min(wait, 0.05))
+                    ready, _, _ = select.select(self.link.sockets(), [], [], min(wait, 0.05))
                 except (InterruptedError, ValueError):
                     ready = []
                 if ready:
@@ -587,6 +596,9 @@ class Sitl:
                 )
         if self.cfg.faults.restarts_s:
             parts.append(f"{self.restart_count} autopilot restart(s)")
+        tcp = self.link.tcp
+        if tcp is not None:
+            parts.append(f"tcp: {tcp.connections} connection(s), {tcp.drops} dropped by the vehicle")
         if self.cfg.signing_key is not None:
             parts.append(f"{self.link.unsigned_refused} unsigned or badly signed message(s) refused")
         return "; ".join(parts)
