@@ -9,7 +9,8 @@ serves ``--serial0 tcp:PORT`` (one client at a time, the next accepted when it g
 pymavlink ``tcp:HOST:PORT``); the ready line then ends with ``, tcp HOST:PORT``. Ctrl-C or SIGTERM
 stop it and close the log.
 
-Subcommands ``montecarlo``, ``montecarlo-report``, ``montecarlo-paper`` and ``montecarlo-layouts`` run
+Subcommands ``montecarlo``, ``montecarlo-report``, ``montecarlo-paper``, ``montecarlo-layouts`` and
+``montecarlo-sweep`` run
 the Monte Carlo (``sitl.montecarlo_cli``) instead of the real-time SITL.
 """
 
@@ -28,7 +29,8 @@ from typing import Any
 from mavguide.cli import fix_negative_values, parse_and_run
 from mavguide.config import ConfigError
 
-MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper", "montecarlo-layouts")
+MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper", "montecarlo-layouts",
+                          "montecarlo-sweep")
 MONTECARLO_MODULE = "sitl.montecarlo_cli"
 NEGATIVE_VALUE_OPTIONS = ("--home", "--wind", "--udp", "--out", "--origin-offset", "--heading")
 

@@ -39,7 +39,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -189,6 +189,13 @@ class RunResult:
     hover_throttle: float
     hover_throttle_commanded: float
     final_overshoot_m: float | None = None   # farthest from the last waypoint after reaching its ball
+    cpu_s: float = 0.0        # this run's share of its chunk's CPU time (thread time of the worker)
+    worker_pid: int = 0       # the process that flew it (the summary counts other processes' CPU)
+
+    def without_samples(self) -> RunResult:
+        """The same result without its stored samples (what a campaign keeps once they are on disk)."""
+        empty = np.zeros((0, 3))
+        return replace(self, t_s=np.zeros(0), p_ned=empty, v_ned=empty, u_ned=empty)
 
     def brief(self) -> dict[str, Any]:
         return {
@@ -217,8 +224,8 @@ class CampaignResult:
     chunks: int
     executor: str
 
-    def summary(self, wall_s: float | None = None) -> dict[str, Any]:
-        return summarize(self, wall_s=self.wall_s if wall_s is None else wall_s)
+    def summary(self, wall_s: float | None = None, cpu_start_s: float = 0.0) -> dict[str, Any]:
+        return summarize(self, wall_s=self.wall_s if wall_s is None else wall_s, cpu_start_s=cpu_start_s)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -330,6 +337,7 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
     from sitl.physics import QuadBatch
     from sitl.world import Disturbance
 
+    cpu0 = time.thread_time()
     hook = on_run_done if on_run_done is not None else _RUN_HOOK
     st = task.settings
     cfg0 = vehicle_limits(st.guidance)     # the box flown (limits: vehicle), for the accounting too
@@ -412,18 +420,28 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
             hover_throttle=float(params[j].hover_throttle),
             hover_throttle_commanded=commanded_hover[j],
             final_overshoot_m=None if math.isnan(over) else over,
+            worker_pid=os.getpid(),
         )
         if hook is not None:
             hook("run", task.run_indices[j], float(collided))
 
     tick_every = max(1, int(round(TICK_S / dt)))
+    # per physics step only what must be: the command and the gust are held (recomputed when they
+    # change), the active set and the next end are kept instead of searched for at every step
+    act = np.arange(n)
+    next_end = int(end_step.min())
+    period = disturbance.period_s
+    gust_k = -1
+    f_ext = disturbance.force_ned(0.0)
     for k in range(max_steps + 1):
         t = k * dt
         if hook is not None and k % tick_every == 0:
             hook("time", task.run_indices[0], t)
         if k % steps_per_control == 0:
-            for j in np.flatnonzero(active):
-                cmd = guidances[j].step(batch.p_ned[j].copy(), batch.v_ned[j].copy())
+            p_now = batch.p_ned.copy()
+            v_now = batch.v_ned.copy()
+            for j in act:
+                cmd = guidances[j].step(p_now[j], v_now[j])
                 q_cmd[j] = cmd.q_frd2ned
                 thr_cmd[j] = cmd.thrust
                 u_cmd[j] = cmd.force_ned
@@ -434,21 +452,30 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
                 if cmd.finished and math.isnan(finish_t[j]):
                     finish_t[j] = round(t, 9)
                     end_step[j] = min(max_steps, k + int(round(st.settle_s / dt)))
+                    next_end = min(next_end, int(end_step[j]))
         if k % store_every == 0:
-            idx = np.flatnonzero(active)
-            s = n_samples[idx]
-            P[idx, s] = batch.p_ned[idx]
-            V[idx, s] = batch.v_ned[idx]
-            U[idx, s] = u_cmd[idx]
-            n_samples[idx] += 1
-        ending = np.flatnonzero(active & (k >= end_step))
-        for j in ending:
-            active[j] = False
-            finish(int(j))
-        if not np.any(active):
-            break
-        batch.step(q_cmd, thr_cmd, disturbance.force_ned(t))
-    return [r for r in results if r is not None]
+            s = n_samples[act]
+            P[act, s] = batch.p_ned[act]
+            V[act, s] = batch.v_ned[act]
+            U[act, s] = u_cmd[act]
+            n_samples[act] += 1
+        if k >= next_end:
+            for j in act[end_step[act] <= k]:
+                active[j] = False
+                finish(int(j))
+            act = np.flatnonzero(active)
+            if act.size == 0:
+                break
+            next_end = int(end_step[act].min())
+        gk = math.floor(t / period + 1e-9)     # the gust period of t, as Disturbance.gust_ned has it
+        if gk != gust_k:
+            f_ext, gust_k = disturbance.force_ned(t), gk
+        batch.step(q_cmd, thr_cmd, f_ext)
+    done = [r for r in results if r is not None]
+    share = (time.thread_time() - cpu0) / max(1, len(done))
+    for r in done:
+        r.cpu_s = share
+    return done
 
 
 # --------------------------------------------------------------------------------------------------
@@ -500,8 +527,11 @@ class _Tracker:
         expected = max(self.expected_s if self.done == 0 else self.longest_s, longest)
         flown = sum(self.sim.values())
         remaining = sum(max(0.0, expected - self.sim[c]) for c in self.sim if self.left[c] > 0)
-        if flown <= 0.0:
-            return None
+        if flown <= 0.0:     # no simulated-time events (a given executor reports whole chunks)
+            if self.done == 0:
+                return None
+            elapsed = max(time.monotonic() - self.t0, 1e-6)
+            return elapsed * (self.total - self.done) / self.done
         rate = flown / max(time.monotonic() - self.t0, 1e-6)  # simulated s per wall s, all workers
         return remaining / rate
 
@@ -527,6 +557,24 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
+MAX_CHUNK = 200
+"""Default largest chunk: a chunk's stored samples take ~0.2 MB a run in its worker until it returns."""
+
+RunSink = Callable[[RunResult], None]
+"""sink(run): called in the calling process for every run as its chunk comes back (e.g. RunsWriter.add)."""
+
+
+def default_chunk_size(runs: int, workers: int, *, own_pool: bool, in_process: bool = False) -> int:
+    """Runs per chunk: the physics step costs about the same for 1 or 50 vehicles, so few, large
+    chunks are fastest; a whole number of rounds of ``workers`` chunks (1 per worker on our own pool,
+    2 on a given executor, for its balancing), each at most :data:`MAX_CHUNK` runs."""
+    if in_process:
+        return max(1, min(runs, MAX_CHUNK))
+    per_round = workers if own_pool else 2 * workers
+    parts = per_round * math.ceil(runs / (per_round * MAX_CHUNK))
+    return max(1, math.ceil(runs / parts))
+
+
 def run_campaign(
     scenario: Scenario,
     settings: CampaignSettings,
@@ -535,42 +583,55 @@ def run_campaign(
     workers: int | None = None,
     chunk_size: int | None = None,
     progress: ProgressFn | None = None,
+    sink: RunSink | None = None,
+    executor_name: str | None = None,
 ) -> CampaignResult:
     """Fly a campaign and return every run (sorted by index).
 
     executor: any ``concurrent.futures.Executor`` (its ``submit`` is called once per chunk with
-    :func:`simulate_chunk`); e.g. ``distributed.Client(address).get_executor()`` for a Dask cluster.
-    Without one: ``workers`` processes (default: the CPU cores available; 1 runs in this process).
-    chunk_size: runs stepped together in one QuadBatch (default: about 2 chunks per worker).
+    :func:`simulate_chunk`); e.g. ``distributed.Client(address).get_executor()`` for a Dask cluster
+    (``sitl.montecarlo_dask``). Without one: ``workers`` processes (default: the CPU cores available;
+    1 runs in this process). With an executor, ``workers`` is its number of workers (for the chunking).
+    chunk_size: runs stepped together in one QuadBatch (default :func:`default_chunk_size`).
+    sink: every run goes to it as soon as its chunk is back, and the campaign keeps the run without
+    its stored samples (:meth:`RunResult.without_samples`): memory does not grow with the samples of
+    a large campaign (the CLI streams them into runs.npz with :class:`RunsWriter`).
     """
     settings.validate()
     t0 = time.monotonic()
     n_workers = default_workers() if workers is None else max(1, int(workers))
     in_process = executor is None and (n_workers <= 1 or settings.runs == 1)
     if chunk_size is None:
-        # the physics step costs about the same for 1 or 50 vehicles: few, large chunks are fastest
-        parts = 1 if in_process else (n_workers if executor is None else 2 * n_workers)
-        chunk_size = max(1, math.ceil(settings.runs / parts))
+        chunk_size = default_chunk_size(settings.runs, n_workers, own_pool=executor is None,
+                                        in_process=in_process)
     chunks = chunk_indices(settings.runs, chunk_size)
     tasks = [_make_task(scenario, settings, c) for c in chunks]
     results: list[RunResult] = []
     on_run = _Tracker(tasks, expected_flight_s(scenario, settings), progress, t0)
+
+    def keep(rs: Sequence[RunResult]) -> None:
+        for r in rs:
+            if sink is not None:
+                sink(r)
+            results.append(r if sink is None else r.without_samples())
+
     if in_process or (executor is None and len(tasks) == 1):
         name = "in-process"
         for task in tasks:
-            results.extend(simulate_chunk(task, on_run_done=on_run))
+            keep(simulate_chunk(task, on_run_done=on_run))
     else:
-        name, results = _run_on_executor(tasks, executor, min(n_workers, len(tasks)), on_run)
+        name = _run_on_executor(tasks, executor, min(n_workers, len(tasks)), on_run, keep)
+    if executor_name is not None:
+        name = executor_name
     results.sort(key=lambda r: r.index)
     return CampaignResult(settings=settings, scenario=scenario, runs=results, wall_s=time.monotonic() - t0,
                           workers=n_workers, chunks=len(tasks), executor=name)
 
 
 def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, workers: int,
-                     on_run: RunHook) -> tuple[str, list[RunResult]]:
+                     on_run: RunHook, keep: Callable[[Sequence[RunResult]], None]) -> str:
     """Chunks on the given executor (progress per chunk) or on our own fork pool (progress per run)."""
     global _RUN_HOOK
-    results: list[RunResult] = []
     queue = None
     ex: Executor
     if executor is None:
@@ -592,7 +653,7 @@ def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, work
                     on_run(*queue.get())
                 for fut in done:
                     rs = fut.result()
-                    results.extend(rs)
+                    keep(rs)
                     if queue is None:
                         for r in rs:
                             on_run("run", r.index, float(r.collided))
@@ -607,7 +668,7 @@ def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, work
         _RUN_HOOK = None
         if executor is None:
             ex.shutdown(wait=True, cancel_futures=True)
-    return name, results
+    return name
 
 
 def _process_pool(workers: int) -> tuple[ProcessPoolExecutor, Any]:
@@ -635,8 +696,9 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(x) else None
 
 
-def summarize(result: CampaignResult, *, wall_s: float) -> dict[str, Any]:
-    """The ``summary.json`` content (issue 5's keys, then details)."""
+def summarize(result: CampaignResult, *, wall_s: float, cpu_start_s: float = 0.0) -> dict[str, Any]:
+    """The ``summary.json`` content (issue 5's keys, then details). ``cpu_start_s``: this process's
+    CPU time (``time.process_time()``) when the campaign's command started (0: the process start)."""
     runs = result.runs
     times = [r.mission_time_s for r in runs if r.mission_time_s is not None]
     solve = np.concatenate([r.solve_time_s for r in runs]) if runs else np.zeros(0)
@@ -665,6 +727,7 @@ def summarize(result: CampaignResult, *, wall_s: float) -> dict[str, Any]:
         },
         "wall_s": float(wall_s),
         "simulate_s": float(result.wall_s),
+        **cpu_figures(runs, cpu_start_s),
         "beta_m": result.settings.guidance.perception_m,
         "collided_run_indices": [r.index for r in runs if r.collided],
         "incomplete_run_indices": [r.index for r in runs if not r.completed],
@@ -678,6 +741,10 @@ def summarize(result: CampaignResult, *, wall_s: float) -> dict[str, Any]:
             "min_clearance_m":
                 "smallest Euclidean distance of a stored sample to an obstacle (negative: inside)",
             "mission_time_s": "time from the start to reaching the last waypoint's ball, completed runs",
+            "cpu_s": "CPU seconds of the command's process (since its start for montecarlo, since the "
+                     "campaign's start in a sweep, paper or layouts command) plus the chunks' CPU time in "
+                     "the worker processes (the workers' start-up not included)",
+            "chunk_cpu_s_per_run": "CPU seconds per run inside the chunks (guidance, physics, accounting)",
             "max_final_overshoot_m": "largest distance from the last waypoint of a stored sample after "
                                      "its ball (24) was reached, over the completed runs",
         },
@@ -696,6 +763,22 @@ def summarize(result: CampaignResult, *, wall_s: float) -> dict[str, Any]:
             "executor": result.executor,
         },
         "per_run": [r.brief() for r in runs],
+    }
+
+
+def cpu_figures(runs: Sequence[RunResult], cpu_start_s: float = 0.0) -> dict[str, Any]:
+    """CPU seconds: those of this process since ``cpu_start_s`` (its ``process_time``; 0: since the
+    process started, imports included), set-up, writing and the chunks flown in it, plus the chunks'
+    thread time in every other process (pool or Dask workers). Comparable on a loaded machine where
+    the wall time is not."""
+    here = os.getpid()
+    chunks = float(sum(r.cpu_s for r in runs))
+    elsewhere = float(sum(r.cpu_s for r in runs if r.worker_pid != here))
+    total = time.process_time() - cpu_start_s + elsewhere
+    return {
+        "cpu_s": total,
+        "cpu_s_per_run": total / len(runs) if runs else None,
+        "chunk_cpu_s_per_run": chunks / len(runs) if runs else None,
     }
 
 
@@ -755,6 +838,53 @@ def write_runs_npz(result: CampaignResult, out_dir: Path) -> Path:
     return path
 
 
+class RunsWriter:
+    """``runs.npz`` written run by run as the chunks come back (the same file ``write_runs_npz`` writes,
+    ``numpy.load`` reads it): a temporary file in ``out_dir``, renamed into place by :meth:`close`,
+    removed by :meth:`abort` (a failure never leaves a half-written runs.npz). Use as a context
+    manager: an exception aborts."""
+
+    def __init__(self, out_dir: Path, name: str = "runs.npz") -> None:
+        import zipfile
+
+        self.path = Path(out_dir) / name
+        fd, tmp = tempfile.mkstemp(prefix=f".{name}.", suffix=".tmp", dir=self.path.parent)
+        os.close(fd)
+        self._tmp = Path(tmp)
+        self._zip: Any = zipfile.ZipFile(self._tmp, mode="w", compression=zipfile.ZIP_STORED, allowZip64=True)
+        self.count = 0
+
+    def add(self, run: RunResult) -> None:
+        for key, arr in (("t", run.t_s), ("p_ned", run.p_ned), ("v_ned", run.v_ned), ("u_ned", run.u_ned)):
+            with self._zip.open(f"run{run.index}_{key}.npy", mode="w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.asanyarray(arr), allow_pickle=False)
+        self.count += 1
+
+    def close(self) -> Path:
+        self._zip.close()
+        os.chmod(self._tmp, 0o666 & ~_umask())
+        with open(self._tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(self._tmp, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        try:
+            self._zip.close()
+        except Exception:  # removing the file is what matters
+            pass
+        self._tmp.unlink(missing_ok=True)
+
+    def __enter__(self) -> RunsWriter:
+        return self
+
+    def __exit__(self, exc_type: Any, exc: Any, tb: Any) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
 def write_summary(summary: dict[str, Any], out_dir: Path) -> Path:
     path = out_dir / "summary.json"
     text = json.dumps(summary, indent=2, allow_nan=False) + "\n"
@@ -804,6 +934,12 @@ def load_campaign(path: str | Path) -> Campaign:
         _ = summary["config"]["guidance"], summary["config"]["obstacles"], summary["runs"]
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError) as e:
         raise MonteCarloError(f"{sp}: not a montecarlo summary ({type(e).__name__}: {e})") from None
+    t, p, v, u = read_runs_npz(rp)
+    return Campaign(path=d, summary=summary, t_s=t, p_ned=p, v_ned=v, u_ned=u)
+
+
+def read_runs_npz(rp: Path) -> tuple[list[FloatArray], list[FloatArray], list[FloatArray], list[FloatArray]]:
+    """(t, p, v, u) of every run of a runs.npz, sorted by run index; MonteCarloError if unusable."""
     try:
         with np.load(rp) as z:
             idx = sorted(int(k[3:-2]) for k in z.files if k.endswith("_t") and k.startswith("run"))
@@ -813,7 +949,7 @@ def load_campaign(path: str | Path) -> Campaign:
             u = [z[f"run{i}_u_ned"] for i in idx]
     except (OSError, ValueError, KeyError) as e:
         raise MonteCarloError(f"{rp}: not a montecarlo runs file ({type(e).__name__}: {e})") from None
-    return Campaign(path=d, summary=summary, t_s=t, p_ned=p, v_ned=v, u_ned=u)
+    return t, p, v, u
 
 
 # --------------------------------------------------------------------------------------------------

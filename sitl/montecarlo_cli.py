@@ -8,6 +8,8 @@
 * ``montecarlo-report DIR_A DIR_B [--out DIR]``: compares two campaigns (e.g. beta = 0 and 1.5):
   ``report.md`` with the table and, with matplotlib (the ``plot`` extra), the paper's Figures 3-8.
 * ``montecarlo-layouts --out DIR``: both profiles on layouts beyond the paper's (sitl.montecarlo_layouts).
+* ``montecarlo-sweep --set FIELD=V1,V2,... --out DIR``: a campaign per value, one table and plots
+  (sitl.montecarlo_sweep).
 * ``montecarlo-paper --out DIR``: the paper's Section 4 in one command: for each attitude-gain preset,
   the beta = 0 and beta = 1.5 campaigns of the bundled paper mission and their report, then
   ``DIR/report.md`` with every table (and ``--figures DIR`` writes Figures 3 and 4 of docs/montecarlo.md).
@@ -32,12 +34,13 @@ from sitl.montecarlo import (
     CampaignSettings,
     MonteCarloError,
     ProgressLine,
+    RunsWriter,
     Scenario,
     load_campaign,
     prepare_out_dir,
     process_start_monotonic,
+    read_runs_npz,
     run_campaign,
-    write_runs_npz,
     write_summary,
 )
 
@@ -294,27 +297,36 @@ def fit_box(scenario: Scenario, guidance: Any, margin_m: float | None) -> Any:
 
 
 def _run_one(scenario: Scenario, settings: CampaignSettings, out: Path, args: argparse.Namespace,
-             t_start: float, label: str) -> dict[str, Any]:
+             t_start: float, label: str, executor: Any = None, workers: int | None = None,
+             executor_name: str | None = None, cpu_start_s: float | None = None) -> dict[str, Any]:
+    """Fly one campaign into ``out``: runs.npz streamed run by run as the chunks come back (only the
+    per-run figures stay in memory), then the figures if asked, then summary.json. ``cpu_start_s``:
+    where this process's CPU time of the campaign is counted from (default: now; 0: its start)."""
+    cpu0 = time.process_time() if cpu_start_s is None else cpu_start_s
     progress = None if args.quiet else ProgressLine(label)
-    result = run_campaign(scenario, settings, workers=args.workers, chunk_size=args.chunk_size,
-                          progress=progress)
-    write_runs_npz(result, out)
+    with RunsWriter(out) as writer:
+        result = run_campaign(scenario, settings, workers=args.workers if workers is None else workers,
+                              chunk_size=args.chunk_size, progress=progress, sink=writer.add,
+                              executor=executor, executor_name=executor_name)
     if getattr(args, "plots", False):
         from sitl import figures
 
         figures.campaign_figures(load_campaign_from_result(result, out), out)
-    summary = result.summary(wall_s=time.monotonic() - t_start)
+    summary = result.summary(wall_s=time.monotonic() - t_start, cpu_start_s=cpu0)
     write_summary(summary, out)
     return summary
 
 
 def load_campaign_from_result(result: Any, out: Path) -> Any:
-    """The campaign as the report reads it (the summary is not written yet: build it in memory)."""
+    """The campaign as the report reads it (the summary is not written yet: build it in memory; the
+    samples from ``out/runs.npz`` when the campaign streamed them there)."""
     from sitl.montecarlo import Campaign
 
-    return Campaign(path=out, summary=result.summary(wall_s=result.wall_s),
-                    t_s=[r.t_s for r in result.runs], p_ned=[r.p_ned for r in result.runs],
-                    v_ned=[r.v_ned for r in result.runs], u_ned=[r.u_ned for r in result.runs])
+    if result.runs and result.runs[0].t_s.size == 0:
+        t, p, v, u = read_runs_npz(out / "runs.npz")
+    else:
+        t, p, v, u = ([getattr(r, k) for r in result.runs] for k in ("t_s", "p_ned", "v_ned", "u_ned"))
+    return Campaign(path=out, summary=result.summary(wall_s=result.wall_s), t_s=t, p_ned=p, v_ned=v, u_ned=u)
 
 
 def _one_line(summary: dict[str, Any]) -> str:
@@ -322,7 +334,8 @@ def _one_line(summary: dict[str, Any]) -> str:
     mt_txt = "n/a" if mt is None else f"{mt:.1f} s"
     return (f"beta={summary['beta_m']:g} m: {summary['completed']}/{summary['runs']} completed, "
             f"{summary['collided_runs']} collided, max penetration {summary['max_penetration_m']:.3f} m, "
-            f"median mission time {mt_txt}, wall {summary['wall_s']:.1f} s")
+            f"median mission time {mt_txt}, wall {summary['wall_s']:.1f} s, "
+            f"{summary['cpu_s_per_run']:.3f} CPU-s/run")
 
 
 # --------------------------------------------------------------------------------------------------
@@ -345,7 +358,17 @@ def add_arguments_montecarlo(p: argparse.ArgumentParser) -> None:
                         "(default: GuidanceConfig's r_min_ned/r_max_ned, the paper's box)")
     p.add_argument("--plots", action="store_true",
                    help="also write this campaign's figures (needs matplotlib, the `plot` extra)")
+    p.add_argument("--dask", metavar="local:N|tcp://HOST:PORT", default=None, type=_dask_spec,
+                   help="fly the chunks on Dask (the `dask` extra): local:N starts a LocalCluster of N "
+                        "worker processes, tcp://HOST:PORT uses a running scheduler (its workers need "
+                        "mavguide installed); default: a process pool on this machine")
     _add_common_flight_options(p)
+
+
+def _dask_spec(text: str) -> Any:
+    from sitl.montecarlo_dask import parse_dask_spec
+
+    return parse_dask_spec(text)
 
 
 def main_montecarlo(args: argparse.Namespace) -> int:
@@ -362,9 +385,18 @@ def main_montecarlo(args: argparse.Namespace) -> int:
         settings.validate()
         if args.plots:
             _require_matplotlib()
-        out = prepare_out_dir(args.out)  # only once everything else is known to be usable
-        summary = _run_one(scenario, settings, out, args, t_start,
-                           f"montecarlo beta={guidance.perception_m:g}")
+        label = f"montecarlo beta={guidance.perception_m:g}"
+        if args.dask is not None:
+            from sitl.montecarlo_dask import dask_executor, require_dask
+
+            require_dask()
+            with dask_executor(args.dask) as (executor, n_workers, name):
+                out = prepare_out_dir(args.out)
+                summary = _run_one(scenario, settings, out, args, t_start, label, executor=executor,
+                                   workers=n_workers, executor_name=name, cpu_start_s=0.0)
+        else:
+            out = prepare_out_dir(args.out)  # only once everything else is known to be usable
+            summary = _run_one(scenario, settings, out, args, t_start, label, cpu_start_s=0.0)
     except (ConfigError, MonteCarloError) as e:
         print(f"mavguide-sitl montecarlo: {e}", file=sys.stderr)
         return 2
@@ -545,6 +577,18 @@ def main_paper(args: argparse.Namespace) -> int:
     return 0
 
 
+def _sweep_add(p: argparse.ArgumentParser) -> None:
+    from sitl import montecarlo_sweep
+
+    montecarlo_sweep.add_arguments(p)
+
+
+def _sweep_main(args: argparse.Namespace) -> int:
+    from sitl import montecarlo_sweep
+
+    return montecarlo_sweep.main(args)
+
+
 def _layouts_add(p: argparse.ArgumentParser) -> None:
     from sitl import montecarlo_layouts
 
@@ -568,6 +612,9 @@ SUBCOMMANDS = {
     "montecarlo-layouts": (_layouts_add, _layouts_main,
                            "the paper's method and the recommended profile on layouts beyond the paper's, "
                            "beside check's prediction"),
+    "montecarlo-sweep": (_sweep_add, _sweep_main,
+                         "one campaign per value of GuidanceConfig fields (--set F=V1,V2,...): "
+                         "table and plots"),
 }
 
 # sitl.cli's convention is add_arguments(parser) / main(args) per subcommand; these dispatch on the

@@ -432,3 +432,56 @@ def test_montecarlo_flies_the_detours_of_the_recommended_profile(tmp_path: Path)
     s = json.loads((tmp_path / "rec" / "summary.json").read_text())
     assert len(s["config"]["waypoints_ned"]) > 4           # the paper's four plus the detour points
     assert s["collided_runs"] == 0 and s["completed"] == 2
+
+
+# ------------------------------------------------------------------------------- streaming, chunks, CPU
+def test_streamed_runs_are_the_same_file_and_the_campaign_keeps_no_samples(small: Any,
+                                                                           tmp_path: Path) -> None:
+    from sitl.montecarlo import RunsWriter
+
+    out = prepare_out_dir(tmp_path / "s")
+    with RunsWriter(out) as w:
+        streamed = run_campaign(_scenario(), _settings(), workers=1, sink=w.add)   # one chunk, as small
+    assert w.count == 4 and sorted(p.name for p in out.iterdir()) == ["runs.npz"]   # no temp file left
+    assert all(r.p_ned.size == 0 and r.t_s.size == 0 for r in streamed.runs)        # samples only on disk
+    with np.load(out / "runs.npz") as z:       # what the unstreamed campaign holds in memory
+        assert set(z.files) == {f"run{i}_{k}" for i in range(4) for k in ("t", "p_ned", "v_ned", "u_ned")}
+        for r in small.runs:
+            np.testing.assert_array_equal(z[f"run{r.index}_p_ned"], r.p_ned)
+            np.testing.assert_array_equal(z[f"run{r.index}_u_ned"], r.u_ned)
+            np.testing.assert_array_equal(z[f"run{r.index}_t"], r.t_s)
+    a, b = small.summary(), streamed.summary()
+    assert a["per_run"] == b["per_run"] and a["min_clearance_m"] == b["min_clearance_m"]
+
+
+def test_a_failed_campaign_leaves_no_runs_file(tmp_path: Path) -> None:
+    from sitl.montecarlo import RunsWriter
+
+    def boom(r: Any) -> None:
+        raise RuntimeError("disk full")
+
+    with pytest.raises(RuntimeError, match="disk full"), RunsWriter(tmp_path) as w:
+        run_campaign(_scenario(), _settings(runs=1, max_time_s=0.5), workers=1,
+                     sink=lambda r: (w.add(r), boom(r)))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_default_chunks_are_bounded_and_a_whole_number_of_rounds() -> None:
+    from sitl.montecarlo import MAX_CHUNK, default_chunk_size
+
+    assert default_chunk_size(100, 2, own_pool=True) == 50                 # one chunk per worker
+    assert default_chunk_size(1000, 2, own_pool=True) == 167               # 6 chunks: 3 rounds of 2, <= 200
+    assert default_chunk_size(10_000, 2, own_pool=False) == 193            # 52 chunks: 13 rounds of 4
+    assert default_chunk_size(1000, 1, own_pool=True, in_process=True) == 200
+    assert MAX_CHUNK == 200
+
+
+def test_the_summary_counts_cpu_seconds_per_run(small: Any) -> None:
+    s = small.summary()
+    chunks = sum(r.cpu_s for r in small.runs)
+    assert chunks > 0 and all(r.cpu_s == small.runs[0].cpu_s for r in small.runs)  # one chunk, shared
+    # in this process: its own CPU time since it started covers the chunk's, and is a whole pytest run
+    assert s["cpu_s"] >= chunks and s["chunk_cpu_s_per_run"] == pytest.approx(chunks / 4)
+    assert s["cpu_s_per_run"] == pytest.approx(s["cpu_s"] / 4)
+    later = small.summary(cpu_start_s=1e9)          # counted from a later start: the process part is gone
+    assert later["cpu_s"] < 0 < s["cpu_s"]
