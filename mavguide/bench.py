@@ -21,20 +21,22 @@ import os
 import platform
 import sys
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import numpy.typing as npt
 import piqp
 
 from mavguide.config import GuidanceConfig
-from mavguide.guidance.guidance import Guidance
+from mavguide.guidance.guidance import Guidance, QpProblem
 from mavguide.guidance.model import design_model
 from mavguide.guidance.obstacles import distance
 from mavguide.guidance.polytope import Polytope
-from mavguide.guidance.qp import solve_naive
+from mavguide.guidance.qp import MpcQp, solve_naive
 from mavguide.guidance.types import SolverStatus
 from mavguide.planning.detour import plan_detours
+
+FloatArray = npt.NDArray[np.float64]
 
 PAPER_WAYPOINTS_NED = np.array([(1.0, 1.0, -1.0), (12.5, 1.0, -1.0), (12.5, 13.0, -1.0), (1.0, 13.0, -1.0)])
 
@@ -60,6 +62,99 @@ def slanted_obstacles() -> list[Polytope]:
 
 
 OBSTACLE_SETS = {"corners": bench_obstacles, "slanted": slanted_obstacles}
+PEERS = ("daqp",)
+
+
+class CondensedQp(NamedTuple):
+    """One step's QP (28)-(35) condensed in the planned inputs U (3N, time-major as (32)), for a peer
+    solver: minimize 1/2 U'H U + f'U subject to u_min <= U <= u_max (13)/(33) as simple bounds and
+    lower <= A U <= upper, the rows (30) and (31) of every step and perceived face (all rows).
+
+    ``H``, ``f``, ``A``, ``upper``, ``lower``: the hard QP, simple bounds first (DAQP's convention).
+    ``soft_*``: the same QP with the slacks of :mod:`mavguide.guidance.qp` (per axis and side for the
+    position box and axis-aligned faces, one for the other faces, each costing ``slack_penalty``),
+    the extra variables at the end with 0 <= s; the form flown whenever the hard QP is infeasible.
+    """
+
+    H: FloatArray
+    f: FloatArray
+    A: FloatArray
+    upper: FloatArray
+    lower: FloatArray
+    soft_H: FloatArray
+    soft_f: FloatArray
+    soft_A: FloatArray
+    soft_upper: FloatArray
+    soft_lower: FloatArray
+
+
+_INF = 1e30        # DAQP's infinity
+
+
+def condensed_qp(qp: MpcQp, problem: QpProblem) -> CondensedQp:
+    """The step's QP as :class:`CondensedQp`, built from the full matrices F, G, T_N of (27), (32)
+    (not from the per-axis split of :mod:`mavguide.guidance.qp`: an independent formulation).
+
+    With dU = T_N^-1 (U - [u_{k-1}]_N) (32): Y = F z + W (U - [u_{k-1}]_N) with W = G T_N^-1 (27), and
+    (35) = |Y - Y_ref|^2 + rho |T_N^-1 (U - [u_{k-1}]_N)|^2.
+    """
+    cfg = qp.config
+    pr = qp.prediction
+    n = pr.horizon_n
+    nd = 3 * n
+    Dn = np.linalg.inv(pr.T_N)
+    W = pr.G @ Dn
+    up = np.tile(problem.u_prev, n)
+    y0 = pr.F @ problem.z - W @ up                       # Y for U = 0
+    H = 2.0 * (W.T @ W + cfg.rho * Dn.T @ Dn)
+    f = 2.0 * W.T @ (y0 - problem.y_ref.reshape(-1)) - 2.0 * cfg.rho * Dn.T @ (Dn @ up)
+    r_min = np.tile(np.asarray(cfg.r_min_ned, dtype=float), n) - y0
+    r_max = np.tile(np.asarray(cfg.r_max_ned, dtype=float), n) - y0
+    face_A = [np.kron(np.eye(n), nf[None, :]) @ W for nf in problem.normals]   # (31): n_f . y_i >= theta_f
+    face_lo = [tf - np.kron(np.eye(n), nf[None, :]) @ y0 for nf, tf in zip(problem.normals,
+                                                                           problem.offsets, strict=True)]
+    A = np.vstack([W, *face_A])
+    k = A.shape[0]
+    box_hi, box_lo = np.tile(qp.u_max, n), np.tile(qp.u_min, n)
+    hard_up = np.concatenate([box_hi, r_max, np.full(k - nd, _INF)])
+    hard_lo = np.concatenate([box_lo, r_min, *face_lo])
+    # softened: the upper rows of (30) W U - s_{hi,a} <= ..., the lower ones W U + s_{lo,a} >= ..., the
+    # faces O W U + s >= ... with s the lower slack of their axis (+e_a), the upper one (-e_a), or s_6
+    axis = np.tile(np.arange(3), n)
+    slack = [3 + axis, axis]
+    for nf in problem.normals:
+        ax = np.flatnonzero(np.abs(nf) > 1e-9)
+        slack.append(np.full(n, (ax[0] if nf[ax[0]] > 0 else 3 + ax[0]) if ax.size == 1 else 6))
+    SA = np.zeros((k + nd, nd + 7))
+    SA[:nd, :nd] = W
+    SA[nd:, :nd] = A
+    sid = np.concatenate(slack)
+    SA[np.arange(k + nd), nd + sid] = np.where(np.arange(k + nd) < nd, -1.0, 1.0)
+    sH = np.zeros((nd + 7, nd + 7))
+    sH[:nd, :nd] = H
+    return CondensedQp(
+        H, f, np.ascontiguousarray(A), hard_up, hard_lo,
+        sH, np.concatenate([f, np.full(7, qp.penalty)]), SA,
+        np.concatenate([box_hi, np.full(7, _INF), r_max, np.full(k, _INF)]),
+        np.concatenate([box_lo, np.zeros(7), np.full(nd, -_INF), r_min, *face_lo]),
+    )
+
+
+def daqp_solve(cq: CondensedQp) -> tuple[FloatArray | None, float, bool]:
+    """Solve with DAQP, cold (a fresh solve from the problem data): the hard QP, and when DAQP finds it
+    infeasible the softened one. Returns (u*_k or None, seconds of the solve that answered, softened).
+    The matrices are built beforehand: only DAQP's own work is timed."""
+    import daqp
+
+    t0 = time.perf_counter()
+    x, _, flag, _ = daqp.solve(cq.H, cq.f, cq.A, cq.upper, cq.lower)
+    dt = time.perf_counter() - t0
+    if flag == 1:
+        return np.asarray(x[:3]), dt, False
+    t0 = time.perf_counter()
+    x, _, flag, _ = daqp.solve(cq.soft_H, cq.soft_f, cq.soft_A, cq.soft_upper, cq.soft_lower)
+    dt = time.perf_counter() - t0
+    return (np.asarray(x[:3]) if flag == 1 else None), dt, True
 
 
 def _stats_us(seconds: list[float]) -> dict[str, float]:
@@ -74,8 +169,12 @@ def _progress(k: int, total: int) -> None:
 
 
 def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
-        obstacle_set: str = "corners") -> dict[str, Any]:
-    """Fly ``steps`` steps (laps of the paper mission) and return the figures as a JSON-able dict."""
+        obstacle_set: str = "corners", peer: str | None = None) -> dict[str, Any]:
+    """Fly ``steps`` steps (laps of the paper mission) and return the figures as a JSON-able dict.
+
+    ``peer="daqp"``: right after each step (so that both see the same load), DAQP solves that step's
+    QP condensed in U (:func:`condensed_qp`, all rows, cold); the JSON's ``peer`` holds its times, the
+    ratios step / peer solve and the largest difference between the two answers."""
     cfg = config or GuidanceConfig()
     obstacles = OBSTACLE_SETS[obstacle_set]()
     A, B, _ = design_model(cfg.sample_time_s)
@@ -92,6 +191,11 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
     max_violation = 0.0
     laps: list[dict[str, float]] = []
     min_dist = math.inf
+    peer_s: list[float] = []
+    peer_steps: list[float] = []
+    peer_soft = 0
+    peer_failed = 0
+    peer_diff = 0.0
     g = Guidance(cfg, PAPER_WAYPOINTS_NED, obstacles)
     x = x0.copy()
     lap_start, lap_max_speed, lap_min_dist = 0, 0.0, math.inf
@@ -110,6 +214,15 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
         max_violation = max(max_violation, cmd.constraint_violation)
         if naive and g.last_problem is not None:
             problems.append((g.qp, g.last_problem, cmd, dt))
+        if peer is not None and g.last_problem is not None:
+            u_p, t_p, soft = daqp_solve(condensed_qp(g.qp, g.last_problem))
+            peer_s.append(t_p)
+            peer_steps.append(dt)
+            peer_soft += soft
+            if u_p is None:
+                peer_failed += 1
+            elif cmd.solver_status != SolverStatus.BRAKING:
+                peer_diff = max(peer_diff, float(np.max(np.abs(u_p - cmd.accel_ned))))
         x = A @ x + B @ cmd.accel_ned
         lap_max_speed = max(lap_max_speed, float(np.linalg.norm(x[3:])))
         d = min(distance(o, x[:3]) for o in obstacles)
@@ -164,6 +277,23 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
         out["speedup"] = {
             "step_median": round(float(np.median(naive_step_s) / np.median(step_s)), 1),
             "solve_median": round(float(np.median(naive_solve_s) / np.median(solve_s)), 1),
+        }
+    if peer is not None and peer_s:
+        from importlib.metadata import version
+
+        st, ps = np.asarray(peer_steps), np.asarray(peer_s)
+        out["peer"] = {
+            "solver": f"daqp {version('daqp')}",
+            "formulation": "condensed QP (28)-(35) in U (the box (33) as simple bounds), every row of "
+                           "(30)-(31), hard; softened (the same slacks) where DAQP finds it infeasible; "
+                           "cold, only the solve timed",
+            "solve_us": _stats_us(peer_s),
+            "step_us": _stats_us(peer_steps),
+            "softened_solves": peer_soft,
+            "failed": peer_failed,
+            "max_abs_accel_difference_mps2": float(f"{peer_diff:.3g}"),
+            "ratio": {"step_median": round(float(np.median(st) / np.median(ps)), 2),
+                      "step_p99": round(float(np.percentile(st, 99) / np.percentile(ps, 99)), 2)},
         }
     return out
 
@@ -291,6 +421,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--no-naive", action="store_true", help="skip the naive comparison")
     p.add_argument("--obstacles", choices=sorted(OBSTACLE_SETS), default="corners",
                    help="corners: boxes near the corners (default); slanted: prisms with slanted sides")
+    p.add_argument("--peer", choices=PEERS, default=None,
+                   help="also solve every step's QP with a peer solver (daqp: pip install daqp, or the "
+                        "'bench' extra) and print the ratios step / peer solve")
     p.add_argument("--compare-reference-modes", action="store_true",
                    help="instead of timing: fly a few scenarios with both reference modes, print a table")
     p.add_argument("--detour", action="store_true",
@@ -314,6 +447,12 @@ def _table(res: dict[str, Any]) -> str:
         rows.append(line("  naive solve", res["naive"]["solve_us"]))
         rows.append(f"speed-up (median step): {res['speedup']['step_median']}x; largest |u - u_naive| = "
                     f"{res['naive']['max_abs_accel_difference_mps2']} m/s^2")
+    if "peer" in res:
+        pr = res["peer"]
+        rows.append(line(f"  peer solve ({pr['solver'].split()[0]})", pr["solve_us"]))
+        ratio = pr["ratio"]
+        rows.append(f"step / peer solve: median {ratio['step_median']}x, p99 {ratio['step_p99']}x; "
+                    f"largest |u - u_peer| = {pr['max_abs_accel_difference_mps2']} m/s^2")
     rows.append(f"paths: {res['paths']}; status: {res['status']}")
     rows.append(f"load average {res['load_average_1min']} on {res['cpus']} CPUs "
                 "(wall-clock figures depend on it)")
@@ -341,8 +480,15 @@ def main(args: argparse.Namespace) -> int:
             return _emit(json.dumps(table, indent=2))
         keys = list(table[0])
         return _emit("\n".join([" | ".join(keys)] + [" | ".join(str(r[k]) for k in keys) for r in table]))
+    if args.peer == "daqp":
+        try:
+            import daqp  # noqa: F401
+        except ImportError:
+            print("mavguide bench: --peer daqp needs DAQP: pip install daqp (or the 'bench' extra)",
+                  file=sys.stderr)
+            return 2
     res = run(args.steps, GuidanceConfig(reference_mode=args.reference_mode), naive=not args.no_naive,
-              obstacle_set=args.obstacles)
+              obstacle_set=args.obstacles, peer=args.peer)
     return _emit(json.dumps(res, indent=2) if args.json else _table(res))
 
 

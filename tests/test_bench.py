@@ -1,10 +1,16 @@
-"""`mavguide bench --json` runs as a subprocess, prints the documented JSON and flies the mission."""
+"""`mavguide bench --json` runs as a subprocess, prints the documented JSON and flies the mission;
+`--peer daqp` solves the same QPs with DAQP (skipped without it)."""
 
 from __future__ import annotations
 
+import argparse
 import json
 import subprocess
 import sys
+
+import pytest
+
+from mavguide import bench
 
 
 def test_bench_json_shape_and_mission_completed() -> None:
@@ -46,3 +52,61 @@ def test_bench_detour_times_the_planner_and_keeps_the_default_output() -> None:
     assert res["case"] == "detour" and res["obstacles"] == 30 and res["legs"] == 4
     assert len(res["layouts"]) == 5 and 0 < res["median_ms"] <= res["max_ms"]
     assert all(r["problems"] == 0 and r["inserted"] > 0 for r in res["layouts"])  # detours, all planned
+
+
+def _has_daqp() -> bool:
+    try:
+        import daqp  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+needs_daqp = pytest.mark.skipif(not _has_daqp(),
+                                reason="DAQP is not installed (pip install daqp, or the 'bench' extra)")
+
+
+@needs_daqp
+def test_bench_peer_daqp_prints_the_ratios() -> None:
+    out = subprocess.run([sys.executable, "-m", "mavguide", "bench", "--json", "--steps", "150", "--no-naive",
+                          "--peer", "daqp"], capture_output=True, text=True, timeout=300, check=True)
+    peer = json.loads(out.stdout)["peer"]
+    assert peer["solver"].startswith("daqp ") and peer["formulation"]
+    assert set(peer["ratio"]) == {"step_median", "step_p99"} and all(v > 0 for v in peer["ratio"].values())
+    for key in ("solve_us", "step_us"):
+        assert 0 < peer[key]["median"] <= peer[key]["p99"] <= peer[key]["max"]
+    assert peer["failed"] == 0 and peer["max_abs_accel_difference_mps2"] < 1e-6
+
+
+@needs_daqp
+@pytest.mark.parametrize("obstacles", ["corners", "slanted"])
+def test_daqp_on_the_condensed_qp_equals_the_guidance(obstacles: str) -> None:
+    """An independent check of the formulation: the condensed QP (28)-(35) in U built from the full
+    F, G, T_N and solved by DAQP (a dual active-set solver) gives the u* the per-axis split, the
+    pruning, the certified active sets and PIQP give, step by step (softened steps included)."""
+    res = bench.run(400, naive=False, obstacle_set=obstacles, peer="daqp")
+    peer = res["peer"]
+    assert peer["failed"] == 0
+    assert peer["max_abs_accel_difference_mps2"] < 1e-6
+    if obstacles == "corners":
+        assert peer["softened_solves"] > 0 and res["status"].get("softened", 0) > 0   # both forms checked
+    else:
+        assert res["paths"].get("coupled", 0) > 0
+
+
+def test_bench_peer_without_daqp_says_how_to_get_it(monkeypatch: pytest.MonkeyPatch,
+                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_daqp(name: str, *args: object, **kwargs: object) -> object:
+        if name == "daqp":
+            raise ImportError("no daqp")
+        return real_import(name, *args, **kwargs)  # type: ignore[arg-type]
+
+    monkeypatch.setattr(builtins, "__import__", no_daqp)
+    args = argparse.Namespace(steps=10, detour=False, compare_reference_modes=False, peer="daqp", json=True,
+                              reference_mode="paper", no_naive=True, obstacles="corners")
+    assert bench.main(args) == 2
+    assert "pip install daqp" in capsys.readouterr().err

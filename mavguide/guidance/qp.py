@@ -66,6 +66,11 @@ _ACT_TOL = 1e-7         # a bound or row within this of binding belongs to the r
 _KKT_TOL = 1e-8         # primal and dual tolerance of the warm active-set certificate
 _DUAL_CACHE = 256       # inverses of (A H^-1 A')_SS kept, keyed by the active set S
 _MISSING: Any = object()
+_PDAS_STEPS = 4         # primal-dual active-set steps tried after the two warm guesses
+# S, inv((A H^-1 A')_SS), (A H^-1 A')_S, (H^-1 A_S')', the rows of S of each slack that has some
+_DualEntry = tuple[npt.NDArray[np.intp], FloatArray, FloatArray, FloatArray, list[npt.NDArray[np.bool_]]]
+_NO_FACE = np.zeros((0, 0), dtype=bool)   # need_face without face rows (never indexed)
+_NO_FACE.setflags(write=False)
 
 
 
@@ -169,15 +174,23 @@ class MpcQp:
         self._AHi = np.ascontiguousarray(Aall @ self._Hinv)  # A H^-1 (rows taken per guess)
         self._Mall = np.ascontiguousarray(self._AHi @ Aall.T)  # A H^-1 A' (dual Hessian), symmetric
         self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
-        self._dual_inv: dict[bytes, FloatArray | None] = {}
+        self._dual_inv: dict[bytes, _DualEntry | None] = {}
         self._b_template = np.vstack([np.tile(self.u_max, (n, 1)), np.tile(-self.u_min, (n, 1)),
                                       np.zeros((2 * n, 3))])
         self._W2T = np.ascontiguousarray(2.0 * W.T)
         self._r_min = tuple(float(v) for v in config.r_min_ned)
         self._r_max = tuple(float(v) for v in config.r_max_ned)
         self._F1 = pr.F1
+        self._lo0 = np.array(self._r_min)
+        self._hi0 = np.array(self._r_max)
+        self._lo0.setflags(write=False)
+        self._hi0.setflags(write=False)
         assert np.array_equal(D[0], np.eye(n)[0])          # dU_0 = U_0 - u_{k-1}
         self._two_rho = 2.0 * float(config.rho)
+        self._K = self._step_map()
+        # the shifted previous active set of one axis: step i+1 becomes step i, the last one stays
+        blk = np.concatenate([np.arange(1, n), [n - 1]])
+        self._shift = np.concatenate([q * n + blk for q in range(4)])
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
         self._P_axis = self._block_hessian(1, 2)
         self._P_coupled: dict[tuple[int, int], FloatArray] = {}
@@ -187,6 +200,27 @@ class MpcQp:
             self._solver(n + 2, b, self._P_axis)
 
     # -- construction helpers ------------------------------------------------------------------------
+    def _step_map(self) -> FloatArray:
+        """The constant (7N, N+4) matrix K of one step's linear algebra, all (27)-(35) in one product.
+
+        With V = [dp; dv; y; u_{k-1}; Y_ref] stacked as (N + 4, 3) (one column per axis), K V stacks
+        base = F1 z - W 1 u_{k-1} (the predicted positions (27) for U = 0), the gradient
+        c = 2 W'(base - Y_ref) - 2 rho e_0 u_{k-1} of (35), the unconstrained optimum U_u = -H^-1 c and
+        A U_u + [0; 0; base; -base] (the per-axis rows of (30) and (33) at U_u, before their bounds).
+        """
+        n = self.n
+        Fb = np.hstack([self._F1, -self._rowsum[:, None]])          # base = Fb [z_a; u_{k-1,a}]
+        Cx = self._W2T @ Fb
+        Cx[0, 3] -= self._two_rho                                   # D' e_0 = e_0
+        Ux = -self._Hinv @ Cx
+        Uy = self._Hinv @ self._W2T
+        Rx = self._Aall @ Ux
+        Rx[2 * n : 3 * n] += Fb
+        Rx[3 * n :] -= Fb
+        K = np.vstack([np.hstack([Fb, np.zeros((n, n))]), np.hstack([Cx, -self._W2T]),
+                       np.hstack([Ux, Uy]), np.hstack([Rx, self._Aall @ Uy])])
+        return np.ascontiguousarray(K)
+
     def _block_hessian(self, axes: int, slacks: int) -> FloatArray:
         n = self.n
         P = np.zeros((axes * n + slacks, axes * n + slacks))
@@ -216,6 +250,11 @@ class MpcQp:
     def rows(self, z: FloatArray, u_prev: FloatArray, normals: FloatArray, offsets: FloatArray) -> _Rows:
         """Bounds of (28)-(31) for this step; axis-aligned faces become position bounds on their axis."""
         base = self._F1 @ z.reshape(3, 3) - np.outer(self._rowsum, u_prev)   # rows: dp, dv, y
+        return self._rows(base, normals, offsets)
+
+    def _rows(self, base: FloatArray, normals: FloatArray, offsets: FloatArray) -> _Rows:
+        if not offsets.shape[0]:
+            return _Rows(base, self._lo0, self._hi0, normals, offsets)
         lo, hi = list(self._r_min), list(self._r_max)
         other: list[int] = []
         for f, (nf, tf) in enumerate(zip(normals.tolist(), offsets.tolist(), strict=True)):
@@ -231,12 +270,6 @@ class MpcQp:
         else:
             face_n, face_t = normals[other].reshape(-1, 3), offsets[other].reshape(-1)
         return _Rows(base, np.array(lo), np.array(hi), face_n, face_t)
-
-    def gradient(self, rows: _Rows, u_prev: FloatArray, y_ref: FloatArray) -> FloatArray:
-        """Linear term of (35) per axis, (N, 3): 2 W'(base - Y_ref) - 2 rho D' e_0 u_{k-1}."""
-        c = self._W2T @ (rows.base - y_ref)
-        c[0] -= self._two_rho * u_prev                                  # D' e_0 = e_0
-        return c
 
     def violation(self, rows: _Rows, Y: FloatArray) -> float:
         """Largest violation (m) of a position or obstacle row by the predicted positions Y (N, 3)."""
@@ -259,38 +292,40 @@ class MpcQp:
         and the face rows (18) ``normals y >= offsets``. ``v_ned`` is only used by the braking fallback.
         Never raises on non-finite numbers: they give the braking command."""
         t0 = time.perf_counter()
-        zz = np.asarray(z, dtype=float).reshape(9)
-        up = np.asarray(u_prev, dtype=float).reshape(3)
-        yr = np.asarray(y_ref, dtype=float).reshape(self.n, 3)
+        n = self.n
         nn = np.asarray(normals, dtype=float).reshape(-1, 3)
         oo = np.asarray(offsets, dtype=float).reshape(-1)
+        # V = [dp; dv; y; u_{k-1}; Y_ref], one column per axis (see _step_map)
+        V = np.concatenate((np.asarray(z, dtype=float).reshape(9), np.asarray(u_prev, dtype=float).reshape(3),
+                            np.asarray(y_ref, dtype=float).reshape(3 * n))).reshape(n + 4, 3)
         # one sum per array: any NaN or inf makes it non-finite
-        if not math.isfinite(float(zz.sum()) + float(up.sum()) + float(yr.sum()) + float(nn.sum())
-                             + float(oo.sum())):
+        if not math.isfinite(float(V.sum()) + (float(nn.sum()) + float(oo.sum()) if oo.shape[0] else 0.0)):
             self._active = [None, None, None]
             return self._braking(v_ned, None, t0, 0, 0)
-        rows = self.rows(zz, up, nn, oo)
-        c = self.gradient(rows, up, yr)
+        out = self._K @ V                  # base, c, U_u and the per-axis rows at U_u, at once
+        rows = self._rows(out[:n], nn, oo)
+        c = out[n : 2 * n]
         umin, umax = self.u_min, self.u_max
-        # unconstrained optimum, per axis
-        Uu = -self._Hinv @ c
-        b = self._ball(rows)
-        r_u = self._Aall @ Uu - b          # every per-axis constraint at the unconstrained optimum
-        ok_axis: npt.NDArray[np.bool_] = np.asarray((r_u <= _FEAS_TOL).all(axis=0))
-        n = self.n
-        Yu = r_u[2 * n : 3 * n] + rows.hi  # rows 2N..3N are Y - hi
+        Uu = out[2 * n : 3 * n]            # the unconstrained optimum, per axis
+        r_u = out[3 * n :]                 # every per-axis constraint at the unconstrained optimum
+        Yu = r_u[2 * n : 3 * n].copy()     # rows 2N..3N are W U_u + base = Y (27) before the bound
+        r_u[: 2 * n] -= self._b_template[: 2 * n]
+        r_u[2 * n : 3 * n] -= rows.hi
+        r_u[3 * n :] += rows.lo
+        ok_axis: npt.NDArray[np.bool_] = r_u.max(axis=0) <= _FEAS_TOL
         faces_ok = True
-        need_face = np.zeros((self.n, 0), dtype=bool)
+        need_face = _NO_FACE
         if rows.face_t.size:
             faces_ok = bool(np.all(Yu @ rows.face_n.T >= rows.face_t[None, :] - _FEAS_TOL))
             # reach: min over the input box of face_n . Y_i
             lo_gain = np.minimum(rows.face_n * umin, rows.face_n * umax).sum(axis=1)  # (k,)
             reach_min = rows.base @ rows.face_n.T + self._rowsum[:, None] * lo_gain[None, :]
             need_face = reach_min < rows.face_t[None, :]
-        if ok_axis.all() and faces_ok:
+        if faces_ok and ok_axis.all():
             self._active = [None, None, None]
             return QpSolution(np.clip(Uu[0], umin, umax), Uu, Yu, SolverStatus.UNCONSTRAINED, 0.0, 0, 0,
                               "unconstrained", time.perf_counter() - t0)
+        b = self._ball(rows)
         coupled: list[int] = []
         if need_face.any():
             # the axes some needed slanted face couples (N and E for a vertical prism); the others
@@ -303,7 +338,8 @@ class MpcQp:
             U1, calls1, iters1 = result
             if U1 is not None and not (ok_axis[coupled].all() and faces_ok):
                 need_lo, need_hi = self._needed(rows)
-                Uc, calls2, iters2 = self._solve_coupled(rows, c, need_lo, need_hi, need_face, coupled)
+                G, h, sid = self._coupled_rows(rows, need_lo, need_hi, need_face, coupled)
+                Uc, calls2, iters2 = self._solve_coupled(c, G, h, sid, coupled)
                 if Uc is not None:
                     U1[:, coupled] = Uc
                 result = (None if Uc is None else U1, calls1 + calls2, iters1 + iters2)
@@ -420,96 +456,129 @@ class MpcQp:
     def _warm(self, a: int, c: FloatArray, Uu: FloatArray, r_u: FloatArray) -> FloatArray | None:
         """Axis a by a KKT-certified guess of its active set, or None (then PIQP solves it).
 
-        Guesses: the previous step's active set shifted by one step, then the constraints the
-        unconstrained optimum violates. For a guess S, the multipliers solve
-        (A H^-1 A')_SS lam = (A U_u - b)_S and U = U_u - H^-1 A_S' lam; the guess is accepted when
-        lam >= 0 (dual feasible), A U <= b (primal feasible; complementarity holds by construction)
-        and the multipliers of each slack's rows sum below the penalty.
+        The constraints are this axis's rows ``A U <= b`` of (30) and (33) (``_Aall``), ``r_u`` is
+        ``A U_u - b`` at the unconstrained optimum U_u = -H^-1 c. For a guessed active set S the
+        multipliers solve (A H^-1 A')_SS lam = r_u_S and U = U_u - (H^-1 A_S')' lam; S is accepted when
+        lam >= 0 (dual feasible), A U <= b (primal feasible), A_S U = b_S (complementary slackness:
+        it holds by construction; checked against an ill-conditioned S) and the multipliers of each
+        slack's rows sum below the penalty (so U is the softened QP's optimum too). Those are the KKT
+        conditions of a strictly convex QP: U is then its optimum, exactly.
+
+        Guesses: the previous step's active set shifted by one step, the constraints U_u violates,
+        then up to ``_PDAS_STEPS`` primal-dual active-set steps (the rows of the last guess with
+        lam > 0 plus the rows its U violates), stopping at a repeated guess. The inverse of
+        (A H^-1 A')_SS is cached per set (:meth:`_dual_entry`): active sets recur.
         """
-        n = self.n
-        guesses: list[npt.NDArray[np.bool_]] = []
         prev = self._active[a]
-        if prev is not None:
-            m = prev.reshape(4, n)                          # step i+1 becomes step i; the last stays
-            guesses.append(np.concatenate([m[:, 1:], m[:, -1:]], axis=1).reshape(-1))
-        guesses.append(r_u > _FEAS_TOL)
+        g = prev[self._shift] if prev is not None else r_u > _FEAS_TOL
+        pending = prev is not None         # the violated set is still to be tried after the shifted one
         tol = _KKT_TOL * (1.0 + float(np.abs(c).max()))
-        for g in guesses:
-            S = np.flatnonzero(g)
-            if S.size == 0 or S.size > n:
-                continue
-            M_S = self._Mall.take(S, axis=0)
+        seen: set[bytes] = set()
+        for _ in range(2 + _PDAS_STEPS):
             key = g.tobytes()
-            inv = self._dual_inv.get(key, _MISSING)
-            if inv is _MISSING:                             # active sets recur: invert once per set
-                try:
-                    inv = np.linalg.inv(M_S.take(S, axis=1))
-                except np.linalg.LinAlgError:
-                    inv = None
+            seen.add(key)
+            entry = self._dual_inv.get(key, _MISSING)
+            if entry is _MISSING:
+                entry = self._dual_entry(g)
                 if len(self._dual_inv) >= _DUAL_CACHE:
                     self._dual_inv.clear()
-                self._dual_inv[key] = inv
-            if inv is None:
-                continue
-            lam = inv @ r_u.take(S)
-            if not lam.min() >= -tol:                       # also rejects NaN
-                continue
-            # A U - b = (A U_u - b) - A H^-1 A_S' lam  (M symmetric)
-            if (r_u - lam @ M_S).max() > _KKT_TOL:
-                continue
-            if S[-1] >= 2 * n and (lam[(S >= 2 * n) & (S < 3 * n)].sum() >= self.penalty
-                                   or lam[S >= 3 * n].sum() >= self.penalty):
-                continue
-            return Uu - lam @ self._AHi.take(S, axis=0)
+                self._dual_inv[key] = entry
+            nxt: npt.NDArray[np.bool_] | None = None
+            if entry is not None:
+                S, inv, M_S, AHi_S, groups = entry
+                lam = inv @ r_u.take(S)
+                res = r_u - lam @ M_S                       # A U - b at the guess's U
+                if (lam.min() >= -tol and res.max() <= _KKT_TOL          # lam: also rejects NaN
+                        and float(np.abs(res.take(S)).max()) <= _KKT_TOL
+                        and all(lam[m].sum() < self.penalty for m in groups)):
+                    return Uu - lam @ AHi_S
+                if math.isfinite(float(lam.sum())):
+                    nxt = res > _FEAS_TOL
+                    nxt[S[lam > tol]] = True
+            if pending:
+                pending = False
+                g = r_u > _FEAS_TOL
+            elif nxt is not None:
+                g = nxt
+            else:
+                return None
+            if g.tobytes() in seen:
+                return None
         return None
 
-    def _solve_coupled(self, rows: _Rows, c: FloatArray, need_lo: npt.NDArray[np.bool_],
-                       need_hi: npt.NDArray[np.bool_], need_face: npt.NDArray[np.bool_], axes: list[int]
-                       ) -> tuple[FloatArray | None, int, int]:
-        """The axes a slanted face couples, together: x = [U_a for a in axes, slacks].
+    def _dual_entry(self, g: npt.NDArray[np.bool_]) -> _DualEntry | None:
+        """For the guessed active set g: S, inv((A H^-1 A')_SS), (A H^-1 A')_S, (H^-1 A_S')' and the rows
+        of S of each slack that has some; None if S is empty, larger than N or singular."""
+        n = self.n
+        S = np.flatnonzero(g)
+        if S.size == 0 or S.size > n:
+            return None
+        M_S = self._Mall.take(S, axis=0)
+        try:
+            inv = np.linalg.inv(M_S.take(S, axis=1))
+        except np.linalg.LinAlgError:
+            return None
+        groups = [m for m in ((S >= 2 * n) & (S < 3 * n), S >= 3 * n) if m.any()]
+        return S, inv, M_S, self._AHi.take(S, axis=0), groups
+
+    def _coupled_rows(self, rows: _Rows, need_lo: npt.NDArray[np.bool_], need_hi: npt.NDArray[np.bool_],
+                      need_face: npt.NDArray[np.bool_], axes: list[int]
+                      ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.intp]]:
+        """The rows of the coupled problem over x = [U_a for a in axes] as ``G x <= h`` with the slack
+        id of each row (2q + 1: upper position rows of axis q, 2q: lower ones, 2 len(axes): faces):
+        the needed position rows (30) and face rows (31), ``-(n_f . W_i U) <= n_f . base_i - theta_f``
+        with n_f restricted to the coupled axes."""
+        n = self.n
+        na = len(axes)
+        Gs: list[FloatArray] = []
+        hs: list[FloatArray] = []
+        sid: list[int] = []
+        for q, a in enumerate(axes):
+            for need, sign, k in ((need_hi[:, a], 1.0, 2 * q + 1), (need_lo[:, a], -1.0, 2 * q)):
+                idx = np.flatnonzero(need)
+                if idx.size:
+                    R = np.zeros((idx.size, na * n))
+                    R[:, q * n : (q + 1) * n] = sign * self._W[idx]
+                    Gs.append(R)
+                    hs.append(rows.hi[a] - rows.base[idx, a] if sign > 0 else rows.base[idx, a] - rows.lo[a])
+                    sid += [k] * idx.size
+        for f in range(rows.face_t.size):
+            it = np.flatnonzero(need_face[:, f])
+            if it.size:
+                nf = rows.face_n[f]
+                Gs.append(np.hstack([-nf[a] * self._W[it] for a in axes]))
+                hs.append(rows.base[it][:, axes] @ nf[axes] - rows.face_t[f])
+                sid += [2 * na] * it.size
+        if not Gs:
+            return np.zeros((0, na * n)), np.zeros(0), np.zeros(0, dtype=np.intp)
+        return np.vstack(Gs), np.concatenate(hs), np.array(sid, dtype=np.intp)
+
+    def _solve_coupled(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp],
+                       axes: list[int]) -> tuple[FloatArray | None, int, int]:
+        """The axes a slanted face couples, together, with PIQP: x = [U_a for a in axes, slacks].
 
         Only the slacks that carry a row are variables (a slack without rows would be 0): usually
         just the face slack, the position box being far away."""
         n = self.n
         na = len(axes)
-        blocks: list[tuple[FloatArray, FloatArray, int]] = []   # (row matrix, rhs, slack id)
-        for q, a in enumerate(axes):
-            cols = slice(q * n, (q + 1) * n)
-            for need, sign, sid in ((need_hi[:, a], 1.0, 2 * q + 1), (need_lo[:, a], -1.0, 2 * q)):
-                idx = np.flatnonzero(need)
-                if idx.size:
-                    R = np.zeros((idx.size, na * n))
-                    R[:, cols] = sign * self._W[idx]
-                    rhs = (rows.hi[a] - rows.base[idx, a]) if sign > 0 else (rows.base[idx, a] - rows.lo[a])
-                    blocks.append((R, rhs, sid))
-        for f in range(rows.face_t.size):
-            it = np.flatnonzero(need_face[:, f])
-            if it.size:                          # -(n_f . W_i U) - s_f <= n_f . base_i - theta_f
-                nf = rows.face_n[f]
-                R = np.hstack([-nf[a] * self._W[it] for a in axes])
-                blocks.append((R, rows.base[it][:, axes] @ nf[axes] - rows.face_t[f], 2 * na))
-        sids = sorted({b[2] for b in blocks})
+        sids = sorted(set(sid.tolist()))
         ns = len(sids)
         nv = na * n + ns
         P = self._P_coupled.get((na, ns))
         if P is None:
             P = self._P_coupled[(na, ns)] = self._block_hessian(na, ns)
-        m = sum(b[0].shape[0] for b in blocks)
+        m = h.size
         mb = _key_bucket(m)
         s = self._solver(nv, mb, P)
         Gm = np.zeros((mb, nv), order="F")
-        h = np.full(mb, _PAD_H)
-        r = 0
-        for R, rhs, sid in blocks:
-            k = R.shape[0]
-            Gm[r : r + k, : na * n] = R
-            Gm[r : r + k, na * n + sids.index(sid)] = -1.0
-            h[r : r + k] = rhs
-            r += k
+        hh = np.full(mb, _PAD_H)
+        Gm[:m, : na * n] = G
+        Gm[np.arange(m), na * n + np.searchsorted(sids, sid)] = -1.0
+        hh[:m] = h
         cc = np.concatenate([c[:, axes].T.reshape(-1), np.full(ns, self.penalty)])
         xl = np.concatenate([np.repeat(self.u_min[axes], n), np.zeros(ns)])
         xu = np.concatenate([np.repeat(self.u_max[axes], n), np.full(ns, np.inf)])
-        x = self._run(s, cc, Gm, h, xl, xu)
+        x = self._run(s, cc, Gm, hh, xl, xu)
         it_ = int(s.result.info.iter)
         if x is None:
             return None, 1, it_
