@@ -10,6 +10,13 @@ absurd (:func:`implausible_reason`) are dropped and counted; a WARNING line with
 (:meth:`Link.status_line`) is printed when they change, at most every 10 s. On ``udpin`` only
 addresses that sent a valid message of the vehicle receive what the service sends.
 
+Serial and TCP links are reconnected by the controller (:meth:`Link.reopen`, once the vehicle has been
+silent for ``link.heartbeat_timeout_s``), never inside pymavlink: its autoreconnect sleeps a second
+per failed try inside the read or the write, which would stop the event loop (the stale-position
+failsafe among it) for as long as the vehicle is unreachable. A connection that went away (EOF or
+reset on TCP, a read error on a serial device that was unplugged) stops being read until then, so a
+dead descriptor does not keep the loop busy.
+
 Angle boost: ArduCopter with GUID_OPTIONS bit 3 divides the thrust of SET_ATTITUDE_TARGET by
 cos(tilt) (``set_throttle_out(thrust, apply_angle_boost=true)``, ATC_ANGLE_BOOST = 1). With boost on
 (``vehicle.angle_boost``: on, or auto and the vehicle's ATC_ANGLE_BOOST >= 1) the thrust is sent
@@ -129,7 +136,8 @@ class Link:
         try:
             self.conn = mavutil.mavlink_connection(
                 self.cfg.connection, baud=self.cfg.baud, source_system=self.cfg.system_id,
-                source_component=self.cfg.component_id, autoreconnect=True, dialect="ardupilotmega",
+                source_component=self.cfg.component_id, autoreconnect=False, retries=0,
+                dialect="ardupilotmega",   # no sleeping reconnects in pymavlink: see the module docstring
             )
         except Exception as e:  # pymavlink raises many types for a bad string or device
             raise LinkError(f"cannot open link {self.cfg.connection!r}: {e}") from None
@@ -143,6 +151,9 @@ class Link:
             setup_signing(self.conn, key, require_signed=self.cfg.signed_only)
         if isinstance(self.conn, mavutil.mavudp):
             self._per_datagram_reader()
+        elif isinstance(self.conn, mavutil.mavtcp):
+            self.conn.handle_eof = lambda: self._stream_gone("EOF on the TCP connection")
+            self.conn.handle_disconnect = lambda: self._stream_gone("the TCP connection was reset")
         self.conn.mav.set_send_callback(self._sent)
         self.conn.mav.robust_parsing = True
         if self.angle_boost != "auto":
@@ -171,6 +182,19 @@ class Link:
     def reopen(self) -> None:
         self.close()
         self.open()
+
+    def _stream_gone(self, why: str) -> None:
+        """A serial or TCP connection went away: stop reading its descriptor (it would signal
+        readable forever) until the controller reopens the link."""
+        if self._fd is None:
+            return
+        if self._loop is not None:
+            try:
+                self._loop.remove_reader(self._fd)
+            except (ValueError, OSError):
+                pass
+        self._fd = None
+        self.out(f"WARNING: link {self.cfg.connection}: {why}; reopened once the vehicle is declared lost")
 
     def _sent(self, msg: Any) -> None:
         if self.on_raw is not None:
@@ -215,7 +239,9 @@ class Link:
             t = time.perf_counter()  # the receipt of the datagram this message comes in
             try:
                 msg = self.conn.recv_msg()
-            except OSError:
+            except OSError as e:   # UDP: e.g. an ICMP error; serial/TCP: the device or peer is gone
+                if not isinstance(self.conn, mavutil.mavudp):
+                    self._stream_gone(f"read failed: {e}")
                 break
             except Exception:  # malformed input pymavlink did not turn into BAD_DATA: never fatal
                 self.bad_frames += 1
@@ -233,16 +259,6 @@ class Link:
                 self._loop.call_soon(self._readable)
         if time.monotonic() - self._report_wall >= REPORT_PERIOD_S:
             self._report()
-        if self.conn is not None and self.conn.fd != self._fd and self._loop is not None:
-            # pymavlink reconnected a TCP/serial link on its own: follow the new descriptor
-            if self._fd is not None:
-                try:
-                    self._loop.remove_reader(self._fd)
-                except (ValueError, OSError):
-                    pass
-            self._fd = self.conn.fd
-            if self._fd is not None:
-                self._loop.add_reader(self._fd, self._readable)
 
     def _reset_parser(self) -> None:
         mav = self.conn.mav if self.conn is not None else None
