@@ -1079,6 +1079,8 @@ class Service:
             await self._emergency_failsafe("service stopping")
 
     async def _emergency_failsafe(self, reason: str = "internal error") -> None:
+        if self.link.gone:       # a serial/TCP connection that went away: commands on it go nowhere
+            self.link.close()
         if self.link.conn is None and not await self._reopen_for_failsafe():
             return
         s = self.tracker.state

@@ -183,6 +183,12 @@ class Link:
         self.close()
         self.open()
 
+    @property
+    def gone(self) -> bool:
+        """A serial or TCP connection that went away (EOF, reset, read error) and is not read any more:
+        open, but nothing sent on it arrives until :meth:`reopen`."""
+        return self.conn is not None and self._fd is None
+
     def _stream_gone(self, why: str) -> None:
         """A serial or TCP connection went away: stop reading its descriptor (it would signal
         readable forever) until the controller reopens the link."""

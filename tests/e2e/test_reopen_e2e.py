@@ -21,6 +21,7 @@ from __future__ import annotations
 import os
 import re
 import select
+import signal
 import socket
 import threading
 import tty
@@ -68,13 +69,15 @@ def _flying_at(z: dict[str, Any], t_s: float) -> bool:
     return bool(z["armed"][i] > 0.5 and z["mode"][i] == GUIDED_NOGPS and recent)
 
 
-def _check_landed_after_failsafe(z: dict[str, Any], t_cut_s: float, t_back_s: float) -> None:
-    """Truth: flying when the link went, no target after it (the service never resumed), LAND after
-    the link came back (the failsafe mode could only reach the vehicle then), disarmed on the ground."""
+def _check_landed_after_failsafe(z: dict[str, Any], t_cut_s: float, t_back_s: float,
+                                 slack_s: float = 0.05) -> None:
+    """Truth: flying when the link went, no target after it (the service never resumed; ``slack_s``:
+    how late after ``t_cut_s`` the cut may really have come), LAND after the link came back (the
+    failsafe mode could only reach the vehicle then), disarmed on the ground."""
     assert _flying_at(z, t_cut_s), "the service was not flying when the link went"
     assert_commanded_only_when_armed_and_guided(z)
     cmd = np.asarray(z["cmd_t_s"])
-    assert cmd.max() <= t_cut_s + 0.05, f"targets arrived {cmd.max() - t_cut_s:.2f} s after the cut"
+    assert cmd.max() <= t_cut_s + slack_s, f"targets arrived {cmd.max() - t_cut_s:.2f} s after the cut"
     land = np.flatnonzero(z["mode"] == MODES["LAND"])
     assert land.size, "the vehicle never was in LAND"
     t_land = z["t_s"][land[0]]
@@ -84,7 +87,8 @@ def _check_landed_after_failsafe(z: dict[str, Any], t_cut_s: float, t_back_s: fl
 
 
 def test_tcp_link_dropped_mid_flight_is_reopened_and_lands(tmp_path: Path, sitl_factory: Any) -> None:
-    drop_t, refuse_s = 14.0, 5.0
+    # the square's end is a hover at w4, so the service still commands at 25 s however slow its start
+    drop_t, refuse_s = 25.0, 5.0
     sitl = sitl_factory("--quick-boot", log="truth.npz", tcp="127.0.0.1:0",
                         tcp_drop_at=[(drop_t, refuse_s)])
     svc = start_service(tmp_path, _config(tmp_path, f"tcp:127.0.0.1:{_tcp_port(sitl)}"))
@@ -205,7 +209,7 @@ def test_serial_device_unplugged_mid_flight_is_reopened_and_lands(tmp_path: Path
     try:
         svc.wait_for("waypoint 1/4 reached", 60)
         radio.unplug()
-        t_cut = radio.vehicle_ms / 1000.0
+        t_cut = radio.vehicle_ms / 1000.0     # the last sample seen: the cut came before the next one
         svc.wait_for(r"WARNING: link .*ttyRADIO: read failed", 10)
         svc.wait_for("FAILSAFE: position stale", 10)
         svc.wait_for("link lost", 10)
@@ -222,7 +226,35 @@ def test_serial_device_unplugged_mid_flight_is_reopened_and_lands(tmp_path: Path
         radio.close()
     out = svc.text()
     z = read_truth(sitl)
-    _check_landed_after_failsafe(z, t_cut, t_back)
+    _check_landed_after_failsafe(z, t_cut, t_back, slack_s=0.1 + 0.05)   # 10 Hz samples
     assert "resuming" not in out
     m = re.search(r"FAILSAFE: position stale for ([0-9.]+) s", out)
     assert m and float(m.group(1)) < 1.0, out[-3000:]
+
+
+def test_sigterm_after_the_tcp_connection_went_away_reopens_it_to_command_land(
+        tmp_path: Path, sitl_factory: Any) -> None:
+    """SIGTERM between the EOF and "link lost": the connection is open but dead; the hand-over to the
+    failsafe mode must reopen it (docs/failsafes.md, SIGTERM row), not send LAND into it."""
+    drop_t = 25.0                              # no refusal: the vehicle accepts the next client at once
+    sitl = sitl_factory("--quick-boot", log="truth.npz", tcp="127.0.0.1:0", tcp_drop_at=[drop_t])
+    svc = start_service(tmp_path, _config(tmp_path, f"tcp:127.0.0.1:{_tcp_port(sitl)}"))
+    gcs = Gcs(sitl.port)
+    try:
+        svc.wait_for("waypoint 1/4 reached", 60)
+        svc.wait_for("EOF on the TCP connection", 60)
+        svc.signal(signal.SIGTERM)
+        assert svc.wait(20) == 0
+        assert gcs.wait_mode(MODES["LAND"], 10)
+    finally:
+        gcs.close()
+        svc.stop()
+    out = svc.text()
+    assert "link lost" not in out and "vehicle in LAND" in out and "no confirmation" not in out, out[-2000:]
+    z = read_truth(sitl)
+    assert _flying_at(z, drop_t)
+    assert_commanded_only_when_armed_and_guided(z)
+    assert np.asarray(z["cmd_t_s"]).max() <= drop_t + 0.05
+    land = np.flatnonzero(z["mode"] == MODES["LAND"])
+    # at once, not by the monitor's reopen once the link is declared lost (3 s of silence)
+    assert land.size and z["t_s"][land[0]] < drop_t + 2.0
