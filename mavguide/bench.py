@@ -140,21 +140,26 @@ def condensed_qp(qp: MpcQp, problem: QpProblem) -> CondensedQp:
     )
 
 
-def daqp_solve(cq: CondensedQp) -> tuple[FloatArray | None, float, bool]:
+def daqp_solve(cq: CondensedQp) -> tuple[FloatArray | None, float, float, bool]:
     """Solve with DAQP, cold (a fresh solve from the problem data): the hard QP, and when DAQP finds it
-    infeasible the softened one. Returns (u*_k or None, seconds of the solve that answered, softened).
+    infeasible the softened one. Returns (u*_k or None, wall and thread CPU seconds of the solve that
+    answered, softened).
     The matrices are built beforehand: only DAQP's own work is timed."""
     import daqp
 
+    c0 = time.thread_time()
     t0 = time.perf_counter()
     x, _, flag, _ = daqp.solve(cq.H, cq.f, cq.A, cq.upper, cq.lower)
     dt = time.perf_counter() - t0
+    cpu = time.thread_time() - c0
     if flag == 1:
-        return np.asarray(x[:3]), dt, False
+        return np.asarray(x[:3]), dt, cpu, False
+    c0 = time.thread_time()
     t0 = time.perf_counter()
     x, _, flag, _ = daqp.solve(cq.soft_H, cq.soft_f, cq.soft_A, cq.soft_upper, cq.soft_lower)
     dt = time.perf_counter() - t0
-    return (np.asarray(x[:3]) if flag == 1 else None), dt, True
+    cpu = time.thread_time() - c0
+    return (np.asarray(x[:3]) if flag == 1 else None), dt, cpu, True
 
 
 def _stats_us(seconds: list[float]) -> dict[str, float]:
@@ -174,7 +179,8 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
 
     ``peer="daqp"``: right after each step (so that both see the same load), DAQP solves that step's
     QP condensed in U (:func:`condensed_qp`, all rows, cold); the JSON's ``peer`` holds its times, the
-    ratios step / peer solve and the largest difference between the two answers."""
+    ratios step / peer solve (``ratio``: wall clock, ``ratio_cpu``: thread CPU time, which a loaded
+    machine disturbs less) and the largest difference between the two answers."""
     cfg = config or GuidanceConfig()
     obstacles = OBSTACLE_SETS[obstacle_set]()
     A, B, _ = design_model(cfg.sample_time_s)
@@ -193,6 +199,8 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
     min_dist = math.inf
     peer_s: list[float] = []
     peer_steps: list[float] = []
+    peer_cpu_s: list[float] = []
+    peer_step_cpu: list[float] = []
     peer_soft = 0
     peer_failed = 0
     peer_diff = 0.0
@@ -215,9 +223,11 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
         if naive and g.last_problem is not None:
             problems.append((g.qp, g.last_problem, cmd, dt))
         if peer is not None and g.last_problem is not None:
-            u_p, t_p, soft = daqp_solve(condensed_qp(g.qp, g.last_problem))
+            u_p, t_p, c_p, soft = daqp_solve(condensed_qp(g.qp, g.last_problem))
             peer_s.append(t_p)
+            peer_cpu_s.append(c_p)
             peer_steps.append(dt)
+            peer_step_cpu.append(cpu_s[-1])
             peer_soft += soft
             if u_p is None:
                 peer_failed += 1
@@ -281,7 +291,11 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
     if peer is not None and peer_s:
         from importlib.metadata import version
 
-        st, ps = np.asarray(peer_steps), np.asarray(peer_s)
+        def ratios(step: list[float], solve: list[float]) -> dict[str, float]:
+            st, ps = np.asarray(step), np.asarray(solve)
+            return {"step_median": round(float(np.median(st) / np.median(ps)), 2),
+                    "step_p99": round(float(np.percentile(st, 99) / np.percentile(ps, 99)), 2)}
+
         out["peer"] = {
             "solver": f"daqp {version('daqp')}",
             "formulation": "condensed QP (28)-(35) in U (the box (33) as simple bounds), every row of "
@@ -292,8 +306,9 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
             "softened_solves": peer_soft,
             "failed": peer_failed,
             "max_abs_accel_difference_mps2": float(f"{peer_diff:.3g}"),
-            "ratio": {"step_median": round(float(np.median(st) / np.median(ps)), 2),
-                      "step_p99": round(float(np.percentile(st, 99) / np.percentile(ps, 99)), 2)},
+            "solve_cpu_us": _stats_us(peer_cpu_s),
+            "ratio": ratios(peer_steps, peer_s),
+            "ratio_cpu": ratios(peer_step_cpu, peer_cpu_s),
         }
     return out
 

@@ -72,8 +72,9 @@ def test_bench_peer_daqp_prints_the_ratios() -> None:
                           "--peer", "daqp"], capture_output=True, text=True, timeout=300, check=True)
     peer = json.loads(out.stdout)["peer"]
     assert peer["solver"].startswith("daqp ") and peer["formulation"]
-    assert set(peer["ratio"]) == {"step_median", "step_p99"} and all(v > 0 for v in peer["ratio"].values())
-    for key in ("solve_us", "step_us"):
+    for ratio in (peer["ratio"], peer["ratio_cpu"]):
+        assert set(ratio) == {"step_median", "step_p99"} and all(v > 0 for v in ratio.values())
+    for key in ("solve_us", "step_us", "solve_cpu_us"):
         assert 0 < peer[key]["median"] <= peer[key]["p99"] <= peer[key]["max"]
     assert peer["failed"] == 0 and peer["max_abs_accel_difference_mps2"] < 1e-6
 

@@ -304,9 +304,12 @@ class Guidance:
         bound = self._config.position_jump_m
         if bound is None:
             return dx
-        integrated = 0.5 * self._config.sample_time_s * (x[3:] + x_prev[3:])
-        miss = dx[:3] - integrated
-        size = float(np.sqrt(miss @ miss))
+        h = 0.5 * self._config.sample_time_s
+        d = dx.tolist()
+        a, b = x.tolist(), x_prev.tolist()
+        integrated = [h * (a[3 + i] + b[3 + i]) for i in range(3)]
+        m0, m1, m2 = (d[i] - integrated[i] for i in range(3))
+        size = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2)
         if size > bound:
             self.position_jumps += 1
             self.last_jump_m = size

@@ -25,8 +25,9 @@ Decisions the paper leaves open (all tested in ``tests/guidance/test_obstacles.p
   closest to being satisfied. If the vehicle is inside, that is the face with the shallowest
   penetration, the nearest way out. Such rows are flagged in :attr:`ObstacleRows.fallback`.
 
-Speed: :class:`ObstacleSet` stacks the faces of all obstacles, so one step costs one 3-column matrix
-product plus exact distances only for the obstacles whose largest residual is within beta. Plain
+Speed: :class:`ObstacleSet` stacks the faces of all obstacles, so one step costs one matrix-vector
+product plus exact distances only for the obstacles whose largest residual is within beta (boxes in
+closed form); the face selection (16)-(17) depends only on the leg and is memoised per leg. Plain
 tuples are stacked once and memoised; lists are stacked per call.
 """
 
@@ -48,6 +49,7 @@ BoolArray = npt.NDArray[np.bool_]
 
 _FACE_TOL = 1e-9  # feasibility tolerance of a face-plane projection (relative to 1 + |b|)
 _SIDE_TOL = 1e-9  # a waypoint on a face plane counts as inside that face's external halfspace
+_LEG_CACHE = 64   # legs whose face selection (16)-(17) an ObstacleSet keeps
 
 
 def distance(poly: Polytope, p_ned: npt.ArrayLike) -> float:
@@ -106,7 +108,7 @@ class ObstacleSet(Sequence[Polytope]):
     ObstacleSet to skip that. Indices are those of the sequence given.
     """
 
-    __slots__ = ("_polys", "A", "b", "starts", "stops", "is_box", "_tol")
+    __slots__ = ("_polys", "A", "b", "starts", "stops", "is_box", "_tol", "_legs")
 
     def __init__(self, obstacles: Iterable[Polytope]) -> None:
         self._polys = tuple(obstacles)
@@ -122,6 +124,21 @@ class ObstacleSet(Sequence[Polytope]):
         self._tol = _SIDE_TOL * (1.0 + np.abs(self.b))
         for arr in (self.A, self.b, self.starts, self.stops, self._tol):
             arr.setflags(write=False)
+        self._legs: dict[bytes, BoolArray] = {}
+
+    def both_outside(self, w_prev: FloatArray, w_next: FloatArray) -> BoolArray:
+        """Per face: its closed external halfspace holds both waypoints (16)-(17), with the
+        waypoint-on-the-plane tolerance; memoised per leg (a leg is flown for many steps)."""
+        key = w_prev.tobytes() + w_next.tobytes()
+        hit = self._legs.get(key)
+        if hit is None:
+            lim = self.b - self._tol
+            hit = (self.A @ w_prev >= lim) & (self.A @ w_next >= lim)
+            hit.setflags(write=False)
+            if len(self._legs) >= _LEG_CACHE:
+                self._legs.clear()
+            self._legs[key] = hit
+        return hit
 
     @overload
     def __getitem__(self, i: int) -> Polytope: ...
@@ -166,6 +183,8 @@ def _perceived(obs: ObstacleSet, p: FloatArray, s_all: FloatArray, beta_m: float
     if not beta_m > 0.0 or not len(obs):
         return []
     smax = np.maximum.reduceat(s_all, obs.starts)  # largest face residual: a lower bound of (15)
+    if smax.min() > beta_m:
+        return []
     found: list[int] = []
     for i in np.flatnonzero(smax <= beta_m).tolist():
         if smax[i] <= 0.0:
@@ -254,17 +273,12 @@ def obstacle_constraints(
     if not len(obs):
         return ObstacleRows.empty()
     p = np.asarray(p_ned, dtype=float).reshape(3)
-    pts = np.empty((3, 3))
-    pts[:, 0] = p
-    pts[:, 1] = np.asarray(w_prev_ned, dtype=float).reshape(3)
-    pts[:, 2] = np.asarray(w_next_ned, dtype=float).reshape(3)
-    r = obs.A @ pts                                  # (rows, 3): A p, A w_prev, A w_next
-    s_all = r[:, 0] - obs.b
+    s_all = obs.A @ p - obs.b
     idx = _perceived(obs, p, s_all, beta_m)
     if not idx:
         return ObstacleRows.empty()
-    lim = obs.b - obs._tol
-    both = (r[:, 1] >= lim) & (r[:, 2] >= lim)
+    both = obs.both_outside(np.asarray(w_prev_ned, dtype=float).reshape(3),
+                            np.asarray(w_next_ned, dtype=float).reshape(3))
     rows: list[int] = []
     owner: list[int] = []
     local: list[int] = []

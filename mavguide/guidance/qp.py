@@ -313,6 +313,7 @@ class MpcQp:
         r_u[2 * n : 3 * n] -= rows.hi
         r_u[3 * n :] += rows.lo
         ok_axis: npt.NDArray[np.bool_] = r_u.max(axis=0) <= _FEAS_TOL
+        all_ok = all(ok_axis.tolist())
         faces_ok = True
         need_face = _NO_FACE
         if rows.face_t.size:
@@ -321,10 +322,10 @@ class MpcQp:
             lo_gain = np.minimum(rows.face_n * umin, rows.face_n * umax).sum(axis=1)  # (k,)
             reach_min = rows.base @ rows.face_n.T + self._rowsum[:, None] * lo_gain[None, :]
             need_face = reach_min < rows.face_t[None, :]
-        if faces_ok and ok_axis.all():
+        if faces_ok and all_ok:
             self._active = [None, None, None]
-            return QpSolution(np.clip(Uu[0], umin, umax), Uu, Yu, SolverStatus.UNCONSTRAINED, 0.0, 0, 0,
-                              "unconstrained", time.perf_counter() - t0)
+            return QpSolution(np.minimum(np.maximum(Uu[0], umin), umax), Uu, Yu, SolverStatus.UNCONSTRAINED,
+                              0.0, 0, 0, "unconstrained", time.perf_counter() - t0)
         b = self._ball(rows)
         coupled: list[int] = []
         if need_face.any():
@@ -332,11 +333,12 @@ class MpcQp:
             # stay independent problems (normal components below _ALIGN_TOL count as zero)
             used = need_face.any(axis=0)
             coupled = np.flatnonzero((np.abs(rows.face_n[used]) > _ALIGN_TOL).any(axis=0)).tolist()
-            alone = ok_axis.copy()
-            alone[coupled] = True
-            result = self._solve_axes(rows, c, alone, Uu, r_u)
+            # the coupled axes' problem without its face rows is separable: solved per axis, its
+            # optimum is the coupled optimum when it satisfies the face rows (a relaxation's optimum
+            # that is feasible), else the coupled QP is solved (PIQP)
+            result = self._solve_axes(rows, c, ok_axis, Uu, r_u)
             U1, calls1, iters1 = result
-            if U1 is not None and not (ok_axis[coupled].all() and faces_ok):
+            if U1 is not None and not self._faces_hold(rows, U1, need_face, coupled):
                 need_lo, need_hi = self._needed(rows)
                 G, h, sid = self._coupled_rows(rows, need_lo, need_hi, need_face, coupled)
                 Uc, calls2, iters2 = self._solve_coupled(c, G, h, sid, coupled)
@@ -351,7 +353,7 @@ class MpcQp:
         if U is None:
             self._active = [None, None, None]
             return self._braking(v_ned, rows, t0, calls, iters)
-        U = np.clip(U, umin, umax)
+        U = np.minimum(np.maximum(U, umin), umax)
         r = self._Aall @ U - b
         Y = r[2 * n : 3 * n] + rows.hi
         viol = max(float(r[2 * n :].max()), 0.0)      # position rows (axis-aligned faces included)
@@ -391,6 +393,16 @@ class MpcQp:
             return None
         return x
 
+    def _faces_hold(self, rows: _Rows, U: FloatArray, need_face: npt.NDArray[np.bool_],
+                    axes: list[int]) -> bool:
+        """Whether the plan U satisfies every needed face row (31) of the coupled problem, n_f restricted
+        to the coupled axes as there: theta_f - n_f . y_i <= _FEAS_TOL."""
+        used = need_face.any(axis=0)
+        Fa = rows.face_n[used][:, axes]
+        Ua = np.minimum(np.maximum(U[:, axes], self.u_min[axes]), self.u_max[axes])
+        Y = rows.base[:, axes] + self._W @ Ua
+        return bool((rows.face_t[used][None, :] - Y @ Fa.T).max() <= _FEAS_TOL)
+
     def _needed(self, rows: _Rows) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
         """Exact pruning: (need_lo, need_hi), the position rows some admissible U can violate."""
         need_hi = rows.base + np.outer(self._rowsum, self.u_max) > rows.hi
@@ -403,10 +415,13 @@ class MpcQp:
         U = Uu.copy()
         calls = iters = 0
         need: tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]] | None = None
+        c_max: list[float] | None = None
         for a in range(3):
             if ok_axis[a]:
                 continue
-            Ua = self._warm(a, c[:, a], Uu[:, a], r_u[:, a])
+            if c_max is None:
+                c_max = np.abs(c).max(axis=0).tolist()
+            Ua = self._warm(a, _KKT_TOL * (1.0 + c_max[a]), Uu[:, a], r_u[:, a])
             if Ua is not None:
                 self.warm_hits += 1
                 U[:, a] = Ua
@@ -453,11 +468,12 @@ class MpcQp:
         np.subtract(rows.base, rows.lo, out=b[3 * n :])
         return b
 
-    def _warm(self, a: int, c: FloatArray, Uu: FloatArray, r_u: FloatArray) -> FloatArray | None:
+    def _warm(self, a: int, tol: float, Uu: FloatArray, r_u: FloatArray) -> FloatArray | None:
         """Axis a by a KKT-certified guess of its active set, or None (then PIQP solves it).
 
         The constraints are this axis's rows ``A U <= b`` of (30) and (33) (``_Aall``), ``r_u`` is
-        ``A U_u - b`` at the unconstrained optimum U_u = -H^-1 c. For a guessed active set S the
+        ``A U_u - b`` at the unconstrained optimum U_u = -H^-1 c; ``tol`` the dual tolerance,
+        _KKT_TOL (1 + max |c|). For a guessed active set S the
         multipliers solve (A H^-1 A')_SS lam = r_u_S and U = U_u - (H^-1 A_S')' lam; S is accepted when
         lam >= 0 (dual feasible), A U <= b (primal feasible), A_S U = b_S (complementary slackness:
         it holds by construction; checked against an ill-conditioned S) and the multipliers of each
@@ -472,7 +488,6 @@ class MpcQp:
         prev = self._active[a]
         g = prev[self._shift] if prev is not None else r_u > _FEAS_TOL
         pending = prev is not None         # the violated set is still to be tried after the shifted one
-        tol = _KKT_TOL * (1.0 + float(np.abs(c).max()))
         seen: set[bytes] = set()
         for _ in range(2 + _PDAS_STEPS):
             key = g.tobytes()
