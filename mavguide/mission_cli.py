@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import math
 import os
 import sys
 import tempfile
@@ -30,6 +31,7 @@ from typing import Any
 EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_NO_HEARTBEAT, EXIT_TIMEOUT = 0, 1, 2, 3, 4
 HEARTBEAT_PERIOD_S = 1.0      # ours, while waiting (a udpout peer learns our address from it)
 DEFAULT_TIMEOUT_S = 30.0
+HOME_WAIT_S = 30.0            # at most this long for the vehicle's home before downloading
 
 
 class CliError(Exception):
@@ -110,6 +112,28 @@ def write_atomically(path: Path, text: str) -> None:
         raise
 
 
+def wait_home(conn: Any, target_system: int, timeout_s: float,
+              clock: Callable[[], float] = time.monotonic) -> bool:
+    """Ask for HOME_POSITION (MAV_CMD_REQUEST_MESSAGE, again every second) until it comes or
+    ``timeout_s`` passes: a booting ArduCopter has no home for its first seconds (20 s of vehicle time
+    on the real SITL), and its mission's item 0 is the home (docs/ardupilot-sitl.md)."""
+    from pymavlink import mavutil
+
+    ml = mavutil.mavlink
+    start = clock()
+    asked = -math.inf
+    while clock() - start < timeout_s:
+        if clock() - asked >= 1.0:
+            with contextlib.suppress(OSError):
+                conn.mav.command_long_send(target_system, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0,
+                                           ml.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0)
+            asked = clock()
+        m = conn.recv_match(type="HOME_POSITION", blocking=True, timeout=0.2)
+        if m is not None and m.get_srcSystem() == target_system and (m.latitude or m.longitude):
+            return True
+    return False
+
+
 def wait_heartbeat(conn: Any, target_system: int, timeout_s: float, out: Callable[[str], None],
                    clock: Callable[[], float] = time.monotonic) -> Any:
     """The vehicle's autopilot heartbeat (component 1, not a ground station's); CliError after
@@ -172,6 +196,9 @@ def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_
     try:
         out(f"waiting for the heartbeat of vehicle {target_system} on {connection} ...")
         wait_heartbeat(conn, target_system, timeout_s, out)
+        if not wait_home(conn, target_system, min(timeout_s, HOME_WAIT_S)):
+            out(f"the vehicle has no home yet (no HOME_POSITION within {min(timeout_s, HOME_WAIT_S):g} s): "
+                "its item 0 will be at latitude 0, longitude 0")
         out(f"vehicle {target_system} is there; downloading its mission")
         timeouts = DownloadTimeouts(total_s=timeout_s)
 

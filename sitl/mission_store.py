@@ -16,7 +16,8 @@ and :meth:`MissionProtocol.update` is called every autopilot tick; each call ret
 STATUSTEXTs).
 
 Download. MISSION_REQUEST_LIST -> MISSION_COUNT (the number of stored items; for the mission it
-counts item 0, the home item, once a mission was uploaded; an empty or cleared mission counts 0);
+counts item 0, the home item, once a mission was uploaded or the vehicle has a home, as the real
+ArduCopter does; an empty or cleared mission counts 0 before home is set);
 MISSION_REQUEST_INT -> MISSION_ITEM_INT; the legacy MISSION_REQUEST -> MISSION_ITEM (lat/lon in
 degrees) and once "got MISSION_REQUEST; use MISSION_REQUEST_INT!". A sequence number beyond the
 list -> MISSION_COUNT (to "educate the GCS") and MISSION_ACK INVALID_SEQUENCE, except mission item
@@ -348,7 +349,7 @@ class MissionProtocol:
         if kind == "MISSION_REQUEST_LIST":
             if self.receiving(mt):
                 return [self._ack(channel, src, ML.MAV_MISSION_DENIED, mt)]
-            return [Reply(channel, _ENC.mission_count_encode(*src, self.store.count(mt), mt))]
+            return [Reply(channel, _ENC.mission_count_encode(*src, self._download_count(mt, home), mt))]
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
             return self._request(channel, src, mt, int(m.seq), kind == "MISSION_REQUEST", home)
         if kind == "MISSION_COUNT":
@@ -383,6 +384,15 @@ class MissionProtocol:
         return _ENC.mission_current_encode(self.store.current_seq, max(0, n - 1), state, 0)
 
     # --- download -----------------------------------------------------------------------------------
+    def _download_count(self, mt: int, home: Home) -> int:
+        """MISSION_COUNT of a download: the stored items; the mission counts at least its item 0 once
+        the vehicle has a home (measured on the real ArduCopter: 1 with nothing uploaded, 0 before
+        home is set; docs/ardupilot-sitl.md, "Missions and fences on the real ArduCopter")."""
+        n = self.store.count(mt)
+        if mt == MISSION and (home.lat_e7 != 0 or home.lon_e7 != 0):
+            return max(n, 1)
+        return n
+
     def _request(
         self, channel: Any, src: tuple[int, int], mt: int, seq: int, legacy: bool, home: Home
     ) -> list[Output]:
@@ -391,7 +401,7 @@ class MissionProtocol:
         item = self._item_for_download(mt, seq, home)
         if item is None:
             return [
-                Reply(channel, _ENC.mission_count_encode(*src, self.store.count(mt), mt)),
+                Reply(channel, _ENC.mission_count_encode(*src, self._download_count(mt, home), mt)),
                 self._ack(channel, src, ML.MAV_MISSION_INVALID_SEQUENCE, mt),
             ]
         out: list[Output] = []

@@ -340,10 +340,11 @@ class Service:
         return prepare_flight(self.cfg, origin=s.origin, home=s.home, start_ned=s.p_ned, hover_throttle=hover,
                               angle_max_deg=angle_max, landed=self._landed(s), vehicle_plan=self.vehicle_plan)
 
-    async def _download_plan(self, *, quiet: bool = False) -> Any:
+    async def _download_plan(self, *, quiet: bool = False, total_s: float | None = None) -> Any:
         """The mission and fence the vehicle holds (mission.source: vehicle), with progress lines;
-        Refused when the download fails (the reason says which item and why)."""
-        from mavguide.service.mission_protocol import MissionDownloadError, download_plan
+        Refused when the download fails (the reason says which item and why). ``total_s`` bounds
+        each of the two downloads (the looks while waiting and at the hand-over)."""
+        from mavguide.service.mission_protocol import DownloadTimeouts, MissionDownloadError, download_plan
 
         said: dict[str, int] = {}
 
@@ -353,7 +354,8 @@ class Service:
                 self.out(f"downloading the vehicle's {kind}: {received}/{count} items")
 
         try:
-            plan = await download_plan(self.link, progress=progress)
+            timeouts = DownloadTimeouts(total_s=total_s) if total_s is not None else None
+            plan = await download_plan(self.link, progress=progress, timeouts=timeouts)
         except MissionDownloadError as e:
             raise Refused(f"could not download the mission from the vehicle: {e}") from None
         if not quiet:
@@ -361,12 +363,16 @@ class Service:
                      f"{len(plan.fence_items)} (plan {plan.digest[:12]})")
         return plan
 
-    async def _vehicle_plan_changed(self) -> bool:
+    async def _vehicle_plan_changed(self, total_s: float) -> bool:
         """While waiting for the pilot (source: vehicle): download the vehicle's plan again; if it is not
         the one planned, plan the new one (refused as at the start when it cannot be flown)."""
         from mavguide.files.vehicle_items import VehicleMission
 
-        new = await self._download_plan(quiet=True)
+        try:
+            new = await self._download_plan(quiet=True, total_s=total_s)
+        except Refused as e:     # a lost look is no new plan: the one checked and planned stays
+            self.out(f"WARNING: {e}; flying the plan downloaded before")
+            return False
         old = self.vehicle_plan
         # item 0 is the vehicle's home, which ArduPilot moves when it arms: not a change of the plan
         if old is not None and VehicleMission(new.items[1:], new.fence_items).same_plan(
@@ -511,13 +517,14 @@ class Service:
             polled = time.monotonic()
             while not (self.tracker.confirmed.armed and self.tracker.confirmed.in_mode(gm)):
                 if c.mission.source == "vehicle" and time.monotonic() - polled >= c.mission.vehicle_poll_s:
-                    await self._vehicle_plan_changed()      # a new upload before the hand-over is flown
+                    await self._vehicle_plan_changed(5.0)   # a new upload before the hand-over is flown
                     polled = time.monotonic()
                 await asyncio.sleep(0.05)
             self.out("pilot handed over")
             if c.mission.source == "vehicle" and self._on_the_ground():
-                # still on the ground: one last look (an upload since the last poll); never in the air
-                await self._vehicle_plan_changed()
+                # still on the ground: one last, short look (an upload since the last poll), armed in
+                # the guided mode with nothing commanded yet; never in the air
+                await self._vehicle_plan_changed(2.0)
         self._start_flying("flying the mission")
 
     def _start_flying(self, why: str) -> None:

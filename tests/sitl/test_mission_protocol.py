@@ -213,7 +213,8 @@ def test_clear_all_and_count_zero_clear_one_mission_type(sitl_factory, mav_clien
     assert upload(c, fence, FENCE) == ML.MAV_MISSION_ACCEPTED
     c.mav.mission_clear_all_send(c.target_system, c.target_component, MISSION)
     assert recv(c, "MISSION_ACK", cond=lambda m: m.mission_type == MISSION).type == ML.MAV_MISSION_ACCEPTED
-    assert download(c, MISSION) == []
+    # what is left is item 0, the vehicle's home (the real ArduCopter counts 1 once it has a home)
+    assert [it.seq for it in download(c, MISSION)] == [0]
     assert len(download(c, FENCE)) == len(fence)  # the fence is another list
     assert upload(c, [], FENCE) == ML.MAV_MISSION_ACCEPTED  # MISSION_COUNT 0 clears too
     assert download(c, FENCE) == []
