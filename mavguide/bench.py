@@ -10,6 +10,10 @@ QP (34)-(35) in dU with every row, handed to a fresh dense PIQP solver): its tim
 it in place of the fast solve, and the largest difference between the two answers are reported.
 Wall-clock figures (``*_us``) depend on what else runs on the machine: the thread CPU time of the
 step (``step_cpu_us``) and the 1-minute load average are reported next to them.
+
+``--peer daqp``: every step's QP is also solved by DAQP (:func:`condensed_qp`, :func:`daqp_solve`)
+right after the step, and the ratios step / DAQP solve of the median and the p99 are printed
+(issue 12's targets: within 1.5x and 2x; docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -192,6 +196,7 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
     naive_solve_s: list[float] = []
     naive_step_s: list[float] = []
     paths: dict[str, int] = {}
+    by_path: dict[str, list[float]] = {}
     status_count: dict[str, int] = {}
     max_diff = 0.0
     max_violation = 0.0
@@ -219,6 +224,7 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
         status_count[cmd.solver_status.value] = status_count.get(cmd.solver_status.value, 0) + 1
         if sol is not None:
             paths[sol.formulation] = paths.get(sol.formulation, 0) + 1
+            by_path.setdefault(sol.formulation, []).append(dt)
         max_violation = max(max_violation, cmd.constraint_violation)
         if naive and g.last_problem is not None:
             problems.append((g.qp, g.last_problem, cmd, dt))
@@ -257,8 +263,8 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
     out: dict[str, Any] = {
         "steps": steps,
         "formulation": "per-axis split QPs in U with exact row pruning, an unconstrained fast path and a "
-                       "KKT-certified warm active set; one coupled QP when a slanted face row can bind; "
-                       "PIQP set up once per row bucket",
+                       "KKT-certified warm active set; one coupled QP when a slanted face row binds "
+                       "(its separable relaxation first); PIQP set up once per row bucket",
         "solver": f"piqp {piqp.__version__} DenseSolver",
         "step_us": _stats_us(step_s),
         "solve_us": _stats_us(solve_s),
@@ -266,6 +272,7 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
         "load_average_1min": round(os.getloadavg()[0], 2),
         "cpus": os.cpu_count(),
         "paths": paths,
+        "step_us_by_path": {k: _stats_us(v) for k, v in sorted(by_path.items())},
         "status": status_count,
         "laps_finished": len(laps),
         "reached_last_waypoint": len(laps) > 0,

@@ -92,7 +92,8 @@ class QpSolution:
         or obstacle row by ``violation_m``) or BRAKING (solver failure: braking command).
     violation_m: largest violation of a position or obstacle row by the plan (0 when none).
     solver_calls: PIQP solves used; iterations: their total iterations; formulation: what was solved
-        ("unconstrained", "active-set", "per-axis", "coupled", "naive", "braking").
+        ("unconstrained", "active-set", "per-axis", "relaxation": a slanted face could bind but the
+        per-axis optimum satisfies it, "coupled", "naive", "braking").
     """
 
     accel_ned: FloatArray
@@ -338,14 +339,15 @@ class MpcQp:
             # that is feasible), else the coupled QP is solved (PIQP)
             result = self._solve_axes(rows, c, ok_axis, Uu, r_u)
             U1, calls1, iters1 = result
+            formulation = "relaxation"
             if U1 is not None and not self._faces_hold(rows, U1, need_face, coupled):
+                formulation = "coupled"
                 need_lo, need_hi = self._needed(rows)
                 G, h, sid = self._coupled_rows(rows, need_lo, need_hi, need_face, coupled)
                 Uc, calls2, iters2 = self._solve_coupled(c, G, h, sid, coupled)
                 if Uc is not None:
                     U1[:, coupled] = Uc
                 result = (None if Uc is None else U1, calls1 + calls2, iters1 + iters2)
-            formulation = "coupled"
         else:
             result = self._solve_axes(rows, c, ok_axis, Uu, r_u)
             formulation = "per-axis" if result[1] else "active-set"

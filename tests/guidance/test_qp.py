@@ -262,22 +262,22 @@ def test_a_wrong_warm_guess_is_rejected() -> None:
 
 def test_coupled_steps_by_relaxation_and_by_piqp_equal_the_naive_way() -> None:
     """Beside a slanted prism side: the coupled N-E problem is answered by its separable relaxation
-    (no face row binding: zero solver calls) on some steps and by PIQP on others, every answer the
-    naive formulation's."""
+    (its per-axis optimum satisfies the face rows) on some steps and by the coupled PIQP solve on
+    others, every answer the naive formulation's."""
     from mavguide.bench import PAPER_WAYPOINTS_NED, slanted_obstacles
     from mavguide.guidance.guidance import Guidance
 
     g = Guidance(CFG, PAPER_WAYPOINTS_NED, slanted_obstacles())
     A, B, _ = design_model(T)
     x = np.concatenate([PAPER_WAYPOINTS_NED[0], np.zeros(3)])
-    calls: list[int] = []
+    kinds: list[str] = []
     for _ in range(160):
         cmd = g.step(x[:3], x[3:])
         sol, prob = g.last_solution, g.last_problem
         assert sol is not None and prob is not None
-        if sol.formulation == "coupled":
-            calls.append(sol.solver_calls)
+        if sol.formulation in ("coupled", "relaxation"):
+            kinds.append(sol.formulation)
             ref = solve_naive(g.qp, prob.z, prob.u_prev, prob.y_ref, prob.normals, prob.offsets, prob.v_ned)
             np.testing.assert_allclose(cmd.accel_ned, ref.accel_ned, atol=1e-6)
         x = A @ x + B @ cmd.accel_ned
-    assert calls.count(0) > 0 and max(calls) > 0
+    assert {"coupled", "relaxation"} <= set(kinds)
