@@ -336,11 +336,18 @@ class MpcQp:
             coupled = np.flatnonzero((np.abs(rows.face_n[used]) > _ALIGN_TOL).any(axis=0)).tolist()
             # the coupled axes' problem without its face rows is separable: solved per axis, its
             # optimum is the coupled optimum when it satisfies the face rows (a relaxation's optimum
-            # that is feasible), else the coupled QP is solved (PIQP)
-            result = self._solve_axes(rows, c, ok_axis, Uu, r_u)
-            U1, calls1, iters1 = result
+            # that is feasible), else the coupled QP is solved (PIQP). The relaxation is tried by
+            # warm active sets only: where a coupled axis would need PIQP, the coupled QP is solved
+            # at once instead (it bounds the slowest steps: one PIQP solve, not three)
+            U1, calls1, iters1 = self._solve_axes(rows, c, ok_axis, Uu, r_u, tuple(coupled))
             formulation = "relaxation"
-            if U1 is not None and not self._faces_hold(rows, U1, need_face, coupled):
+            relaxed = calls1 >= 0
+            if not relaxed:
+                alone = ok_axis.copy()
+                alone[coupled] = True
+                U1, calls1, iters1 = self._solve_axes(rows, c, alone, Uu, r_u)
+            result = (U1, calls1, iters1)
+            if U1 is not None and not (relaxed and self._faces_hold(rows, U1, need_face, coupled)):
                 formulation = "coupled"
                 need_lo, need_hi = self._needed(rows)
                 G, h, sid = self._coupled_rows(rows, need_lo, need_hi, need_face, coupled)
@@ -412,7 +419,10 @@ class MpcQp:
         return need_lo, need_hi
 
     def _solve_axes(self, rows: _Rows, c: FloatArray, ok_axis: npt.NDArray[np.bool_], Uu: FloatArray,
-                    r_u: FloatArray) -> tuple[FloatArray | None, int, int]:
+                    r_u: FloatArray, warm_only: tuple[int, ...] = ()
+                    ) -> tuple[FloatArray | None, int, int]:
+        """Every axis not ``ok_axis`` by its warm active set, else PIQP; an axis of ``warm_only``
+        without a certified warm answer makes the whole call return (None, -1, 0) at once."""
         n = self.n
         U = Uu.copy()
         calls = iters = 0
@@ -428,6 +438,8 @@ class MpcQp:
                 self.warm_hits += 1
                 U[:, a] = Ua
                 continue
+            if a in warm_only:
+                return None, -1, 0
             if need is None:
                 need = self._needed(rows)
             need_lo, need_hi = need
