@@ -182,6 +182,7 @@ RECOMMENDED_PROFILE: dict[str, object] = {
     "approach": "decelerate",
     "reference_mode": "hold_at_waypoint",
     "detours": True,
+    "delay_compensation": True,
 }
 
 M = TypeVar("M", bound=BaseModel)

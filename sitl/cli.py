@@ -30,7 +30,7 @@ from mavguide.cli import fix_negative_values, parse_and_run
 from mavguide.config import ConfigError
 
 MONTECARLO_SUBCOMMANDS = ("montecarlo", "montecarlo-report", "montecarlo-paper", "montecarlo-layouts",
-                          "montecarlo-sweep")
+                          "montecarlo-sweep", "montecarlo-link")
 MONTECARLO_MODULE = "sitl.montecarlo_cli"
 NEGATIVE_VALUE_OPTIONS = ("--home", "--wind", "--udp", "--out", "--origin-offset", "--heading")
 

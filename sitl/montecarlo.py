@@ -49,6 +49,7 @@ import numpy.typing as npt
 from mavguide.config import GuidanceConfig
 from mavguide.guidance.limits import vehicle_limits
 from mavguide.guidance.polytope import Polytope
+from sitl.mc_link import SAMPLE, LinkSettings, RunLink
 
 FloatArray = npt.NDArray[np.float64]
 
@@ -117,6 +118,7 @@ class CampaignSettings:
     max_time_s: float = 60.0
     settle_s: float = 4.0
     guard_m: float = 0.0
+    link: LinkSettings = field(default_factory=LinkSettings)   # loss / latency / jitter both ways
 
     def validate(self) -> None:
         if self.runs < 1:
@@ -351,8 +353,11 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
 
     params = []
     wind_seeds = []
+    link_seeds: list[int] = []
     for i in task.run_indices:
-        vehicle_ss, wind_ss = run_seed_sequence(st.seed, i).spawn(2)
+        # a third child for the link: spawn(3)'s first two are spawn(2)'s, so old results stand
+        vehicle_ss, wind_ss, link_ss = run_seed_sequence(st.seed, i).spawn(3)
+        link_seeds.append(int(link_ss.generate_state(1, np.uint64)[0]))
         vehicle_rng = np.random.default_rng(vehicle_ss)
         params.append(sample_params(vehicle_rng) if st.uncertainty else nominal_params())
         wind_seeds.append(int(wind_ss.generate_state(1, np.uint64)[0]))
@@ -425,6 +430,28 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
         if hook is not None:
             hook("run", task.run_indices[j], float(collided))
 
+    def apply(j: Any, cmd: Any) -> None:
+        q_cmd[j] = cmd.q_frd2ned
+        thr_cmd[j] = cmd.thrust
+        u_cmd[j] = cmd.force_ned
+
+    def stepped(j: Any, cmd: Any, t: float, k: int, next_end: int) -> int:
+        """The accounting of one guidance step of run j at t (physics step k); the next end step."""
+        solve[j].append(float(cmd.solve_time_s))
+        forces[j].append(np.asarray(cmd.force_ned, dtype=float))
+        key = getattr(cmd.solver_status, "value", str(cmd.solver_status))
+        status[j][key] = status[j].get(key, 0) + 1
+        if cmd.finished and math.isnan(finish_t[j]):
+            finish_t[j] = round(t, 9)
+            end_step[j] = min(max_steps, k + int(round(st.settle_s / dt)))
+            next_end = min(next_end, int(end_step[j]))
+        return next_end
+
+    # the radio link (sitl.mc_link), when the campaign has one: samples down, commands up, per run
+    links = [RunLink(st.link, seed) for seed in link_seeds] if st.link.active else None
+    next_rel = np.full(n, np.inf)
+    rtt_s = st.link.round_trip_s     # what the service's TIMESYNC would measure
+
     tick_every = max(1, int(round(TICK_S / dt)))
     # per physics step only what must be: the command and the gust are held (recomputed when they
     # change), the active set and the next end are kept instead of searched for at every step
@@ -440,19 +467,29 @@ def simulate_chunk(task: ChunkTask, on_run_done: RunHook | None = None) -> list[
         if k % steps_per_control == 0:
             p_now = batch.p_ned.copy()
             v_now = batch.v_ned.copy()
-            for j in act:
-                cmd = guidances[j].step(p_now[j], v_now[j])
-                q_cmd[j] = cmd.q_frd2ned
-                thr_cmd[j] = cmd.thrust
-                u_cmd[j] = cmd.force_ned
-                solve[j].append(float(cmd.solve_time_s))
-                forces[j].append(np.asarray(cmd.force_ned, dtype=float))
-                key = getattr(cmd.solver_status, "value", str(cmd.solver_status))
-                status[j][key] = status[j].get(key, 0) + 1
-                if cmd.finished and math.isnan(finish_t[j]):
-                    finish_t[j] = round(t, 9)
-                    end_step[j] = min(max_steps, k + int(round(st.settle_s / dt)))
-                    next_end = min(next_end, int(end_step[j]))
+            if links is None:
+                for j in act:
+                    cmd = guidances[j].step(p_now[j], v_now[j])
+                    apply(j, cmd)
+                    next_end = stepped(j, cmd, t, k, next_end)
+            else:                   # each sample goes down the run's link; what arrives is below
+                for j in act:
+                    links[j].send_sample(t, p_now[j], v_now[j])
+                    next_rel[j] = links[j].next_s()
+        if links is not None:
+            for j in act[next_rel[act] <= t + 1e-12]:
+                while True:
+                    arrived = links[j].due(t)
+                    if not arrived:
+                        break
+                    for kind, payload in arrived:
+                        if kind == SAMPLE:     # at the guidance: its command goes up the link
+                            cmd = guidances[j].step(payload[0], payload[1], link_delay_s=rtt_s, t_s=t)
+                            next_end = stepped(j, cmd, t, k, next_end)
+                            links[j].send_command(t, cmd)
+                        else:                  # at the vehicle: it flies this command from now on
+                            apply(j, payload)
+                next_rel[j] = links[j].next_s()
         if k % store_every == 0:
             s = n_samples[act]
             P[act, s] = batch.p_ned[act]

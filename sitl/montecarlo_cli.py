@@ -114,6 +114,13 @@ def _add_common_flight_options(p: argparse.ArgumentParser, *, gains: bool = True
     g.add_argument("--set", dest="overrides", action="append", default=[], metavar="FIELD=VALUE",
                    help="any GuidanceConfig field, e.g. --set rho=2 --set 'r_min_ned=[-5,-5,-4]' "
                         "(repeatable)")
+    lk = p.add_argument_group("radio link (both ways, as the SITL's options; simulated time)")
+    lk.add_argument("--loss", type=_nonneg_float, default=0.0, metavar="PCT",
+                    help="each sample and each command lost with this probability (%%, default 0)")
+    lk.add_argument("--latency", type=_nonneg_float, default=0.0, metavar="MS",
+                    help="each sample and each command delayed by this (ms, default 0)")
+    lk.add_argument("--jitter", type=_nonneg_float, default=0.0, metavar="MS",
+                    help="plus uniform(-MS, +MS), clipped at 0, first-in first-out (default 0)")
     s = p.add_argument_group("simulation")
     s.add_argument("--physics-hz", type=_positive_float, default=500.0, help="physics rate (default 500)")
     s.add_argument("--store-hz", type=_positive_float, default=50.0,
@@ -178,7 +185,19 @@ def _settings(args: argparse.Namespace, guidance: Any, runs: int, seed: int) -> 
         runs=runs, seed=seed, guidance=guidance, gains=args.gains, uncertainty=args.uncertainty,
         gusts=args.gusts, wind_ned=tuple(args.wind), hover_throttle=args.hover_throttle,
         physics_dt_s=1.0 / args.physics_hz, store_hz=args.store_hz, max_time_s=args.max_time,
-        settle_s=args.settle, guard_m=args.guard)
+        settle_s=args.settle, guard_m=args.guard, link=_link(args))
+
+
+def _link(args: argparse.Namespace) -> Any:
+    """The campaign's radio link from --loss / --latency / --jitter; ConfigError naming a bad one."""
+    from mavguide.config import ConfigError
+    from sitl.mc_link import LinkSettings
+
+    try:
+        return LinkSettings(loss_pct=getattr(args, "loss", 0.0), latency_ms=getattr(args, "latency", 0.0),
+                            jitter_ms=getattr(args, "jitter", 0.0))
+    except ValueError as e:
+        raise ConfigError(f"--loss / --latency / --jitter: {e}") from None
 
 
 def load_scenario(mission_path: str | None, obstacles_path: str | None, guidance: Any,
@@ -601,6 +620,18 @@ def _layouts_main(args: argparse.Namespace) -> int:
     return montecarlo_layouts.main(args)
 
 
+def _link_add(p: argparse.ArgumentParser) -> None:
+    from sitl import montecarlo_link
+
+    montecarlo_link.add_arguments(p)
+
+
+def _link_main(args: argparse.Namespace) -> int:
+    from sitl import montecarlo_link
+
+    return montecarlo_link.main(args)
+
+
 # --------------------------------------------------------------------------------------------------
 # Standalone entry point and the names sitl.cli may look up
 # --------------------------------------------------------------------------------------------------
@@ -615,6 +646,9 @@ SUBCOMMANDS = {
     "montecarlo-sweep": (_sweep_add, _sweep_main,
                          "one campaign per value of GuidanceConfig fields (--set F=V1,V2,...): "
                          "table and plots"),
+    "montecarlo-link": (_link_add, _link_main,
+                        "the paper scenario over a lossy, slow link: paper, recommended and delay-aware "
+                        "guidance against latency and loss"),
 }
 
 # sitl.cli's convention is add_arguments(parser) / main(args) per subcommand; these dispatch on the

@@ -60,6 +60,10 @@ class SweepPoint:
         return " ".join([self.gains] + [f"{k}={v}" for k, v in self.texts.items()])
 
 
+# sweepable settings of the campaign's radio link (sitl.mc_link.LinkSettings) -> their option
+LINK_FIELDS = {"loss_pct": "loss", "latency_ms": "latency", "jitter_ms": "jitter"}
+
+
 def split_values(text: str) -> list[str]:
     """``0,0.5,[1,2]`` -> ["0", "0.5", "[1,2]"]: commas inside brackets or braces do not split."""
     out: list[str] = []
@@ -91,9 +95,9 @@ def parse_axes(items: list[str]) -> list[SweepAxis]:
         if "=" not in item:
             raise ConfigError(f"--set {item!r}: expected FIELD=VALUE[,VALUE...]")
         key, text = (x.strip() for x in item.split("=", 1))
-        if key not in GuidanceConfig.model_fields:
-            raise ConfigError(f"--set {key}: not a GuidanceConfig field "
-                              f"(one of {', '.join(sorted(GuidanceConfig.model_fields))})")
+        if key not in GuidanceConfig.model_fields and key not in LINK_FIELDS:
+            raise ConfigError(f"--set {key}: not a GuidanceConfig field nor a link setting "
+                              f"(one of {', '.join(sorted([*GuidanceConfig.model_fields, *LINK_FIELDS]))})")
         if any(a.field == key for a in axes):
             raise ConfigError(f"--set {key}: given twice; list its values in one --set {key}=V1,V2,...")
         texts = split_values(text)
@@ -164,7 +168,10 @@ def _prepare(args: argparse.Namespace, point: SweepPoint) -> tuple[Any, Any]:
     from sitl.montecarlo_cli import _guidance_config, _settings, fit_box, load_scenario, plan_scenario
 
     a = copy.copy(args)
-    a.overrides = [f"{k}={v}" for k, v in point.texts.items()]
+    a.overrides = [f"{k}={v}" for k, v in point.texts.items() if k not in LINK_FIELDS]
+    for k, v in point.settings.items():          # the link's settings go to the campaign, not guidance
+        if k in LINK_FIELDS:
+            setattr(a, LINK_FIELDS[k], float(v))
     a.gains = point.gains
     try:
         guidance = _guidance_config(a, None)

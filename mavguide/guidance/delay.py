@@ -41,15 +41,18 @@ class DelayPredictor:
     """Remembers the commands sent and predicts (p, v) forward by the delay ``tau`` (s).
 
     Call :meth:`predict` with each sample (before the MPC step), then :meth:`record` with the command
-    the step sends. ``tau <= 0`` returns the sample unchanged (the paper's behaviour)."""
+    the step sends. ``tau <= 0`` returns the sample unchanged (the paper's behaviour). A sample's
+    time ``t_s`` (the vehicle's clock: time_boot_ms / 1000) places it when samples are lost or late;
+    without one, sample k is at k T. Time going back (a restarted vehicle) forgets the commands."""
 
     def __init__(self, sample_time_s: float) -> None:
         if not sample_time_s > 0.0:
             raise ValueError(f"sample_time_s must be > 0, got {sample_time_s}")
         self.T = float(sample_time_s)
-        self._k = 0                                   # index of the current sample
-        # (k_i, tau_i, u_i): command of sample k_i, acting from k_i T + tau_i
-        self._sent: deque[tuple[int, float, FloatArray]] = deque(maxlen=int(MAX_DELAY_S / self.T) + 3)
+        self._k = 0                                   # samples seen (the clock without t_s)
+        self._t = 0.0                                 # the current sample's time
+        # (t_act, u): a command acting from t_act = its sample's time + that sample's tau
+        self._sent: deque[tuple[float, FloatArray]] = deque(maxlen=int(MAX_DELAY_S / self.T) + 3)
         self._tau = 0.0
         self.last_tau_s = 0.0
 
@@ -57,23 +60,25 @@ class DelayPredictor:
         """Forget the commands in flight (a new start: nothing acts but what the vehicle does)."""
         self._sent.clear()
 
-    def predict(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike,
-                tau_s: float) -> tuple[FloatArray, FloatArray]:
-        """(p, v) at ``t_k + tau`` from the sample (p, v) at t_k and the commands in flight.
+    def predict(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike, tau_s: float,
+                t_s: float | None = None) -> tuple[FloatArray, FloatArray]:
+        """(p, v) at ``t + tau`` from the sample (p, v) at t and the commands in flight.
 
         Before the first recorded command the vehicle's acceleration is taken as 0 (hover)."""
         p = np.array(p_ned, dtype=float).reshape(3)
         v = np.array(v_ned, dtype=float).reshape(3)
+        t0 = self._k * self.T if t_s is None or not math.isfinite(float(t_s)) else float(t_s)
+        if t0 < self._t:
+            self.reset()
+        self._t = t0
         tau = min(max(float(tau_s), 0.0), MAX_DELAY_S) if math.isfinite(float(tau_s)) else 0.0
         self._tau = tau
         self.last_tau_s = tau
         if tau <= 0.0:
             return p, v
-        t0 = self._k * self.T
         t1 = t0 + tau
-        # the piecewise-constant acceleration over [t0, t1]: each sent command from its start time on
-        starts = [(k * self.T + d, u) for k, d, u in self._sent]
-        starts.sort(key=lambda s: s[0])
+        # the piecewise-constant acceleration over [t0, t1]: each sent command from its start on
+        starts = sorted(self._sent, key=lambda s: s[0])
         acting = np.zeros(3)
         for t_start, u in starts:
             if t_start <= t0:
@@ -89,10 +94,10 @@ class DelayPredictor:
         return _integrate(p, v, acting, t1 - t)
 
     def record(self, u_ned: npt.ArrayLike) -> None:
-        """The command this sample sends (it acts from k T + tau); then the next sample."""
+        """The command this sample sends (it acts from the sample's time + tau); then the next sample."""
         u = np.array(u_ned, dtype=float).reshape(3)
         if np.all(np.isfinite(u)):
-            self._sent.append((self._k, self._tau, u))
+            self._sent.append((self._t + self._tau, u))
         self._k += 1
 
 

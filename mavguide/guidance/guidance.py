@@ -173,6 +173,7 @@ class Guidance:
         self._last_solution: QpSolution | None = None
         self._last_problem: QpProblem | None = None
         self._delay = DelayPredictor(config.sample_time_s) if config.delay_compensation else None
+        self._t_s: float | None = None
 
     # -- read-only state -----------------------------------------------------------------------------
     @property
@@ -240,13 +241,17 @@ class Guidance:
             self._delay.reset()
 
     # -- one step ------------------------------------------------------------------------------------
-    def step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike, *, link_delay_s: float = 0.0) -> Command:
+    def step(self, p_ned: npt.ArrayLike, v_ned: npt.ArrayLike, *, link_delay_s: float = 0.0,
+             t_s: float | None = None) -> Command:
         """One guidance step at sample k from the NED position (m) and velocity (m/s).
 
         ``link_delay_s``: with ``delay_compensation``, the link's part of the delay from this sample's
         measurement to its command acting (the sample's age plus the command's travel); the vehicle's
         ``input_delay_s`` is added, and the step flies from the state predicted for then
-        (:mod:`mavguide.guidance.delay`). Ignored without ``delay_compensation``."""
+        (:mod:`mavguide.guidance.delay`); ``t_s``, the sample's time on the vehicle's clock, places
+        the commands in flight when samples are lost (default: k T). Both ignored without
+        ``delay_compensation``."""
+        self._t_s = t_s
         cmd = self._step(p_ned, v_ned, link_delay_s)
         if self._delay is not None:
             self._delay.record(self._u_prev)        # what the vehicle gets: the clipped command's u
@@ -262,7 +267,7 @@ class Guidance:
             self._last_problem = None
             return self._command(u, SolverStatus.BRAKING, 0.0, 0.0, avoiding=False)
         if self._delay is not None:                # where the vehicle will be when this command acts
-            p, v = self._delay.predict(p, v, float(link_delay_s) + cfg.input_delay_s)
+            p, v = self._delay.predict(p, v, float(link_delay_s) + cfg.input_delay_s, self._t_s)
         j = self._switcher.update(p)                                        # (24) first
         w_j = self._w[j]
         speed = math.sqrt(float(v @ v))

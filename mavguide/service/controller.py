@@ -835,7 +835,8 @@ class Service:
         cmd: Command | None = self._takeoff_step(s) if self.phase == Phase.TAKEOFF else None
         if cmd is None and self._delay_aware:
             # the sample's age and the command's travel, measured (TIMESYNC); the core adds input_delay_s
-            cmd = self.guidance.step(s.p_ned, s.v_ned, link_delay_s=self.link_delay.delay_s())
+            cmd = self.guidance.step(s.p_ned, s.v_ned, link_delay_s=self.link_delay.delay_s(),
+                                     t_s=s.time_boot_ms / 1000.0)
         elif cmd is None:
             cmd = self.guidance.step(s.p_ned, s.v_ned)
         self.step_times_s.append(time.perf_counter() - t_step)

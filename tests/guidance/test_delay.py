@@ -73,3 +73,16 @@ def test_off_by_default_and_the_sample_is_flown_as_the_paper_says() -> None:
     a = Guidance(GuidanceConfig(), SQUARE).step([0, 0, 0], [1, 0, 0], link_delay_s=0.3)
     b = Guidance(GuidanceConfig(), SQUARE).step([0, 0, 0], [1, 0, 0])
     np.testing.assert_array_equal(a.accel_ned, b.accel_ned)
+
+
+def test_sample_times_place_the_commands_when_samples_are_lost_and_a_restart_forgets_them() -> None:
+    """Sample 0 (t = 0) sends a = 1 acting from 0.15 s; sample 1 is lost; sample 2 at t = 0.2 predicts
+    over [0.2, 0.35], all under a = 1 (without t_s it would take 0.1 s and see 0.05 s at rest)."""
+    d = DelayPredictor(T)
+    d.predict([0, 0, 0], [0, 0, 0], 0.15, t_s=0.0)
+    d.record([1.0, 0.0, 0.0])
+    p, v = d.predict([0, 0, 0], [0, 0, 0], 0.15, t_s=0.2)
+    assert v[0] == pytest.approx(0.15) and p[0] == pytest.approx(0.5 * 0.15**2)
+    d.record([1.0, 0.0, 0.0])
+    p, v = d.predict([0, 0, 0], [0, 0, 0], 0.15, t_s=0.05)      # the vehicle's clock went back
+    assert v[0] == 0.0 and p[0] == 0.0

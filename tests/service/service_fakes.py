@@ -52,7 +52,8 @@ class ToyGuidance:
     def set_hover_throttle(self, hover_throttle: float) -> None:
         self.hover = float(hover_throttle)
 
-    def step(self, p_ned: np.ndarray, v_ned: np.ndarray, *, link_delay_s: float | None = None) -> Command:
+    def step(self, p_ned: np.ndarray, v_ned: np.ndarray, *, link_delay_s: float | None = None,
+             t_s: float | None = None) -> Command:
         self.steps += 1
         self.link_delays.append(link_delay_s)
         if self.first_p is None:
