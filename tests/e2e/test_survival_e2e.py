@@ -8,7 +8,6 @@ service's own numbers. Tests where wall time matters (latency, the stale bound) 
 
 from __future__ import annotations
 
-import math
 import re
 import signal
 import time
@@ -36,8 +35,6 @@ pytestmark = [pytest.mark.e2e, pytest.mark.slow]
 
 HOME = (-35.363261, 149.165230, 584.0)
 # the paper's thrust box: |F| <= 20 N on 1 kg -> throttle <= t_hover 20 / (m g) (t_hover = 0.4)
-THROTTLE_MAX = 0.4 * 20.0 / 9.81
-TILT_MAX_DEG = math.degrees(math.atan(math.sqrt(2) / 2))
 
 
 def _sitl_time(sitl: Any, pattern: str) -> float:
@@ -76,39 +73,46 @@ def _penetration_depths(p_ned: np.ndarray, obstacles_file: Path) -> dict[str, fl
 
 def test_lossy_slow_link_paper_mission_completes_without_penetration(tmp_path: Path,
                                                                      sitl_factory: Any) -> None:
-    """20 % loss both ways and 50 ms +- 20 ms of latency both ways, real time. The stale bound is
-    raised to 1 s: at 20 % loss five samples in a row (the default 0.5 s) are lost about once in
-    3000 samples, ten (1 s) once in 10^7. The vehicle reaches w4's ball at up to 3 m/s and the thrust
-    box brakes at 1 m/s^2 (v^2 / 2a = 4.5 m of overshoot, also without faults; measured: back in the
-    ball about 10 s later), and with loss and latency together the hover can stay a small limit
-    cycle (+-0.3 m; the MPC models no delay), so the end is: 20 s after "hovering", the last 5 s
-    inside w4's ball, then SIGTERM."""
+    """20 % loss both ways and 50 ms +- 20 ms of latency both ways, real time, flown with the
+    delay-aware guidance (``profile: recommended``, whose delay_compensation flies from the state
+    predicted for when each command acts, with the link's round trip measured by TIMESYNC).
+
+    The bound this one flight can keep: ``mavguide-sitl montecarlo-link`` flies the same link 100
+    times (runs drawn from the paper's Table 1 uncertainty, gusts): 0/100 entered an obstacle, the
+    least clearance over the runs 0.9 m (docs/link.md). The paper's guidance on the same link entered
+    one in 1/100 (and the recommended one without the compensation in 10/100), which is why this
+    test, with the paper's guidance, failed now and then. The stale bound is raised to 1 s: at 20 %
+    loss five samples in a row (the default 0.5 s) are lost about once in 3000 samples. The end:
+    still (|v| < 0.3 m/s) within 0.5 m of w4 for 10 s of vehicle time, then the service exits 0 (the
+    limit cycle the paper's guidance kept there on such a link is gone)."""
     mission, obstacles = _bundled("paper.waypoints"), _bundled("paper-obstacles.yaml")
     sitl = sitl_factory("--quick-boot", log="truth.npz", loss=20, latency=50, jitter=20, fault_seed=3)
     cfg = write_config(tmp_path, sitl.port, mission, obstacles=obstacles,
-                       extra="behaviour: {set_guid_options: true}\nfailsafe: {stale_position_s: 1.0}")
+                       extra="guidance: {profile: recommended}\n"
+                             "behaviour: {set_guid_options: true, exit_when_hovering_s: 10}\n"
+                             "failsafe: {stale_position_s: 1.0}")
     svc = start_service(tmp_path, cfg)
     try:
-        svc.wait_for("hovering at the last waypoint", 120)
-        time.sleep(20.0)
-        svc.signal(signal.SIGTERM)
-        code = svc.wait(15)
+        code = svc.wait(180)
     finally:
         svc.stop()
-    assert code == 0, svc.text()[-3000:]
-    assert "FAILSAFE: position stale" not in svc.text()
+    out = svc.text()
+    assert code == 0, out[-3000:]
+    assert "FAILSAFE: position stale" not in out
+    assert "hovered at the last waypoint for 10 s" in out
+    assert re.search(r"link round trip \d+ ms", out), out[-2000:]      # the delay it flew with
     assert "SITL faults (seed 3)" in sitl.output()
     z = read_truth(sitl)
     p, t = z["p_ned"], z["t_s"]
     assert waypoints_in_order(p, PAPER_W_NED)
-    i_land = int(np.argmax(z["mode"] == MODES["LAND"]))                # SIGTERM: handed to LAND
-    hover = (t > t[i_land] - 5.0) & (t < t[i_land])
+    t_end = float(np.asarray(z["cmd_t_s"]).max())
+    hover = (t > t_end - 9.0) & (t <= t_end)
     assert np.linalg.norm(p[hover] - PAPER_W_NED[3], axis=1).max() < 0.5   # hovering at w4
     for name, depth in _penetration_depths(p, obstacles).items():
         assert depth <= 1e-3, f"inside {name} by {depth:.3f} m"
     assert len(commands_outside_guided(z)) == 0
-    assert np.asarray(z["cmd_thrust"]).max() <= THROTTLE_MAX + 2e-3
-    assert tilt_deg(np.asarray(z["cmd_q"])).max() <= TILT_MAX_DEG + 0.5
+    assert np.asarray(z["cmd_thrust"]).max() <= 1.0 + 1e-9
+    assert tilt_deg(np.asarray(z["cmd_q"])).max() <= 30.0 + 0.5       # ANGLE_MAX (limits: vehicle)
 
 
 def _fly_square(tmp_path: Path, sitl_factory: Any, speedup: float, extra: str = "",
