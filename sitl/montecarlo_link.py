@@ -197,9 +197,15 @@ def main(args: argparse.Namespace) -> int:
                                       "--no-figure") from None
         out = prepare_out_dir(args.out)
         rows = []
+        flown: dict[tuple[float, float, float, str], dict[str, Any]] = {}
         for pt in grid:
             for name in wanted:
-                row = run_point(pt, name, args, out)
+                key = (pt.loss_pct, pt.latency_ms, pt.jitter_ms, name)
+                if key in flown:       # a point of both grids (0 % loss at 50 ms) is flown once
+                    row = {**flown[key], "grid": pt.grid, "value": pt.value}
+                    rows.append(row)
+                    continue
+                row = flown[key] = run_point(pt, name, args, out)
                 m = row["campaign"]
                 print(f"{pt.label} {name}: {m['collided_runs']}/{m['runs']} collided, "
                       f"{m['completed']}/{m['runs']} completed, min clearance "
