@@ -14,6 +14,11 @@ step (``step_cpu_us``) and the 1-minute load average are reported next to them.
 ``--peer daqp``: every step's QP is also solved by DAQP (:func:`condensed_qp`, :func:`daqp_solve`)
 right after the step, and the ratios step / DAQP solve of the median and the p99 are printed
 (issue 12's targets: within 1.5x and 2x; docs/benchmarks.md).
+
+The guidance itself solves the coupled N-E QP with DAQP when it is installed (``qp_solver`` "auto",
+the 'fast' extra) and PIQP otherwise; ``--qp-solver piqp`` pins PIQP. The JSON's ``coupled_solver``
+says which, ``paths`` / ``step_us_by_path`` count and time ``coupled_daqp`` (DAQP answered) apart
+from ``coupled`` (PIQP answered), and ``daqp_fallbacks`` counts the coupled QPs DAQP left to PIQP.
 """
 
 from __future__ import annotations
@@ -166,6 +171,15 @@ def daqp_solve(cq: CondensedQp) -> tuple[FloatArray | None, float, float, bool]:
     return (np.asarray(x[:3]) if flag == 1 else None), dt, cpu, True
 
 
+def _coupled_solver(qp: MpcQp) -> str:
+    """What solves the coupled N-E QP: DAQP (with its version; PIQP on its failures) or PIQP."""
+    if not qp.uses_daqp:
+        return f"piqp {piqp.__version__}"
+    from importlib.metadata import version
+
+    return f"daqp {version('daqp')} (piqp {piqp.__version__} where DAQP fails)"
+
+
 def _stats_us(seconds: list[float]) -> dict[str, float]:
     a = np.asarray(seconds) * 1e6
     return {"median": round(float(np.median(a)), 1), "p99": round(float(np.percentile(a, 99)), 1),
@@ -209,6 +223,7 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
     peer_soft = 0
     peer_failed = 0
     peer_diff = 0.0
+    fallbacks = 0
     g = Guidance(cfg, PAPER_WAYPOINTS_NED, obstacles)
     x = x0.copy()
     lap_start, lap_max_speed, lap_min_dist = 0, 0.0, math.inf
@@ -248,10 +263,12 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
             laps.append({"time_s": round((k + 1 - lap_start) * cfg.sample_time_s, 2),
                          "max_speed_mps": round(lap_max_speed, 3),
                          "min_obstacle_distance_m": round(lap_min_dist, 3)})
+            fallbacks += g.qp.daqp_fallbacks
             g = Guidance(cfg, PAPER_WAYPOINTS_NED, obstacles)
             x = x0.copy()
             lap_start, lap_max_speed, lap_min_dist = k + 1, 0.0, math.inf
         _progress(k + 1, steps)
+    fallbacks += g.qp.daqp_fallbacks
     for qp, prob, cmd, dt in problems:          # the naive way, on the very same QPs
         t1 = time.perf_counter()
         ref = solve_naive(qp, prob.z, prob.u_prev, prob.y_ref, prob.normals, prob.offsets, prob.v_ned)
@@ -264,8 +281,11 @@ def run(steps: int, config: GuidanceConfig | None = None, naive: bool = True,
         "steps": steps,
         "formulation": "per-axis split QPs in U with exact row pruning, an unconstrained fast path and a "
                        "KKT-certified warm active set; one coupled QP when a slanted face row binds "
-                       "(its separable relaxation first); PIQP set up once per row bucket",
+                       "(its separable relaxation first; DAQP, certified, when installed, else PIQP); "
+                       "PIQP and DAQP set up once per row bucket",
         "solver": f"piqp {piqp.__version__} DenseSolver",
+        "coupled_solver": _coupled_solver(g.qp),
+        "daqp_fallbacks": fallbacks,
         "step_us": _stats_us(step_s),
         "solve_us": _stats_us(solve_s),
         "step_cpu_us": _stats_us(cpu_s),
@@ -446,6 +466,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--peer", choices=PEERS, default=None,
                    help="also solve every step's QP with a peer solver (daqp: pip install daqp, or the "
                         "'bench' extra) and print the ratios step / peer solve")
+    p.add_argument("--qp-solver", choices=("auto", "piqp"), default="auto",
+                   help="the guidance's solver of the coupled N-E QP: auto (DAQP when installed, the "
+                        "'fast' extra; PIQP otherwise) or piqp (GuidanceConfig.qp_solver)")
     p.add_argument("--compare-reference-modes", action="store_true",
                    help="instead of timing: fly a few scenarios with both reference modes, print a table")
     p.add_argument("--detour", action="store_true",
@@ -475,6 +498,7 @@ def _table(res: dict[str, Any]) -> str:
         ratio = pr["ratio"]
         rows.append(f"step / peer solve: median {ratio['step_median']}x, p99 {ratio['step_p99']}x; "
                     f"largest |u - u_peer| = {pr['max_abs_accel_difference_mps2']} m/s^2")
+    rows.append(f"coupled N-E QP: {res['coupled_solver']}; DAQP fallbacks: {res['daqp_fallbacks']}")
     rows.append(f"paths: {res['paths']}; status: {res['status']}")
     rows.append(f"load average {res['load_average_1min']} on {res['cpus']} CPUs "
                 "(wall-clock figures depend on it)")
@@ -509,7 +533,8 @@ def main(args: argparse.Namespace) -> int:
             print("mavguide bench: --peer daqp needs DAQP: pip install daqp (or the 'bench' extra)",
                   file=sys.stderr)
             return 2
-    res = run(args.steps, GuidanceConfig(reference_mode=args.reference_mode), naive=not args.no_naive,
+    cfg = GuidanceConfig(reference_mode=args.reference_mode, qp_solver=getattr(args, "qp_solver", "auto"))
+    res = run(args.steps, cfg, naive=not args.no_naive,
               obstacle_set=args.obstacles, peer=args.peer)
     return _emit(json.dumps(res, indent=2) if args.json else _table(res))
 

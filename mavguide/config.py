@@ -61,6 +61,12 @@ class GuidanceConfig(_Strict):
         "(per metre of violation); large enough that a feasible QP keeps the paper's hard solution",
     )
     qp_max_iter: int = Field(100, ge=1, le=10000, description="PIQP iteration limit; beyond it: braking")
+    qp_solver: Literal["auto", "piqp"] = Field(
+        "auto",
+        description="solver of the coupled N-E QP (a slanted face binds): 'auto': DAQP when it is "
+        "installed (the 'fast' extra), PIQP when it is not or when DAQP fails on a step; 'piqp': PIQP "
+        "always. Every other QP is PIQP's (or a certified shortcut); the answers are the same",
+    )
     reference_mode: Literal["paper", "hold_at_waypoint"] = Field(
         "paper",
         description="'paper': (20) literally, 'hold_at_waypoint': the decelerated reference stops at w_j",

@@ -75,6 +75,8 @@ guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (
   # r_min_ned / r_max_ned (position box (3)): replaced by the mission box (mission.box_margin_m) or fence
   # slack_penalty: 1.0e4            # exact-penalty weight of the softened position/obstacle rows, per m
   # qp_max_iter: 100                # PIQP iteration limit; beyond it the step brakes
+  # qp_solver: auto                 # the coupled N-E QP: auto = DAQP when installed (pip install
+  #                                 # 'mavguide[fast]'), PIQP without it or when DAQP fails; piqp = PIQP
   # position_jump_m: 0.5            # a sample this far off T x its mean velocity is a position jump
   #                                 # (EKF reset, GPS glitch), not a velocity; null: off
   # reference_mode: paper           # paper: (20) literally (the paper default; recommended:

@@ -41,8 +41,18 @@ def test_bench_slanted_prisms_use_the_coupled_qp_and_agree_with_the_naive_way() 
     out = subprocess.run([sys.executable, "-m", "mavguide", "bench", "--json", "--steps", "150",
                           "--obstacles", "slanted"], capture_output=True, text=True, timeout=300, check=True)
     res = json.loads(out.stdout)
-    assert res["obstacles"] == "slanted" and res["paths"].get("coupled", 0) > 0
+    coupled = "coupled_daqp" if _has_daqp() else "coupled"      # qp_solver auto: DAQP when installed
+    assert res["obstacles"] == "slanted" and res["paths"].get(coupled, 0) > 0
+    assert coupled in res["step_us_by_path"]
+    assert res["coupled_solver"].startswith("daqp " if _has_daqp() else "piqp ")
+    assert res["daqp_fallbacks"] == 0
     assert res["naive"]["max_abs_accel_difference_mps2"] < 1e-4
+
+
+def test_bench_qp_solver_piqp_answers_the_coupled_steps_with_piqp() -> None:
+    res = bench.run(150, config=bench.GuidanceConfig(qp_solver="piqp"), naive=False, obstacle_set="slanted")
+    assert res["paths"].get("coupled", 0) > 0 and "coupled_daqp" not in res["paths"]
+    assert res["coupled_solver"].startswith("piqp") and res["daqp_fallbacks"] == 0
 
 
 def test_bench_detour_times_the_planner_and_keeps_the_default_output() -> None:
@@ -92,7 +102,8 @@ def test_daqp_on_the_condensed_qp_equals_the_guidance(obstacles: str) -> None:
     if obstacles == "corners":
         assert peer["softened_solves"] > 0 and res["status"].get("softened", 0) > 0   # both forms checked
     else:
-        assert res["paths"].get("coupled", 0) > 0
+        assert res["paths"].get("coupled_daqp", 0) > 0 and "coupled" not in res["paths"]
+        assert res["coupled_solver"].startswith("daqp ")
 
 
 def test_bench_peer_without_daqp_says_how_to_get_it(monkeypatch: pytest.MonkeyPatch,
@@ -108,6 +119,6 @@ def test_bench_peer_without_daqp_says_how_to_get_it(monkeypatch: pytest.MonkeyPa
 
     monkeypatch.setattr(builtins, "__import__", no_daqp)
     args = argparse.Namespace(steps=10, detour=False, compare_reference_modes=False, peer="daqp", json=True,
-                              reference_mode="paper", no_naive=True, obstacles="corners")
+                              reference_mode="paper", no_naive=True, obstacles="corners", qp_solver="auto")
     assert bench.main(args) == 2
     assert "pip install daqp" in capsys.readouterr().err

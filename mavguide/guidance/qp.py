@@ -32,6 +32,17 @@ Formulation (the paper's problem, rewritten exactly; see docs/guidance.md):
   bounds); the Hessian never changes. Rows are one-sided ``G x <= h`` with a finite ``h`` and unused
   rows of a bucket are padded as ``0 x <= 1``, which cannot bind. That sidesteps the PIQP 0.7.0
   pitfall where a row with two infinite bounds is zeroed internally and stays zero after an update.
+* The coupled QP by DAQP (``GuidanceConfig.qp_solver`` "auto", DAQP installed: the ``fast`` extra):
+  DAQP (a dual active-set solver in C) solves the coupled QP hard, over the planned inputs only, with
+  the input box as simple bounds, set up once per (coupled axes, row bucket) and afterwards only
+  updated (cost vector, rows, bounds; unused rows of a bucket ``e_0 x <= inf``, which DAQP ignores),
+  cold every step (its working set reset: the answer does not depend on the history). The answer is
+  kept only with a KKT certificate checked here: primal feasible, stationary with DAQP's multipliers,
+  each multiplier of the right sign and zero on inactive rows, and the multipliers of the rows of each
+  slack summing below the penalty, so it is the softened QP's optimum too (the exact penalty above).
+  Anything else (hard QP infeasible, i.e. a softened step; iteration limit; an error; no certificate)
+  falls back to the PIQP solve of the softened coupled QP, so behaviour never depends on DAQP being
+  right. Formulation "coupled_daqp" when DAQP answered, "coupled" when PIQP did.
 * Failure (solver status not solved, or a non-finite answer): a braking command ``u = clip(-v/tau)``
   inside the input box, with status BRAKING. Nothing here raises on bad numbers.
 
@@ -49,6 +60,11 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 import piqp
+
+try:                                   # optional (the 'fast' extra): the coupled QP's solver
+    import daqp as _daqp
+except ImportError:                    # pragma: no cover - depends on the environment
+    _daqp = None
 
 from mavguide.config import GuidanceConfig
 from mavguide.guidance.model import Prediction
@@ -71,6 +87,26 @@ _PDAS_STEPS = 4         # primal-dual active-set steps tried after the two warm 
 _DualEntry = tuple[npt.NDArray[np.intp], FloatArray, FloatArray, FloatArray, list[npt.NDArray[np.bool_]]]
 _NO_FACE = np.zeros((0, 0), dtype=bool)   # need_face without face rows (never indexed)
 _NO_FACE.setflags(write=False)
+_DAQP_INF = 1e30        # DAQP's infinity: a bound at or beyond it is no bound
+_DAQP_ITER = 1000       # DAQP's iteration limit on the coupled QP (then PIQP solves it)
+_DAQP_PRIMAL_TOL = 1e-9  # DAQP's primal feasibility tolerance (m; its default is 1e-6)
+_DAQP_FAILED = ("daqp-failed",)   # a _DaqpWork slot whose setup failed: PIQP only for that shape
+
+
+def daqp_available() -> bool:
+    """Whether DAQP (the 'fast' extra) can be imported, i.e. qp_solver 'auto' uses it."""
+    return _daqp is not None
+
+
+class _DaqpWork:
+    """One DAQP workspace: the model set up for (coupled axes, row bucket) and its data buffers,
+    filled in place every step (A: the rows, row-major; bu/bl: the simple bounds then the rows)."""
+
+    __slots__ = ("model", "f", "A", "bu", "bl", "sense")
+
+    def __init__(self, model: Any, f: FloatArray, A: FloatArray, bu: FloatArray, bl: FloatArray,
+                 sense: npt.NDArray[np.int32]) -> None:
+        self.model, self.f, self.A, self.bu, self.bl, self.sense = model, f, A, bu, bl, sense
 
 
 
@@ -91,9 +127,10 @@ class QpSolution:
     status: UNCONSTRAINED (fast path on every axis), SOLVED, SOFTENED (the plan violates a position
         or obstacle row by ``violation_m``) or BRAKING (solver failure: braking command).
     violation_m: largest violation of a position or obstacle row by the plan (0 when none).
-    solver_calls: PIQP solves used; iterations: their total iterations; formulation: what was solved
-        ("unconstrained", "active-set", "per-axis", "relaxation": a slanted face could bind but the
-        per-axis optimum satisfies it, "coupled", "naive", "braking").
+    solver_calls: solver calls used (PIQP, and DAQP for the coupled QP); iterations: their total
+        iterations; formulation: what was solved ("unconstrained", "active-set", "per-axis",
+        "relaxation": a slanted face could bind but the per-axis optimum satisfies it, "coupled": the
+        coupled QP by PIQP, "coupled_daqp": by DAQP, "naive", "braking").
     """
 
     accel_ned: FloatArray
@@ -193,12 +230,19 @@ class MpcQp:
         blk = np.concatenate([np.arange(1, n), [n - 1]])
         self._shift = np.concatenate([q * n + blk for q in range(4)])
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
+        # the coupled QP by DAQP (qp_solver "auto" and DAQP importable), PIQP when DAQP fails
+        self.uses_daqp = config.qp_solver == "auto" and _daqp is not None
+        self.daqp_fallbacks = 0     # coupled QPs DAQP did not answer (certified), PIQP did (diagnostics)
+        self._daqp_work: dict[tuple[tuple[int, ...], int], _DaqpWork | tuple[str]] = {}
         self._P_axis = self._block_hessian(1, 2)
         self._P_coupled: dict[tuple[int, int], FloatArray] = {}
         # the per-axis solvers flights use are set up now (~35 us each), not in flight; others lazily
         self._solver(n, 0, np.asfortranarray(self._H))
         for b in _BUCKETS[:6]:
             self._solver(n + 2, b, self._P_axis)
+        if self.uses_daqp:          # the N-E problem of a vertical prism's side, likewise
+            for b in _BUCKETS[1:6]:
+                self._daqp_workspace((0, 1), b)
 
     # -- construction helpers ------------------------------------------------------------------------
     def _step_map(self) -> FloatArray:
@@ -351,7 +395,9 @@ class MpcQp:
                 formulation = "coupled"
                 need_lo, need_hi = self._needed(rows)
                 G, h, sid = self._coupled_rows(rows, need_lo, need_hi, need_face, coupled)
-                Uc, calls2, iters2 = self._solve_coupled(c, G, h, sid, coupled)
+                Uc, calls2, iters2, by_daqp = self._solve_coupled(c, G, h, sid, coupled)
+                if by_daqp:
+                    formulation = "coupled_daqp"
                 if Uc is not None:
                     U1[:, coupled] = Uc
                 result = (None if Uc is None else U1, calls1 + calls2, iters1 + iters2)
@@ -582,12 +628,108 @@ class MpcQp:
             return np.zeros((0, na * n)), np.zeros(0), np.zeros(0, dtype=np.intp)
         return np.vstack(Gs), np.concatenate(hs), np.array(sid, dtype=np.intp)
 
+    def _daqp_workspace(self, axes: tuple[int, ...], mb: int) -> _DaqpWork | None:
+        """The DAQP model for the coupled QP over ``axes`` with a bucket of ``mb`` rows, set up on
+        first use (the block-diagonal Hessian, the input box as simple bounds, every row padding);
+        None if DAQP refused the setup (then PIQP solves that shape)."""
+        key = (axes, mb)
+        w = self._daqp_work.get(key)
+        if w is None:
+            n = self.n
+            nv = len(axes) * n
+            P = np.ascontiguousarray(self._block_hessian(len(axes), 0))
+            A = np.zeros((mb, nv))
+            A[:, 0] = 1.0
+            bu = np.full(nv + mb, _DAQP_INF)
+            bl = np.full(nv + mb, -_DAQP_INF)
+            bu[:nv] = np.repeat(self.u_max[list(axes)], n)
+            bl[:nv] = np.repeat(self.u_min[list(axes)], n)
+            f = np.zeros(nv)
+            sense = np.zeros(nv + mb, dtype=np.int32)
+            assert _daqp is not None
+            model = _daqp.Model()
+            try:
+                model.settings = {"iter_limit": _DAQP_ITER, "primal_tol": _DAQP_PRIMAL_TOL}
+                flag = model.setup(P, f, A, bu, bl, sense)[0]
+            except (ValueError, RuntimeError, TypeError):
+                flag = -1
+            w = _DaqpWork(model, f, A, bu, bl, sense) if flag >= 0 else _DAQP_FAILED
+            self._daqp_work[key] = w
+        return w if isinstance(w, _DaqpWork) else None
+
+    def _solve_coupled_daqp(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp],
+                            axes: list[int]) -> tuple[FloatArray | None, int]:
+        """The coupled QP, hard, by DAQP (cold); the answer only with a KKT certificate of the
+        softened QP (see the module docstring), else (None, iterations) and PIQP solves it."""
+        n = self.n
+        na = len(axes)
+        nv = na * n
+        m = h.size
+        w = self._daqp_workspace(tuple(axes), _key_bucket(m))
+        if w is None:
+            return None, 0
+        A, bu = w.A, w.bu
+        A[:m] = G
+        A[m:] = 0.0
+        A[m:, 0] = 1.0                              # padding rows: e_0 x <= inf, never binding
+        bu[nv : nv + m] = h
+        bu[nv + m :] = _DAQP_INF
+        w.f.reshape(na, n)[:] = c[:, axes].T
+        w.sense[:] = 0                              # cold: an empty working set
+        try:
+            w.model.update(f=w.f, A=A, bupper=bu, blower=w.bl, sense=w.sense)
+            x_, _, flag, info = w.model.solve()
+            x = np.asarray(x_, dtype=float)
+            lam = np.asarray(info["lam"], dtype=float)
+            iters = int(info["iterations"])
+        except (ValueError, RuntimeError, TypeError, KeyError):
+            return None, 0
+        if flag != 1 or x.shape != (nv,) or lam.shape != (nv + A.shape[0],):
+            return None, iters
+        # the KKT certificate of the hard QP (a strictly convex QP: then x is its optimum), with the
+        # multipliers lr >= 0 of the rows from DAQP; the box by the natural residual
+        # x - clip(x - g, lo, ub) = 0 (stationarity, the box, its multipliers' signs and complementary
+        # slackness at once, g the gradient of the Lagrangian without the box). Written so that a NaN
+        # anywhere fails a comparison.
+        lr = lam[nv : nv + m]
+        tol = _KKT_TOL * (1.0 + float(np.abs(w.f).max()))
+        X = x.reshape(na, n)
+        g = (X @ self._H).reshape(-1) + w.f                     # H symmetric, block diagonal
+        if m:
+            g += lr @ G
+        nat = float(np.abs(x - np.minimum(np.maximum(x - g, w.bl[:nv]), bu[:nv])).max())
+        if not nat <= tol:
+            return None, iters
+        if m:
+            res = G @ x - h                                     # <= 0: the rows hold
+            lr_sum = np.bincount(sid, weights=lr)               # per slack: below the penalty
+            if not (float(res.max()) <= _KKT_TOL and float(lr.min()) >= -tol
+                    and abs(float(lr @ res)) <= _KKT_TOL * (1.0 + float(np.abs(lr).sum()))
+                    and float(lr_sum.max()) < self.penalty):
+                return None, iters
+        return X.T.copy(), iters
+
     def _solve_coupled(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp],
-                       axes: list[int]) -> tuple[FloatArray | None, int, int]:
-        """The axes a slanted face couples, together, with PIQP: x = [U_a for a in axes, slacks].
+                       axes: list[int]) -> tuple[FloatArray | None, int, int, bool]:
+        """The axes a slanted face couples, together: by DAQP when it is used and certified
+        (:meth:`_solve_coupled_daqp`), else with PIQP over x = [U_a for a in axes, slacks].
+        Returns (U of the axes, solver calls, iterations, answered by DAQP).
 
         Only the slacks that carry a row are variables (a slack without rows would be 0): usually
         just the face slack, the position box being far away."""
+        calls0 = iters0 = 0
+        if self.uses_daqp:
+            Ud, iters0 = self._solve_coupled_daqp(c, G, h, sid, axes)
+            if Ud is not None:
+                return Ud, 1, iters0, True
+            calls0 = 1
+            self.daqp_fallbacks += 1
+        Up, calls, iters = self._solve_coupled_piqp(c, G, h, sid, axes)
+        return Up, calls0 + calls, iters0 + iters, False
+
+    def _solve_coupled_piqp(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp],
+                            axes: list[int]) -> tuple[FloatArray | None, int, int]:
+        """The coupled QP, softened, with PIQP: x = [U_a for a in axes, slacks]."""
         n = self.n
         na = len(axes)
         sids = sorted(set(sid.tolist()))

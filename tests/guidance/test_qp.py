@@ -7,11 +7,15 @@ import pytest
 from scipy.optimize import nnls
 
 from mavguide.config import GuidanceConfig
+from mavguide.guidance import qp as qp_module
 from mavguide.guidance.model import design_model, prediction_matrices
-from mavguide.guidance.qp import MpcQp, input_bounds, solve_naive
+from mavguide.guidance.qp import MpcQp, daqp_available, input_bounds, solve_naive
 from mavguide.guidance.types import SolverStatus
 
 CFG = GuidanceConfig()
+PIQP_CFG = CFG.model_copy(update={"qp_solver": "piqp"})
+needs_daqp = pytest.mark.skipif(not daqp_available(),
+                                reason="DAQP is not installed (pip install 'mavguide[fast]')")
 N, T = CFG.horizon_n, CFG.sample_time_s
 # (7) by hand for the paper's box: F_min = (-1, -1, -20) N, F_max = (1, 1, -2) N, m = 1 kg, g = 9.81
 U_MIN = np.array([-1.0, -1.0, -20.0 + 9.81])
@@ -119,7 +123,8 @@ def test_slanted_face_is_respected_by_the_plan() -> None:
     qp = MpcQp(CFG)
     sol = qp.solve(consistent_z(p, v, up), up, straight_reference(p, np.array([14.0, 13.0, -1.0])),
                    nf[None, :], np.array([theta]), v)
-    assert sol.formulation == "coupled" and sol.status == SolverStatus.SOLVED
+    assert sol.formulation == ("coupled_daqp" if daqp_available() else "coupled")
+    assert sol.status == SolverStatus.SOLVED
     assert np.min(sol.Y_ned @ nf) >= theta - 1e-6
     assert np.max(sol.Y_ned[:, 0] + sol.Y_ned[:, 1]) == pytest.approx(21.8, abs=1e-4)  # it binds
 
@@ -275,9 +280,143 @@ def test_coupled_steps_by_relaxation_and_by_piqp_equal_the_naive_way() -> None:
         cmd = g.step(x[:3], x[3:])
         sol, prob = g.last_solution, g.last_problem
         assert sol is not None and prob is not None
-        if sol.formulation in ("coupled", "relaxation"):
+        if sol.formulation in ("coupled", "coupled_daqp", "relaxation"):
             kinds.append(sol.formulation)
             ref = solve_naive(g.qp, prob.z, prob.u_prev, prob.y_ref, prob.normals, prob.offsets, prob.v_ned)
             np.testing.assert_allclose(cmd.accel_ned, ref.accel_ned, atol=1e-6)
         x = A @ x + B @ cmd.accel_ned
-    assert {"coupled", "relaxation"} <= set(kinds)
+    assert {"coupled_daqp" if daqp_available() else "coupled", "relaxation"} <= set(kinds)
+
+
+def _slanted_bench_coupled_problems(steps: int = 400) -> list:
+    """The QPs of the slanted bench's coupled steps (a slanted face binds: path coupled / coupled_daqp),
+    flown with the default configuration."""
+    from mavguide.bench import PAPER_WAYPOINTS_NED, slanted_obstacles
+    from mavguide.guidance.guidance import Guidance
+
+    A, B, _ = design_model(T)
+    x0 = np.concatenate([PAPER_WAYPOINTS_NED[0], np.zeros(3)])
+    g, x = Guidance(CFG, PAPER_WAYPOINTS_NED, slanted_obstacles()), x0.copy()
+    out = []
+    for _ in range(steps):
+        cmd = g.step(x[:3], x[3:])
+        sol, prob = g.last_solution, g.last_problem
+        assert sol is not None and prob is not None
+        if sol.formulation.startswith("coupled"):
+            out.append((prob, sol))
+        x = A @ x + B @ cmd.accel_ned
+        if cmd.finished:
+            g, x = Guidance(CFG, PAPER_WAYPOINTS_NED, slanted_obstacles()), x0.copy()
+    return out
+
+
+def _solve(qp: MpcQp, prob):
+    return qp.solve(prob.z, prob.u_prev, prob.y_ref, prob.normals, prob.offsets, prob.v_ned)
+
+
+@needs_daqp
+def test_daqp_answers_the_coupled_steps_of_the_slanted_bench_as_piqp_does() -> None:
+    """qp_solver 'auto' with DAQP installed: every coupled step of the slanted bench is answered by DAQP
+    (certified), and equals the PIQP path's answer (qp_solver 'piqp') to PIQP's tolerance: u*, the
+    whole plan, the predicted positions, the status and the violation."""
+    problems = _slanted_bench_coupled_problems()
+    assert len(problems) >= 15
+    fast, slow = MpcQp(CFG), MpcQp(PIQP_CFG)
+    assert fast.uses_daqp and not slow.uses_daqp
+    for prob, flown in problems:
+        a, b = _solve(fast, prob), _solve(slow, prob)
+        assert flown.formulation == a.formulation == "coupled_daqp" and b.formulation == "coupled"
+        assert a.status == b.status == SolverStatus.SOLVED
+        np.testing.assert_allclose(a.accel_ned, b.accel_ned, atol=1e-6)
+        np.testing.assert_allclose(a.U_ned, b.U_ned, atol=1e-5)
+        np.testing.assert_allclose(a.Y_ned, b.Y_ned, atol=1e-5)
+        assert a.violation_m == pytest.approx(b.violation_m, abs=1e-6)
+    assert fast.daqp_fallbacks == 0
+
+
+class _Wrapped:
+    """A DAQP model whose solve() is replaced (the extension type's attributes are read-only)."""
+
+    def __init__(self, real, solve) -> None:
+        self.real, self._solve = real, solve
+
+    def update(self, **kwargs):
+        return self.real.update(**kwargs)
+
+    def solve(self):
+        return self._solve(self.real)
+
+
+@needs_daqp
+@pytest.mark.parametrize("how", ["iteration-limit", "error"])
+def test_a_failing_daqp_falls_back_to_piqp(how: str) -> None:
+    """DAQP forced to fail on every coupled step (its iteration limit at 1; an exception): PIQP answers
+    each step, exactly as with qp_solver 'piqp' (an answer DAQP gets wrong: the next test)."""
+    problems = _slanted_bench_coupled_problems(200)[:8]
+    assert problems
+    qp = MpcQp(CFG)
+    for w in qp._daqp_work.values():
+        assert isinstance(w, qp_module._DaqpWork)
+        if how == "iteration-limit":
+            w.model.settings = {"iter_limit": 1}
+        elif how == "error":
+            w.model = _Wrapped(w.model, lambda real: (_ for _ in ()).throw(RuntimeError("boom")))
+    ref = MpcQp(PIQP_CFG)
+    for prob, _ in problems:
+        a, b = _solve(qp, prob), _solve(ref, prob)
+        assert a.formulation == b.formulation == "coupled"
+        np.testing.assert_allclose(a.accel_ned, b.accel_ned, atol=1e-12)
+        np.testing.assert_allclose(a.U_ned, b.U_ned, atol=1e-12)
+    assert qp.daqp_fallbacks == len(problems)
+
+
+@needs_daqp
+def test_the_daqp_certificate_rejects_an_answer_that_is_not_optimal() -> None:
+    """DAQP says 'solved' but its answer is moved off the optimum: the KKT check refuses it, PIQP answers."""
+    prob, _ = _slanted_bench_coupled_problems(200)[0]
+    qp = MpcQp(CFG)
+    ref = _solve(MpcQp(PIQP_CFG), prob)
+    for w in qp._daqp_work.values():
+        assert isinstance(w, qp_module._DaqpWork)
+
+        def off(real):
+            x, fval, flag, info = real.solve()
+            x = np.array(x)
+            x[5] += 1e-4                  # feasible or not, no longer stationary
+            return x, fval, flag, info
+        w.model = _Wrapped(w.model, off)
+    sol = _solve(qp, prob)
+    assert sol.formulation == "coupled" and qp.daqp_fallbacks == 1
+    np.testing.assert_allclose(sol.accel_ned, ref.accel_ned, atol=1e-12)
+
+
+@needs_daqp
+def test_an_infeasible_coupled_qp_is_softened_by_piqp() -> None:
+    """A slanted face the vehicle cannot keep out of (hard QP infeasible): DAQP finds it infeasible,
+    PIQP's softened QP answers, as the naive way does."""
+    p, v, up = np.array([10.0, 9.0, -1.0]), np.array([2.5, 2.5, 0.0]), np.zeros(3)
+    nf = np.array([-1.0, -1.0, 0.0]) / np.sqrt(2.0)
+    theta = float(nf @ np.array([10.3, 10.3, 0.0]))          # x + y <= 20.6, 1.6 m ahead at 3.5 m/s
+    z, y_ref = consistent_z(p, v, up), straight_reference(p, np.array([14.0, 13.0, -1.0]))
+    qp = MpcQp(CFG)
+    sol = qp.solve(z, up, y_ref, nf[None, :], np.array([theta]), v)
+    assert sol.formulation == "coupled" and sol.status == SolverStatus.SOFTENED and qp.daqp_fallbacks == 1
+    naive = solve_naive(qp, z, up, y_ref, nf[None, :], np.array([theta]), v)
+    np.testing.assert_allclose(sol.accel_ned, naive.accel_ned, atol=1e-5)
+    assert sol.violation_m == pytest.approx(naive.violation_m, abs=1e-4)
+
+
+def test_qp_solver_piqp_or_no_daqp_solves_the_coupled_qp_with_piqp(monkeypatch: pytest.MonkeyPatch) -> None:
+    """qp_solver 'piqp' pins PIQP; 'auto' without DAQP importable is PIQP too; the answers are equal."""
+    p, v, up = np.array([10.0, 9.0, -1.0]), np.array([1.5, 1.5, 0.0]), np.zeros(3)
+    nf = np.array([-1.0, -1.0, 0.0]) / np.sqrt(2.0)
+    args = (consistent_z(p, v, up), up, straight_reference(p, np.array([14.0, 13.0, -1.0])), nf[None, :],
+            np.array([float(nf @ np.array([10.9, 10.9, 0.0]))]), v)
+    pinned = MpcQp(PIQP_CFG)
+    a = pinned.solve(*args)
+    assert not pinned.uses_daqp and not pinned._daqp_work and a.formulation == "coupled"
+    monkeypatch.setattr(qp_module, "_daqp", None)
+    auto = MpcQp(CFG)
+    b = auto.solve(*args)
+    assert not auto.uses_daqp and b.formulation == "coupled"
+    np.testing.assert_allclose(a.accel_ned, b.accel_ned, atol=1e-12)
