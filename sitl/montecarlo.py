@@ -324,7 +324,8 @@ def _gains(name: str) -> Any:
 
 RunHook = Callable[[str, int, float], None]
 """hook(event, key, value), for the progress line: ("run", run_index, collided 0/1) as soon as a run has
-ended; ("time", first run index of the chunk, simulated time s) every TICK_S of simulated time."""
+ended; ("time", first run index of the chunk, simulated time s) every TICK_S of simulated time;
+("chunk", first run index of the chunk, runs collided) when a given executor returns a whole chunk."""
 
 TICK_S = 1.0
 
@@ -547,6 +548,13 @@ class _Tracker:
     def __call__(self, event: str, key: int, value: float) -> None:
         if event == "time":
             self.sim[key] = max(self.sim.get(key, 0.0), value)
+        elif event == "chunk":   # every run of the chunk starting at run ``key``; ``value`` collided
+            c = self.chunk_of.get(key)
+            n = self.left.get(c, 0) if c is not None else 0
+            self.done += n
+            self.collided += int(value)
+            if c is not None:
+                self.left[c] = 0
         else:
             self.done += 1
             self.collided += int(value > 0)
@@ -601,14 +609,13 @@ RunSink = Callable[[RunResult], None]
 """sink(run): called in the calling process for every run as its chunk comes back (e.g. RunsWriter.add)."""
 
 
-def default_chunk_size(runs: int, workers: int, *, own_pool: bool, in_process: bool = False) -> int:
+def default_chunk_size(runs: int, workers: int, *, in_process: bool = False) -> int:
     """Runs per chunk: the physics step costs about the same for 1 or 50 vehicles, so few, large
-    chunks are fastest; a whole number of rounds of ``workers`` chunks (1 per worker on our own pool,
-    2 on a given executor, for its balancing), each at most :data:`MAX_CHUNK` runs."""
+    chunks are fastest (on a Dask cluster too, whose workers also take time to start): a whole
+    number of rounds of one chunk per worker, each at most :data:`MAX_CHUNK` runs."""
     if in_process:
         return max(1, min(runs, MAX_CHUNK))
-    per_round = workers if own_pool else 2 * workers
-    parts = per_round * math.ceil(runs / (per_round * MAX_CHUNK))
+    parts = workers * math.ceil(runs / (workers * MAX_CHUNK))
     return max(1, math.ceil(runs / parts))
 
 
@@ -639,12 +646,13 @@ def run_campaign(
     n_workers = default_workers() if workers is None else max(1, int(workers))
     in_process = executor is None and (n_workers <= 1 or settings.runs == 1)
     if chunk_size is None:
-        chunk_size = default_chunk_size(settings.runs, n_workers, own_pool=executor is None,
-                                        in_process=in_process)
+        chunk_size = default_chunk_size(settings.runs, n_workers, in_process=in_process)
     chunks = chunk_indices(settings.runs, chunk_size)
     tasks = [_make_task(scenario, settings, c) for c in chunks]
     results: list[RunResult] = []
     on_run = _Tracker(tasks, expected_flight_s(scenario, settings), progress, t0)
+    if progress is not None:    # at once: a cluster's first chunk may take a while to come back
+        progress(0, settings.runs, 0, time.monotonic() - t0, None)
 
     def keep(rs: Sequence[RunResult]) -> None:
         for r in rs:
@@ -688,12 +696,15 @@ def _run_on_executor(tasks: Sequence[ChunkTask], executor: Executor | None, work
                 done, pending = wait(pending, timeout=0.25, return_when=FIRST_COMPLETED)
                 while queue is not None and not queue.empty():
                     on_run(*queue.get())
-                for fut in done:
+                while done:                  # a done future holds its chunk's samples: let each go
+                    fut = done.pop()
+                    futures.discard(fut)
                     rs = fut.result()
+                    del fut
                     keep(rs)
-                    if queue is None:
-                        for r in rs:
-                            on_run("run", r.index, float(r.collided))
+                    if queue is None:        # a given executor: the whole chunk at once
+                        on_run("chunk", rs[0].index if rs else -1, float(sum(r.collided for r in rs)))
+                    del rs
         except BaseException:
             for fut in futures:
                 fut.cancel()

@@ -132,7 +132,8 @@ def _add_common_flight_options(p: argparse.ArgumentParser, *, gains: bool = True
     s.add_argument("--workers", type=_positive_int, default=None,
                    help="worker processes (default: the CPU cores; 1 = in this process)")
     s.add_argument("--chunk-size", type=_positive_int, default=None,
-                   help="runs stepped together as one array batch (default: runs / (2 x workers))")
+                   help="runs stepped together as one array batch (default: one chunk per worker, "
+                        "in rounds of chunks of at most 200 runs)")
     s.add_argument("--quiet", action="store_true", help="no progress line")
 
 

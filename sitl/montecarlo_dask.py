@@ -68,6 +68,24 @@ def require_dask() -> None:
 
 
 @contextmanager
+def _workers_ignore_ctrl_c() -> Iterator[None]:
+    """The LocalCluster's worker processes are started with SIGINT ignored (inherited): Ctrl-C in the
+    terminal reaches the whole process group, and only this process handles it (it stops the
+    cluster), as with the process pool: no traceback from every worker."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
+
+
+@contextmanager
 def dask_executor(spec: DaskSpec) -> Iterator[tuple[Executor, int, str]]:
     """(executor, number of workers, description) on the cluster of ``spec``; a LocalCluster started
     here is closed on exit (also after Ctrl-C or a failed chunk)."""
@@ -78,11 +96,15 @@ def dask_executor(spec: DaskSpec) -> Iterator[tuple[Executor, int, str]]:
     client = None
     try:
         if spec.address == "":
-            try:
-                cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
-                                       dashboard_address=None, silence_logs=logging.ERROR)
-            except OSError as e:
-                raise MonteCarloError(f"cannot start a Dask LocalCluster: {e}") from None
+            with _workers_ignore_ctrl_c():
+                try:
+                    cluster = LocalCluster(n_workers=spec.workers, threads_per_worker=1, processes=True,
+                                           host="127.0.0.1", silence_logs=logging.ERROR,
+                                           # no dashboard; the scheduler's HTTP server on a free port
+                                           dashboard_address="127.0.0.1:0",
+                                           scheduler_kwargs={"dashboard": False})
+                except OSError as e:
+                    raise MonteCarloError(f"cannot start a Dask LocalCluster: {e}") from None
             client = Client(cluster)
         else:
             try:

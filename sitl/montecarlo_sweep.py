@@ -280,11 +280,14 @@ def _panel_value(r: dict[str, Any], key: str) -> float:
     return math.nan if v is None else float(v)
 
 
+GAINS_LABEL = {"arducopter": "ArduCopter-like (Kp 100, Kd 20)", "paper": "paper (Kp 20, Kd 8)"}
+
+
 def _series(rows: list[dict[str, Any]], x_field: str, fields: list[str]) -> dict[str, list[dict[str, Any]]]:
     others = [f for f in fields if f != x_field]
     out: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
-        name = " ".join([r["gains"]] + [f"{f}={r[f]}" for f in others])
+        name = " ".join([GAINS_LABEL.get(r["gains"], r["gains"])] + [f"{f}={r[f]}" for f in others])
         out.setdefault(name, []).append(r)
     return out
 
@@ -313,6 +316,8 @@ def write_plots(rows: list[dict[str, Any]], fields: list[str], x_field: str, out
             ax.plot(xs, [_panel_value(r, key) for r in rs], marker="o", label=name)
         if labels is not None:
             ax.set_xticks(range(len(labels)), labels)
+        if key.endswith("_pct"):
+            ax.set_ylim(-3, 103)
         ax.set_xlabel(x_field)
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)

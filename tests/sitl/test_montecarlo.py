@@ -350,24 +350,13 @@ def test_cli_refuses_bad_input_without_traceback(tmp_path: Path) -> None:
 
 
 def test_ctrl_c_stops_the_workers_and_writes_nothing(tmp_path: Path) -> None:
-    import os
-    import signal
+    from mc_interrupt import interrupt_after_first_line
 
     out = tmp_path / "o"
-    p = subprocess.Popen(
-        [sys.executable, "-m", "sitl.montecarlo_cli", "montecarlo", "--runs", "4", "--workers", "2",
-         "--out", str(out)], stderr=subprocess.PIPE, text=True, start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        assert p.stderr is not None
-        first = p.stderr.readline()  # the first progress line: the campaign is flying
-        assert "0/4 runs" in first
-        os.killpg(p.pid, signal.SIGINT)  # as Ctrl-C in a terminal: the whole process group
-        err = p.communicate(timeout=60)[1]
-    finally:
-        if p.poll() is None:
-            p.kill()
-    assert p.returncode == 130 and "interrupted" in err and "Traceback" not in err
+    first, code, err = interrupt_after_first_line(["montecarlo", "--runs", "4", "--workers", "2",
+                                                   "--out", str(out)])
+    assert "0/4 runs" in first  # the first progress line: the campaign is flying
+    assert code == 130 and "interrupted" in err and "Traceback" not in err
     assert list(out.iterdir()) == []
 
 
@@ -469,10 +458,11 @@ def test_a_failed_campaign_leaves_no_runs_file(tmp_path: Path) -> None:
 def test_default_chunks_are_bounded_and_a_whole_number_of_rounds() -> None:
     from sitl.montecarlo import MAX_CHUNK, default_chunk_size
 
-    assert default_chunk_size(100, 2, own_pool=True) == 50                 # one chunk per worker
-    assert default_chunk_size(1000, 2, own_pool=True) == 167               # 6 chunks: 3 rounds of 2, <= 200
-    assert default_chunk_size(10_000, 2, own_pool=False) == 193            # 52 chunks: 13 rounds of 4
-    assert default_chunk_size(1000, 1, own_pool=True, in_process=True) == 200
+    assert default_chunk_size(100, 2) == 50                 # one chunk per worker
+    assert default_chunk_size(1000, 2) == 167               # 6 chunks: 3 rounds of 2, each <= 200
+    assert default_chunk_size(10_000, 2) == 200             # 50 chunks: 25 rounds of 2
+    assert default_chunk_size(10_000, 3) == 197             # 51 chunks: 17 rounds of 3
+    assert default_chunk_size(1000, 1, in_process=True) == 200
     assert MAX_CHUNK == 200
 
 
@@ -485,3 +475,34 @@ def test_the_summary_counts_cpu_seconds_per_run(small: Any) -> None:
     assert s["cpu_s_per_run"] == pytest.approx(s["cpu_s"] / 4)
     later = small.summary(cpu_start_s=1e9)          # counted from a later start: the process part is gone
     assert later["cpu_s"] < 0 < s["cpu_s"]
+
+
+def test_with_a_sink_nothing_keeps_the_samples_of_a_finished_chunk() -> None:
+    """When a chunk's runs reach the sink, the runs of the chunks before (handed over with their
+    samples) are no longer referenced: neither the campaign nor the executor's futures keep them,
+    so memory does not grow with the campaign (10 000 runs would not fit)."""
+    import gc
+    import weakref
+
+    refs: list[weakref.ref[Any]] = []
+    alive_before: list[int] = []
+
+    def sink(r: Any) -> None:
+        gc.collect()
+        alive_before.append(sum(ref() is not None for ref in refs))
+        refs.append(weakref.ref(r))
+
+    res = run_campaign(_scenario(), _settings(runs=4, max_time_s=1.0), workers=2, chunk_size=1, sink=sink)
+    assert len(res.runs) == 4 and alive_before == [0, 0, 0, 0]
+
+
+def test_progress_from_a_given_executor_counts_whole_chunks() -> None:
+    from sitl.montecarlo import _make_task, _Tracker
+
+    tasks = [_make_task(_scenario(), _settings(), [0, 1, 2]), _make_task(_scenario(), _settings(), [3])]
+    calls: list[tuple[Any, ...]] = []
+    tr = _Tracker(tasks, expected_s=20.0, progress=lambda *a: calls.append(a), t0=0.0)
+    tr("chunk", 0, 1.0)        # runs 0-2 back, one of them collided
+    assert calls[-1][:3] == (3, 4, 1) and calls[-1][4] is not None and calls[-1][4] > 0
+    tr("chunk", 3, 0.0)
+    assert calls[-1][:3] == (4, 4, 1) and calls[-1][4] == 0.0

@@ -44,7 +44,8 @@ def cluster() -> Iterator[Any]:
     """A LocalCluster of 2 worker processes (one thread each), shared by this module's tests."""
     import logging
 
-    c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+    c = distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                 dashboard_address="127.0.0.1:0", scheduler_kwargs={"dashboard": False},
                                  silence_logs=logging.ERROR)
     try:
         yield c
@@ -134,3 +135,15 @@ def test_without_the_extra_the_message_says_what_to_install(tmp_path: Path, monk
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.returncode == 2 and "pip install 'mavguide[dask]'" in r.stderr and "Traceback" not in r.stderr
     assert not (tmp_path / "o").exists()
+
+
+def test_ctrl_c_stops_the_local_cluster_and_writes_nothing(tmp_path: Path) -> None:
+    from mc_interrupt import interrupt_after_first_line
+
+    out = tmp_path / "o"
+    first, code, err = interrupt_after_first_line(["montecarlo", "--runs", "8", "--dask", "local:2",
+                                                   "--out", str(out)])
+    assert "0/8 runs" in first, first          # the cluster is up and the campaign is flying
+    # the workers got the SIGINT too (the whole process group) and ignore it: no traceback from them
+    assert code == 130 and "interrupted" in err and "Traceback" not in err, err
+    assert list(out.iterdir()) == []

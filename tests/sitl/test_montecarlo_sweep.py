@@ -7,8 +7,6 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -76,20 +74,12 @@ def test_a_bad_set_is_a_clean_error_and_creates_nothing(tmp_path: Path, option: 
 
 
 def test_an_interrupted_sweep_leaves_no_output_folder(tmp_path: Path) -> None:
-    out = tmp_path / "o"
-    p = subprocess.Popen(
-        [sys.executable, "-m", "sitl.montecarlo_cli", "montecarlo-sweep", "--set", "perception_m=0,1.5",
-         "--runs", "2", "--max-time", "6", "--workers", "1", "--quiet", "--no-plots", "--out", str(out)],
-        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        assert p.stdout is not None
-        first = p.stdout.readline()          # the first campaign is done and written: the sweep is half way
-        assert first.startswith("[1/2]"), first
-        os.killpg(p.pid, signal.SIGINT)
-        err = p.communicate(timeout=60)[1]
-    finally:
-        if p.poll() is None:
-            p.kill()
-    assert p.returncode == 130 and "Traceback" not in err
+    from mc_interrupt import interrupt_after_first_line
+
+    first, code, err = interrupt_after_first_line(
+        ["montecarlo-sweep", "--set", "perception_m=0,1.5", "--runs", "2", "--max-time", "6",
+         "--workers", "1", "--quiet", "--no-plots", "--out", str(tmp_path / "o")],
+        cwd=tmp_path, stream="stdout")
+    assert first.startswith("[1/2]"), first    # the first campaign is done and written: half way
+    assert code == 130 and "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
