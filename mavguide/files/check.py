@@ -529,7 +529,10 @@ def _frames_json(f: Frames | None) -> dict[str, Any] | None:
 
 
 def _finding_json(f: Finding) -> dict[str, Any]:
-    return {"line": f.problem.line, "message": f.problem.message, "file": f.file}
+    out: dict[str, Any] = {"line": f.problem.line, "message": f.problem.message, "file": f.file}
+    if f.problem.json_path is not None:     # a QGroundControl .plan: the value concerned
+        out["json_path"] = f.problem.json_path
+    return out
 
 
 def _r(x: float | None, nd: int = 3) -> float | None:
@@ -828,7 +831,8 @@ def _fail(args: argparse.Namespace, message: str, problems: tuple[Problem, ...])
             json.dumps(
                 {
                     "error": _without_paths(args, message),
-                    "problems": [{"line": p.line, "message": p.message} for p in problems],
+                    "problems": [{"line": p.line, "message": p.message,
+                                  **({"json_path": p.json_path} if p.json_path else {})} for p in problems],
                 }
             )
         )

@@ -278,6 +278,13 @@ def test_the_service_flies_a_plans_own_fence() -> None:
     assert any("geofence of" in line for line in s.info)
 
 
+def test_check_json_names_the_json_path_of_a_plan_problem() -> None:
+    r = _check("--mission", str(HKU), "--fence", str(HKU), "--json")
+    assert r.returncode == 1
+    doc = json.loads(r.stdout)
+    assert {"line": 136, "json_path": "mission.items[0]"}.items() <= doc["problems"][0].items()
+
+
 def test_check_refuses_the_real_unflyable_plan_with_lines() -> None:
     r = _check("--mission", str(HKU), "--fence", str(HKU))
     assert r.returncode == 1 and "Traceback" not in r.stderr
