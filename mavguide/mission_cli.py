@@ -191,6 +191,9 @@ def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_
     try:
         conn = mavutil.mavlink_connection(connection, baud=baud, source_system=system_id,
                                           source_component=component_id, dialect="ardupilotmega")
+    except ModuleNotFoundError as e:   # a serial device without pyserial
+        raise CliError(f"cannot open {connection!r}: serial links need pyserial ({e.name} is not "
+                       "installed): pip install 'mavguide[serial]'", EXIT_USAGE) from None
     except Exception as e:  # pymavlink raises many types for a bad string or device
         raise CliError(f"cannot open {connection!r}: {e}", EXIT_USAGE) from None
     try:

@@ -139,6 +139,9 @@ class Link:
                 source_component=self.cfg.component_id, autoreconnect=False, retries=0,
                 dialect="ardupilotmega",   # no sleeping reconnects in pymavlink: see the module docstring
             )
+        except ModuleNotFoundError as e:   # a serial device without pyserial
+            raise LinkError(f"cannot open link {self.cfg.connection!r}: serial links need pyserial "
+                            f"({e.name} is not installed): pip install 'mavguide[serial]'") from None
         except Exception as e:  # pymavlink raises many types for a bad string or device
             raise LinkError(f"cannot open link {self.cfg.connection!r}: {e}") from None
         if self.cfg.signing_key_file is not None:

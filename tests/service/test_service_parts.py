@@ -651,3 +651,29 @@ def test_set_origin_parses_and_set_home_needs_it(tmp_path: Any) -> None:
     f.write_text("mission: {file: m.waypoints}\nvehicle: {set_home: true}\n")
     with pytest.raises(ConfigError, match="set_home needs set_origin"):
         load_service_config(f)
+
+
+def test_a_serial_link_without_pyserial_says_what_to_install(monkeypatch: pytest.MonkeyPatch) -> None:
+    """pyserial is the `serial` extra: without it, opening a serial device is a LinkError that says
+    which extra to install (pymavlink imports it only for serial devices)."""
+    import asyncio
+    import builtins
+
+    from mavguide.service.config import LinkConfig
+    from mavguide.service.link import Link, LinkError
+
+    real = builtins.__import__
+
+    def no_serial(name: str, *a: Any, **k: Any) -> Any:
+        if name == "serial" or name.startswith("serial."):
+            raise ModuleNotFoundError("No module named 'serial'", name="serial")
+        return real(name, *a, **k)
+
+    monkeypatch.setattr(builtins, "__import__", no_serial)
+
+    async def go() -> None:
+        link = Link(LinkConfig(connection="/dev/ttyS99", baud=57600), lambda m, t: None)
+        with pytest.raises(LinkError, match=r"pip install 'mavguide\[serial\]'"):
+            link.open()
+
+    asyncio.run(go())
