@@ -27,8 +27,10 @@ Decisions the paper leaves open (all tested in ``tests/guidance/test_obstacles.p
 
 Speed: :class:`ObstacleSet` stacks the faces of all obstacles, so one step costs one matrix-vector
 product plus exact distances only for the obstacles whose largest residual is within beta (boxes in
-closed form); the face selection (16)-(17) depends only on the leg and is memoised per leg. Plain
-tuples are stacked once and memoised; lists are stacked per call.
+closed form); the face selection (16)-(17) depends only on the leg and is memoised per leg, and so
+are the rows (18) of each set of perceived obstacles on a leg (with the fallback face where one is
+used: it is read off the step's residuals). Plain tuples are stacked once and memoised; lists are
+stacked per call.
 """
 
 from __future__ import annotations
@@ -90,13 +92,13 @@ def _distance_outside(poly: Polytope, p: FloatArray, s: FloatArray) -> float:
     dd = poly.distance_data
     i = int(s.argmax())
     si = float(s[i])
-    if np.all(s - si * dd.gram[:, i] <= dd.face_tol):
+    if (s - si * dd.gram[:, i] <= dd.face_tol).all():
         return si
     diff = (p - dd.center) - dd.edge_start           # (n_e, 3) p - e0, relative to the centroid
-    u = np.einsum("ij,ij->i", diff, dd.edge_dir)      # (p - e0).d
+    u = (diff * dd.edge_dir).sum(axis=1)              # (p - e0).d
     t = np.minimum(np.maximum(u / dd.d_dot_d, 0.0), 1.0)
     r = diff - t[:, None] * dd.edge_dir               # p - (e0 + t d), formed directly (no cancellation)
-    r2 = np.einsum("ij,ij->i", r, r)
+    r2 = (r * r).sum(axis=1)
     return math.sqrt(max(float(r2.min()), 0.0))
 
 
@@ -108,7 +110,7 @@ class ObstacleSet(Sequence[Polytope]):
     ObstacleSet to skip that. Indices are those of the sequence given.
     """
 
-    __slots__ = ("_polys", "A", "b", "starts", "stops", "is_box", "_tol", "_legs")
+    __slots__ = ("_polys", "A", "b", "starts", "stops", "is_box", "_tol", "_legs", "_rows")
 
     def __init__(self, obstacles: Iterable[Polytope]) -> None:
         self._polys = tuple(obstacles)
@@ -124,20 +126,51 @@ class ObstacleSet(Sequence[Polytope]):
         self._tol = _SIDE_TOL * (1.0 + np.abs(self.b))
         for arr in (self.A, self.b, self.starts, self.stops, self._tol):
             arr.setflags(write=False)
-        self._legs: dict[bytes, BoolArray] = {}
+        self._legs: dict[bytes, tuple[BoolArray, list[list[int]]]] = {}
+        self._rows: dict[tuple[bytes, tuple[int, ...]], ObstacleRows] = {}
 
     def both_outside(self, w_prev: FloatArray, w_next: FloatArray) -> BoolArray:
         """Per face: its closed external halfspace holds both waypoints (16)-(17), with the
         waypoint-on-the-plane tolerance; memoised per leg (a leg is flown for many steps)."""
-        key = w_prev.tobytes() + w_next.tobytes()
+        return self._leg(w_prev.tobytes() + w_next.tobytes(), w_prev, w_next)[0]
+
+    def _leg(self, key: bytes, w_prev: FloatArray, w_next: FloatArray) -> tuple[BoolArray, list[list[int]]]:
+        """both_outside for the leg ``key`` and, per obstacle, the local indices of its faces that hold."""
         hit = self._legs.get(key)
         if hit is None:
             lim = self.b - self._tol
-            hit = (self.A @ w_prev >= lim) & (self.A @ w_next >= lim)
-            hit.setflags(write=False)
+            both = (self.A @ w_prev >= lim) & (self.A @ w_next >= lim)
+            both.setflags(write=False)
+            bounds = zip(self.starts.tolist(), self.stops.tolist(), strict=True)
+            sel = [np.flatnonzero(both[a:z]).tolist() for a, z in bounds]
             if len(self._legs) >= _LEG_CACHE:
                 self._legs.clear()
-            self._legs[key] = hit
+                self._rows.clear()
+            hit = self._legs[key] = (both, sel)
+        return hit
+
+    def leg_rows(self, key: bytes, idx: list[int], sel: list[list[int]],
+                 pick: tuple[int, ...]) -> ObstacleRows:
+        """The rows (18) of the perceived obstacles ``idx`` on the leg ``key``: per obstacle its faces
+        ``sel`` that hold both waypoints, or when it has none the face ``pick`` (its local index, the
+        fallback; -1 where not needed). They depend on the leg, ``idx`` and ``pick`` only, so they
+        are memoised (read-only arrays)."""
+        mk = (key, tuple(idx) + pick)
+        hit = self._rows.get(mk)
+        if hit is None:
+            starts = self.starts.tolist()
+            local = [sel[i] if k < 0 else [k] for i, k in zip(idx, pick, strict=True)]
+            per = list(zip(idx, pick, local, strict=True))
+            ri = np.array([starts[i] + k for i, _, ks in per for k in ks], dtype=np.int64)
+            hit = ObstacleRows(self.A[ri], self.b[ri],
+                               np.array([i for i, _, ks in per for _ in ks], dtype=np.int64),
+                               np.array([k for ks in local for k in ks], dtype=np.int64),
+                               np.array([fb >= 0 for _, fb, ks in per for _ in ks], dtype=bool))
+            for arr in (hit.normals, hit.offsets, hit.obstacle_index, hit.row_index, hit.fallback):
+                arr.setflags(write=False)
+            if len(self._rows) >= _LEG_CACHE:
+                self._rows.clear()
+            self._rows[mk] = hit
         return hit
 
     @overload
@@ -277,24 +310,11 @@ def obstacle_constraints(
     idx = _perceived(obs, p, s_all, beta_m)
     if not idx:
         return ObstacleRows.empty()
-    both = obs.both_outside(np.asarray(w_prev_ned, dtype=float).reshape(3),
-                            np.asarray(w_next_ned, dtype=float).reshape(3))
-    rows: list[int] = []
-    owner: list[int] = []
-    local: list[int] = []
-    fallback: list[bool] = []
-    for i in idx:
-        a, z = int(obs.starts[i]), int(obs.stops[i])
-        sel = np.flatnonzero(both[a:z]).tolist()
-        fb = not sel
-        if fb:
-            sel = [int(np.argmax(s_all[a:z]))]
-        rows += [a + k for k in sel]
-        local += sel
-        owner += [i] * len(sel)
-        fallback += [fb] * len(sel)
-    ri = np.array(rows, dtype=np.int64)
-    return ObstacleRows(
-        obs.A[ri], obs.b[ri], np.array(owner, dtype=np.int64), np.array(local, dtype=np.int64),
-        np.array(fallback, dtype=bool),
-    )
+    wp = np.asarray(w_prev_ned, dtype=float).reshape(3)
+    wn = np.asarray(w_next_ned, dtype=float).reshape(3)
+    key = wp.tobytes() + wn.tobytes()
+    _, sel_leg = obs._leg(key, wp, wn)
+    # an obstacle without a face that holds both waypoints: its furthest-outside face (fallback)
+    starts, stops = obs.starts, obs.stops
+    pick = tuple(-1 if sel_leg[i] else int(np.argmax(s_all[starts[i]:stops[i]])) for i in idx)
+    return obs.leg_rows(key, idx, sel_leg, pick)

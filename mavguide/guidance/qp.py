@@ -18,7 +18,8 @@ Formulation (the paper's problem, rewritten exactly; see docs/guidance.md):
   against every row and the box first; on an axis where it is feasible it is the solution.
 * Warm active set (per axis): the active set of the previous step's answer, shifted by one step (the
   receding horizon), and the constraints the unconstrained optimum violates are tried as guesses (the
-  inverse of the dual system's block is cached per guessed set: sets recur). A guess is accepted
+  inverse of the dual system's block is cached per guessed set: sets recur; the cache is shared by
+  every MpcQp with the same matrices, e.g. each new Guidance of a campaign). A guess is accepted
   only with a KKT certificate for the hard QP: the equality-constrained solution on the guessed set is
   primal feasible, every multiplier has the right sign, and the multipliers of each slack's rows sum
   to less than the penalty (so it is the softened QP's optimum too). Otherwise PIQP solves the axis.
@@ -55,7 +56,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -80,17 +81,40 @@ _PAD_H = 1.0            # padding row 0 x <= 1: finite bound that cannot bind
 _BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
 _ACT_TOL = 1e-7         # a bound or row within this of binding belongs to the recorded active set
 _KKT_TOL = 1e-8         # primal and dual tolerance of the warm active-set certificate
+_FACE_CACHE = 64        # face sets whose bounds and slanted rows (_Rows) an MpcQp keeps
 _DUAL_CACHE = 256       # inverses of (A H^-1 A')_SS kept, keyed by the active set S
 _MISSING: Any = object()
 _PDAS_STEPS = 4         # primal-dual active-set steps tried after the two warm guesses
 # S, inv((A H^-1 A')_SS), (A H^-1 A')_S, (H^-1 A_S')', the rows of S of each slack that has some
 _DualEntry = tuple[npt.NDArray[np.intp], FloatArray, FloatArray, FloatArray, list[npt.NDArray[np.bool_]]]
+# the dual caches, one per (A H^-1, A H^-1 A') (bytes): an entry depends only on them and on S, so
+# every MpcQp with the same matrices (the same config's prediction and rho: each new Guidance of a
+# campaign or of the bench's laps) shares it; bounded like each cache (_DUAL_CACHE entries)
+_DUAL_CACHES: dict[bytes, dict[bytes, _DualEntry | None]] = {}
+_DUAL_CACHES_MAX = 8
 _NO_FACE = np.zeros((0, 0), dtype=bool)   # need_face without face rows (never indexed)
 _NO_FACE.setflags(write=False)
 _DAQP_INF = 1e30        # DAQP's infinity: a bound at or beyond it is no bound
 _DAQP_ITER = 1000       # DAQP's iteration limit on the coupled QP (then PIQP solves it)
 _DAQP_PRIMAL_TOL = 1e-9  # DAQP's primal feasibility tolerance (m; its default is 1e-6)
 _DAQP_FAILED = ("daqp-failed",)   # a _DaqpWork slot whose setup failed: PIQP only for that shape
+
+
+def _dual_cache(AHi: FloatArray, Mall: FloatArray) -> dict[bytes, _DualEntry | None]:
+    """The dual cache shared by every MpcQp whose A H^-1 and A H^-1 A' are these (see _DUAL_CACHES);
+    its entries are read only."""
+    key = AHi.tobytes() + Mall.tobytes()
+    cache = _DUAL_CACHES.get(key)
+    if cache is None:
+        if len(_DUAL_CACHES) >= _DUAL_CACHES_MAX:
+            _DUAL_CACHES.pop(next(iter(_DUAL_CACHES)))
+        cache = _DUAL_CACHES[key] = {}
+    return cache
+
+
+def _axes_index(axes: list[int]) -> slice | list[int]:
+    """``axes`` (sorted) as a slice when they are consecutive (N-E: 0:2), which indexes by views."""
+    return slice(axes[0], axes[-1] + 1) if axes and axes[-1] - axes[0] == len(axes) - 1 else axes
 
 
 def daqp_available() -> bool:
@@ -144,19 +168,38 @@ class QpSolution:
     solve_time_s: float
 
 
+class _FaceBlock(NamedTuple):
+    """The face rows (31) of the coupled problem over ``axes`` for every (face f, step i), row f N + i:
+    G = -[n_f,a W_i for a in axes] (n_f restricted to the axes); n_r: the normals with the other
+    components 0, so that n_r base_i is n_f . base_i on the axes; t_rep: theta_f per row."""
+
+    G: FloatArray
+    n_r: FloatArray
+    t_rep: FloatArray
+
+
 class _Rows:
     """The per-step row data shared by both formulations (a plain slotted class: built every step).
 
     base (N, 3): F z - W 1 u_{k-1}, the predicted positions for U = 0; lo, hi (3,): position bounds,
     r_min / r_max tightened by the axis-aligned faces (+e_a: y_a >= theta, -e_a: y_a <= -theta);
-    face_n (k, 3), face_t (k,): the other faces, face_n y >= face_t.
+    face_n (k, 3), face_t (k,): the other faces, face_n y >= face_t; face_reach (N, k): the smallest
+    n_f . (W U)_i over the input box (rowsum_i times min over the box of n_f . u); face_axes: per
+    such face, the axes whose normal component exceeds _ALIGN_TOL (the axes it couples);
+    face_blocks: per coupled axes, the constant parts of the face rows of the coupled problem
+    (:meth:`MpcQp._face_block`). All but base are shared by the steps with the same faces.
     """
 
-    __slots__ = ("base", "lo", "hi", "face_n", "face_t")
+    __slots__ = ("base", "lo", "hi", "face_n", "face_t", "face_reach", "face_axes", "face_blocks")
 
     def __init__(self, base: FloatArray, lo: FloatArray, hi: FloatArray, face_n: FloatArray,
-                 face_t: FloatArray) -> None:
+                 face_t: FloatArray, face_reach: FloatArray | None = None,
+                 face_axes: tuple[tuple[bool, ...], ...] = (),
+                 face_blocks: dict[tuple[int, ...], _FaceBlock] | None = None) -> None:
         self.base, self.lo, self.hi, self.face_n, self.face_t = base, lo, hi, face_n, face_t
+        self.face_reach = face_reach    # (N, k): min over the input box of n_f . (W U)_i
+        self.face_axes = face_axes      # per face of face_n: which axes its normal involves
+        self.face_blocks = {} if face_blocks is None else face_blocks   # per coupled axes (below)
 
 
 def _aligned_axis(nf: list[float]) -> int:
@@ -203,6 +246,8 @@ class MpcQp:
         L = np.linalg.cholesky(H)
         self._Hinv = np.linalg.solve(L.T, np.linalg.solve(L, np.eye(n)))
         self.u_min, self.u_max = input_bounds(config)
+        self._reach_hi = np.outer(self._rowsum, self.u_max)     # W U's largest and smallest rows (W >= 0)
+        self._reach_lo = np.outer(self._rowsum, self.u_min)
         self.penalty = float(config.slack_penalty)
         self._max_iter = int(config.qp_max_iter)
         self._solvers: dict[tuple[int, int], piqp.DenseSolver] = {}
@@ -212,7 +257,9 @@ class MpcQp:
         self._AHi = np.ascontiguousarray(Aall @ self._Hinv)  # A H^-1 (rows taken per guess)
         self._Mall = np.ascontiguousarray(self._AHi @ Aall.T)  # A H^-1 A' (dual Hessian), symmetric
         self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
-        self._dual_inv: dict[bytes, _DualEntry | None] = {}
+        self._dual_inv = _dual_cache(self._AHi, self._Mall)
+        self._faces: dict[bytes, tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                                       tuple[tuple[bool, ...], ...], dict[tuple[int, ...], _FaceBlock]]] = {}
         self._b_template = np.vstack([np.tile(self.u_max, (n, 1)), np.tile(-self.u_min, (n, 1)),
                                       np.zeros((2 * n, 3))])
         self._W2T = np.ascontiguousarray(2.0 * W.T)
@@ -300,6 +347,20 @@ class MpcQp:
     def _rows(self, base: FloatArray, normals: FloatArray, offsets: FloatArray) -> _Rows:
         if not offsets.shape[0]:
             return _Rows(base, self._lo0, self._hi0, normals, offsets)
+        key = normals.tobytes() + offsets.tobytes()      # the faces recur for many steps (a leg)
+        hit = self._faces.get(key)
+        if hit is None:
+            hit = self._face_bounds(normals, offsets)
+            if len(self._faces) >= _FACE_CACHE:
+                self._faces.clear()
+            self._faces[key] = hit
+        return _Rows(base, *hit)
+
+    def _face_bounds(self, normals: FloatArray, offsets: FloatArray
+                     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                                tuple[tuple[bool, ...], ...], dict[tuple[int, ...], _FaceBlock]]:
+        """lo, hi, face_n, face_t, face_reach, face_axes, face_blocks of :class:`_Rows` for these
+        faces (read-only arrays)."""
         lo, hi = list(self._r_min), list(self._r_max)
         other: list[int] = []
         for f, (nf, tf) in enumerate(zip(normals.tolist(), offsets.tolist(), strict=True)):
@@ -311,10 +372,15 @@ class MpcQp:
             else:                                  # -y_a >= theta
                 hi[a] = min(hi[a], -tf)
         if len(other) == normals.shape[0]:
-            face_n, face_t = normals, offsets
+            face_n, face_t = normals.copy(), offsets.copy()
         else:
             face_n, face_t = normals[other].reshape(-1, 3), offsets[other].reshape(-1)
-        return _Rows(base, np.array(lo), np.array(hi), face_n, face_t)
+        lo_gain = np.minimum(face_n * self.u_min, face_n * self.u_max).sum(axis=1)     # (k,)
+        arrays = (np.array(lo), np.array(hi), face_n, face_t, self._rowsum[:, None] * lo_gain[None, :])
+        for arr in arrays:
+            arr.setflags(write=False)
+        face_axes = tuple(tuple(abs(v) > _ALIGN_TOL for v in nf) for nf in face_n.tolist())
+        return (*arrays, face_axes, {})
 
     def violation(self, rows: _Rows, Y: FloatArray) -> float:
         """Largest violation (m) of a position or obstacle row by the predicted positions Y (N, 3)."""
@@ -362,11 +428,10 @@ class MpcQp:
         faces_ok = True
         need_face = _NO_FACE
         if rows.face_t.size:
-            faces_ok = bool(np.all(Yu @ rows.face_n.T >= rows.face_t[None, :] - _FEAS_TOL))
+            faces_ok = bool((Yu @ rows.face_n.T >= rows.face_t - _FEAS_TOL).all())
             # reach: min over the input box of face_n . Y_i
-            lo_gain = np.minimum(rows.face_n * umin, rows.face_n * umax).sum(axis=1)  # (k,)
-            reach_min = rows.base @ rows.face_n.T + self._rowsum[:, None] * lo_gain[None, :]
-            need_face = reach_min < rows.face_t[None, :]
+            assert rows.face_reach is not None                  # set with every face (_face_bounds)
+            need_face = rows.base @ rows.face_n.T + rows.face_reach < rows.face_t
         if faces_ok and all_ok:
             self._active = [None, None, None]
             return QpSolution(np.minimum(np.maximum(Uu[0], umin), umax), Uu, Yu, SolverStatus.UNCONSTRAINED,
@@ -377,7 +442,10 @@ class MpcQp:
             # the axes some needed slanted face couples (N and E for a vertical prism); the others
             # stay independent problems (normal components below _ALIGN_TOL count as zero)
             used = need_face.any(axis=0)
-            coupled = np.flatnonzero((np.abs(rows.face_n[used]) > _ALIGN_TOL).any(axis=0)).tolist()
+            used_l = cast(list[bool], used.tolist())
+            involved = [m for m, u in zip(rows.face_axes, used_l, strict=True) if u]
+            coupled = [a for a in range(3) if any(m[a] for m in involved)]
+            ax = _axes_index(coupled)
             # the coupled axes' problem without its face rows is separable: solved per axis, its
             # optimum is the coupled optimum when it satisfies the face rows (a relaxation's optimum
             # that is feasible), else the coupled QP is solved (PIQP). The relaxation is tried by
@@ -391,10 +459,10 @@ class MpcQp:
                 alone[coupled] = True
                 U1, calls1, iters1 = self._solve_axes(rows, c, alone, Uu, r_u)
             result = (U1, calls1, iters1)
-            if U1 is not None and not (relaxed and self._faces_hold(rows, U1, need_face, coupled)):
+            if U1 is not None and not (relaxed and self._faces_hold(rows, U1, rows.face_n[used][:, ax],
+                                                                      rows.face_t[used], ax)):
                 formulation = "coupled"
-                need_lo, need_hi = self._needed(rows)
-                G, h, sid = self._coupled_rows(rows, need_lo, need_hi, need_face, coupled)
+                G, h, sid = self._coupled_rows(rows, need_face, coupled)
                 Uc, calls2, iters2, by_daqp = self._solve_coupled(c, G, h, sid, coupled)
                 if by_daqp:
                     formulation = "coupled_daqp"
@@ -413,7 +481,7 @@ class MpcQp:
         Y = r[2 * n : 3 * n] + rows.hi
         viol = max(float(r[2 * n :].max()), 0.0)      # position rows (axis-aligned faces included)
         if rows.face_t.size:
-            viol = max(viol, float(np.max(rows.face_t[None, :] - Y @ rows.face_n.T)))
+            viol = max(viol, float((rows.face_t - Y @ rows.face_n.T).max()))
         status = SolverStatus.SOFTENED if viol > _SOFT_TOL else SolverStatus.SOLVED
         act = r >= -_ACT_TOL                # remember the active sets for the next step's guess
         for a in range(3):
@@ -448,20 +516,18 @@ class MpcQp:
             return None
         return x
 
-    def _faces_hold(self, rows: _Rows, U: FloatArray, need_face: npt.NDArray[np.bool_],
-                    axes: list[int]) -> bool:
-        """Whether the plan U satisfies every needed face row (31) of the coupled problem, n_f restricted
-        to the coupled axes as there: theta_f - n_f . y_i <= _FEAS_TOL."""
-        used = need_face.any(axis=0)
-        Fa = rows.face_n[used][:, axes]
-        Ua = np.minimum(np.maximum(U[:, axes], self.u_min[axes]), self.u_max[axes])
-        Y = rows.base[:, axes] + self._W @ Ua
-        return bool((rows.face_t[used][None, :] - Y @ Fa.T).max() <= _FEAS_TOL)
+    def _faces_hold(self, rows: _Rows, U: FloatArray, face_n: FloatArray, face_t: FloatArray,
+                    ax: slice | list[int]) -> bool:
+        """Whether the plan U satisfies the needed faces' rows (31) of the coupled problem (``face_n``:
+        their normals restricted to the coupled axes ``ax``, as there): theta_f - n_f . y_i <= _FEAS_TOL."""
+        Ua = np.minimum(np.maximum(U[:, ax], self.u_min[ax]), self.u_max[ax])
+        Y = rows.base[:, ax] + self._W @ Ua
+        return bool((face_t - Y @ face_n.T).max() <= _FEAS_TOL)
 
     def _needed(self, rows: _Rows) -> tuple[npt.NDArray[np.bool_], npt.NDArray[np.bool_]]:
         """Exact pruning: (need_lo, need_hi), the position rows some admissible U can violate."""
-        need_hi = rows.base + np.outer(self._rowsum, self.u_max) > rows.hi
-        need_lo = rows.base + np.outer(self._rowsum, self.u_min) < rows.lo
+        need_hi = rows.base + self._reach_hi > rows.hi
+        need_lo = rows.base + self._reach_lo < rows.lo
         return need_lo, need_hi
 
     def _solve_axes(self, rows: _Rows, c: FloatArray, ok_axis: npt.NDArray[np.bool_], Uu: FloatArray,
@@ -596,37 +662,60 @@ class MpcQp:
         groups = [m for m in ((S >= 2 * n) & (S < 3 * n), S >= 3 * n) if m.any()]
         return S, inv, M_S, self._AHi.take(S, axis=0), groups
 
-    def _coupled_rows(self, rows: _Rows, need_lo: npt.NDArray[np.bool_], need_hi: npt.NDArray[np.bool_],
-                      need_face: npt.NDArray[np.bool_], axes: list[int]
+    def _coupled_rows(self, rows: _Rows, need_face: npt.NDArray[np.bool_], axes: list[int]
                       ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.intp]]:
         """The rows of the coupled problem over x = [U_a for a in axes] as ``G x <= h`` with the slack
         id of each row (2q + 1: upper position rows of axis q, 2q: lower ones, 2 len(axes): faces):
-        the needed position rows (30) and face rows (31), ``-(n_f . W_i U) <= n_f . base_i - theta_f``
-        with n_f restricted to the coupled axes."""
+        the needed position rows (30) (:meth:`_needed`, on these axes) and face rows (31),
+        ``-(n_f . W_i U) <= n_f . base_i - theta_f`` with n_f restricted to the coupled axes."""
         n = self.n
         na = len(axes)
-        Gs: list[FloatArray] = []
-        hs: list[FloatArray] = []
-        sid: list[int] = []
-        for q, a in enumerate(axes):
-            for need, sign, k in ((need_hi[:, a], 1.0, 2 * q + 1), (need_lo[:, a], -1.0, 2 * q)):
-                idx = np.flatnonzero(need)
-                if idx.size:
-                    R = np.zeros((idx.size, na * n))
-                    R[:, q * n : (q + 1) * n] = sign * self._W[idx]
-                    Gs.append(R)
-                    hs.append(rows.hi[a] - rows.base[idx, a] if sign > 0 else rows.base[idx, a] - rows.lo[a])
-                    sid += [k] * idx.size
-        for f in range(rows.face_t.size):
-            it = np.flatnonzero(need_face[:, f])
-            if it.size:
-                nf = rows.face_n[f]
-                Gs.append(np.hstack([-nf[a] * self._W[it] for a in axes]))
-                hs.append(rows.base[it][:, axes] @ nf[axes] - rows.face_t[f])
-                sid += [2 * na] * it.size
-        if not Gs:
-            return np.zeros((0, na * n)), np.zeros(0), np.zeros(0, dtype=np.intp)
-        return np.vstack(Gs), np.concatenate(hs), np.array(sid, dtype=np.intp)
+        # the face rows of every face at once, in the order (face, step): the needed (step i, face f)
+        flat = np.flatnonzero(need_face.T)                              # f N + i
+        ax = _axes_index(axes)
+        mf = flat.size
+        m_pos = 0
+        pos: list[tuple[npt.NDArray[np.intp], float, int, int]] = []
+        need_lo, need_hi = self._needed(rows)
+        if need_hi[:, ax].any() or need_lo[:, ax].any():                # the position box: seldom
+            for q, a in enumerate(axes):
+                for need, sign, k in ((need_hi[:, a], 1.0, 2 * q + 1), (need_lo[:, a], -1.0, 2 * q)):
+                    idx = np.flatnonzero(need)
+                    if idx.size:
+                        pos.append((idx, sign, q, k))
+                        m_pos += idx.size
+        m = m_pos + mf
+        G = np.zeros((m, na * n)) if m_pos else np.empty((m, na * n))
+        h = np.empty(m)
+        sid = np.full(m, 2 * na, dtype=np.intp)
+        r0 = 0
+        for idx, sign, q, k in pos:
+            a = axes[q]
+            r1 = r0 + idx.size
+            G[r0:r1, q * n : (q + 1) * n] = sign * self._W[idx]
+            h[r0:r1] = rows.hi[a] - rows.base[idx, a] if sign > 0 else rows.base[idx, a] - rows.lo[a]
+            sid[r0:r1] = k
+            r0 = r1
+        if mf:
+            # -(n_f . W_i U) <= n_f . base_i - theta_f, n_f restricted to the coupled axes
+            fb = self._face_block(rows, tuple(axes))
+            G[r0:] = fb.G[flat]
+            h[r0:] = (fb.n_r @ rows.base.T).reshape(-1)[flat] - fb.t_rep[flat]
+        return G, h, sid
+
+    def _face_block(self, rows: _Rows, axes: tuple[int, ...]) -> _FaceBlock:
+        """The constant face rows of the coupled problem over ``axes`` (:class:`_FaceBlock`), made
+        once per face set and axes."""
+        fb = rows.face_blocks.get(axes)
+        if fb is None:
+            n = self.n
+            k = rows.face_t.size
+            nfa = rows.face_n[:, list(axes)]                                     # (k, na)
+            G = (-nfa[:, None, :, None] * self._W[None, :, None, :]).reshape(k * n, len(axes) * n)
+            n_r = np.zeros((k, 3))
+            n_r[:, list(axes)] = nfa
+            fb = rows.face_blocks[axes] = _FaceBlock(G, n_r, np.repeat(rows.face_t, n))
+        return fb
 
     def _daqp_workspace(self, axes: tuple[int, ...], mb: int) -> _DaqpWork | None:
         """The DAQP model for the coupled QP over ``axes`` with a bucket of ``mb`` rows, set up on
@@ -689,23 +778,28 @@ class MpcQp:
         # the KKT certificate of the hard QP (a strictly convex QP: then x is its optimum), with the
         # multipliers lr >= 0 of the rows from DAQP; the box by the natural residual
         # x - clip(x - g, lo, ub) = 0 (stationarity, the box, its multipliers' signs and complementary
-        # slackness at once, g the gradient of the Lagrangian without the box). Written so that a NaN
-        # anywhere fails a comparison.
+        # slackness at once, g the gradient of the Lagrangian without the box). A NaN in x or in the
+        # multipliers makes d NaN and fails the first test (then the lists below hold no NaN).
         lr = lam[nv : nv + m]
-        tol = _KKT_TOL * (1.0 + float(np.abs(w.f).max()))
+        f = w.f
+        tol = _KKT_TOL * (1.0 + max(float(f.max()), -float(f.min())))
         X = x.reshape(na, n)
-        g = (X @ self._H).reshape(-1) + w.f                     # H symmetric, block diagonal
+        g = (X @ self._H).reshape(-1) + f                       # H symmetric, block diagonal
         if m:
             g += lr @ G
-        nat = float(np.abs(x - np.minimum(np.maximum(x - g, w.bl[:nv]), bu[:nv])).max())
-        if not nat <= tol:
+        d = x - np.minimum(np.maximum(x - g, w.bl[:nv]), bu[:nv])
+        if not max(float(d.max()), -float(d.min())) <= tol:
             return None, iters
         if m:
-            res = G @ x - h                                     # <= 0: the rows hold
-            lr_sum = np.bincount(sid, weights=lr)               # per slack: below the penalty
-            if not (float(res.max()) <= _KKT_TOL and float(lr.min()) >= -tol
-                    and abs(float(lr @ res)) <= _KKT_TOL * (1.0 + float(np.abs(lr).sum()))
-                    and float(lr_sum.max()) < self.penalty):
+            res = (G @ x - h).tolist()                          # <= 0: the rows hold
+            lrl = lr.tolist()
+            lr_sum = [0.0] * (2 * na + 1)                       # per slack: below the penalty
+            for k, v in zip(sid.tolist(), lrl, strict=True):
+                lr_sum[k] += v
+            if not (max(res) <= _KKT_TOL and min(lrl) >= -tol
+                    and abs(math.fsum(a * b for a, b in zip(lrl, res, strict=True)))
+                    <= _KKT_TOL * (1.0 + math.fsum(abs(v) for v in lrl))
+                    and max(lr_sum) < self.penalty):
                 return None, iters
         return X.T.copy(), iters
 
