@@ -69,6 +69,7 @@ integrator absorbing the difference between MOT_THST_HOVER and the true hover th
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -397,6 +398,14 @@ class Autopilot:
     RTL_NEAR_HOME_M = 1.0
     BRAKE_ACCEL_MPS2 = 5.0
     LOITER_ACCEL_MPS2 = 2.5
+    #: HEARTBEAT.autopilot (MAV_AUTOPILOT_ARDUPILOTMEGA)
+    MAV_AUTOPILOT = 3
+    #: the custom_mode numbers of MAV_CMD_NAV_LAND, _RETURN_TO_LAUNCH and _LOITER_UNLIM
+    NAV_MODES = {"LAND": int(Mode.LAND), "RTL": int(Mode.RTL), "LOITER": int(Mode.LOITER)}
+    #: STATUSTEXT only on channels that heard a MAV_TYPE_GCS heartbeat (PX4); ArduPilot: everywhere
+    STATUSTEXT_NEEDS_GCS = False
+    #: LAND and RTL disarm as soon as the land detector says landed (ArduCopter)
+    DISARM_ON_LAND_COMPLETE = True
 
     def __init__(
         self,
@@ -513,6 +522,23 @@ class Autopilot:
         return MAV_STATE_ACTIVE if self.armed else MAV_STATE_STANDBY
 
     @property
+    def custom_mode(self) -> int:
+        """HEARTBEAT.custom_mode: the Copter mode number."""
+        return int(self.mode)
+
+    @property
+    def mode_name(self) -> str:
+        return Mode(self.mode).name
+
+    def param_wire(self, name: str) -> float:
+        """PARAM_VALUE.param_value of ``name`` (ArduPilot: the value as a float)."""
+        return float(self.params[name])
+
+    def param_set_wire(self, name: str, wire_value: float) -> bool:
+        """PARAM_SET with PARAM_SET.param_value as it came on the wire."""
+        return self.param_set(name, float(wire_value))
+
+    @property
     def landed_state(self) -> int:
         """MAV_LANDED_STATE (see the module docstring)."""
         s = self._state
@@ -560,7 +586,6 @@ class Autopilot:
 
     def arm(self, arm: bool, force_param: float = 0.0) -> int:
         """MAV_CMD_COMPONENT_ARM_DISARM: returns a MAV_RESULT (STATUSTEXT with the reason on refusal)."""
-        s = self._state
         if arm:
             if self.armed:
                 return MAV_RESULT_ACCEPTED
@@ -577,27 +602,39 @@ class Autopilot:
                 if self.mode in REQUIRES_POSITION and not self.position_ok:
                     self._say(MAV_SEVERITY_CRITICAL, "Arm: Mode requires position")
                     return MAV_RESULT_FAILED
-            self.armed = True
-            self.armed_at_s = s.t_s if s is not None else 0.0
-            self.arm_count += 1
-            self.spool = 0.0
-            self.unlimited = False
-            self.land_complete = True
-            if s is not None and (self.origin_set or not self.no_gps):  # no location, no home
-                self.home_ned = s.p_ned.copy()
-                self.home_set = True
-                self.home_changed = True
-            self._idle_since = None
-            self._enter_mode()
-            self._say(MAV_SEVERITY_INFO, "Arming motors")
+            self._arm_now("Arming motors")
             return MAV_RESULT_ACCEPTED
+        return self._disarm_command(
+            force_param, "Disarm: vehicle is flying (force with 21196)", MAV_RESULT_FAILED, "Disarming motors"
+        )
+
+    def _disarm_command(self, force_param: float, refused: str, refused_result: int, text: str) -> int:
+        """Disarm on the ground, or anywhere with the force magic; else ``refused`` (a STATUSTEXT)."""
+        s = self._state
         if not self.armed:
             return MAV_RESULT_ACCEPTED
         if s is not None and not s.landed and force_param != FORCE_DISARM_MAGIC:
-            self._say(MAV_SEVERITY_CRITICAL, "Disarm: vehicle is flying (force with 21196)")
-            return MAV_RESULT_FAILED
-        self._disarm("Disarming motors")
+            self._say(MAV_SEVERITY_CRITICAL, refused)
+            return refused_result
+        self._disarm(text)
         return MAV_RESULT_ACCEPTED
+
+    def _arm_now(self, text: str) -> None:
+        """Arm: the motors' state from zero, home where the vehicle is, the mode entered afresh."""
+        s = self._state
+        self.armed = True
+        self.armed_at_s = s.t_s if s is not None else 0.0
+        self.arm_count += 1
+        self.spool = 0.0
+        self.unlimited = False
+        self.land_complete = True
+        if s is not None and (self.origin_set or not self.no_gps):  # no location, no home
+            self.home_ned = s.p_ned.copy()
+            self.home_set = True
+            self.home_changed = True
+        self._idle_since = None
+        self._enter_mode()
+        self._say(MAV_SEVERITY_INFO, text)
 
     def takeoff(self, alt_m: float) -> int:
         """MAV_CMD_NAV_TAKEOFF in GUIDED: climb to ``alt_m`` above home and hold."""
@@ -806,7 +843,12 @@ class Autopilot:
         landed_long = self._landed_since is not None and s.t_s - self._landed_since >= self.LAND_DETECT_S
 
         mode = self.mode
-        if mode in (Mode.LAND, Mode.RTL) and landed_long and (mode == Mode.LAND or self._rtl_phase == "land"):
+        if (
+            self.DISARM_ON_LAND_COMPLETE
+            and mode in (Mode.LAND, Mode.RTL)
+            and landed_long
+            and (mode == Mode.LAND or self._rtl_phase == "land")
+        ):
             self._disarm("Land complete: disarming")
             return self._out(quat_from_euler(0.0, 0.0, yaw), 0.0, 0.0)
 
@@ -1014,3 +1056,429 @@ class Autopilot:
             self._rtl_phase = "land"
             self._p_target[:2] = self.home_ned[:2]
         return self._hold(s, dt, target, self.params["WPNAV_SPEED"] / 100.0, self.LOITER_ACCEL_MPS2)
+
+
+# --- the PX4 personality (``mavguide-sitl --autopilot px4``) -------------------------------------------
+# Measured on PX4 SITL with SIH (PX4 main of 2026-03-02, airframe 10040 sihsim_quadx; docs/sitl.md,
+# "PX4 personality"); [S] = read in PX4's source, path in PX4-Autopilot.
+
+MAV_AUTOPILOT_PX4 = 12
+MAV_STATE_UNINIT = 0
+MAV_STATE_CRITICAL = 5
+MAV_MODE_FLAG_AUTO_ENABLED = 4
+MAV_TYPE_GCS = 6
+
+PX4_MAIN_MANUAL = 1
+PX4_MAIN_ALTCTL = 2
+PX4_MAIN_POSCTL = 3
+PX4_MAIN_AUTO = 4
+PX4_MAIN_OFFBOARD = 6
+PX4_MAIN_STABILIZED = 7
+PX4_SUB_AUTO_LOITER = 3
+PX4_SUB_AUTO_RTL = 5
+PX4_SUB_AUTO_LAND = 6
+
+
+def px4_custom_mode(main: int, sub: int = 0) -> int:
+    """PX4's HEARTBEAT.custom_mode: the main mode in byte 2, the sub mode in byte 3 (px4_custom_mode.h)."""
+    return ((int(sub) & 0xFF) << 24) | ((int(main) & 0xFF) << 16)
+
+
+class Px4Mode(IntEnum):
+    """The PX4 modes the personality knows, as their custom_mode (heartbeat) values."""
+
+    MANUAL = px4_custom_mode(PX4_MAIN_MANUAL)
+    ALTCTL = px4_custom_mode(PX4_MAIN_ALTCTL)
+    POSCTL = px4_custom_mode(PX4_MAIN_POSCTL)
+    AUTO_LOITER = px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LOITER)
+    AUTO_RTL = px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_RTL)
+    AUTO_LAND = px4_custom_mode(PX4_MAIN_AUTO, PX4_SUB_AUTO_LAND)
+    OFFBOARD = px4_custom_mode(PX4_MAIN_OFFBOARD)
+    STABILIZED = px4_custom_mode(PX4_MAIN_STABILIZED)
+
+
+#: what each PX4 mode flies with here (the controllers are the ArduCopter personality's own)
+_PX4_BEHAVIOUR = {
+    Px4Mode.MANUAL: Mode.STABILIZE,
+    Px4Mode.ALTCTL: Mode.STABILIZE,
+    Px4Mode.STABILIZED: Mode.STABILIZE,
+    Px4Mode.POSCTL: Mode.LOITER,
+    Px4Mode.AUTO_LOITER: Mode.LOITER,
+    Px4Mode.AUTO_RTL: Mode.RTL,
+    Px4Mode.AUTO_LAND: Mode.LAND,
+    Px4Mode.OFFBOARD: Mode.GUIDED_NOGPS,
+}
+_PX4_NEEDS_POSITION = frozenset({Px4Mode.POSCTL, Px4Mode.AUTO_LOITER, Px4Mode.AUTO_RTL, Px4Mode.AUTO_LAND})
+_PX4_MANUAL_MODES = frozenset({Px4Mode.MANUAL, Px4Mode.ALTCTL, Px4Mode.POSCTL, Px4Mode.STABILIZED})
+_PX4_AUTO_MODES = frozenset({Px4Mode.AUTO_LOITER, Px4Mode.AUTO_RTL, Px4Mode.AUTO_LAND})
+
+#: measured: EKF origin 0.77 s after boot, LOCAL_POSITION_NED streaming before the first heartbeat
+#: (~1 s), "Ready for takeoff!" within a few seconds (arming worked at ~5 s)
+PX4_TIMELINE = BootTimeline(origin_s=0.77, prearm_s=4.0, position_s=0.5)
+#: measured: the first HOME_POSITION carries time_usec ~2.17 s after boot
+PX4_HOME_S = 2.17
+PX4_RTL_MIN_DIST_M = 10.0
+#: [S] Commander runs its health and arming checks (the offboard signal among them) every 100 ms
+PX4_CHECK_PERIOD_S = 0.1
+
+
+def px4_param_specs() -> dict[str, ParamSpec]:
+    """PX4's parameters the personality uses, with the defaults read back from PX4 SITL (SIH)."""
+    return {
+        "MAV_SYS_ID": ParamSpec(1, PARAM_INT32, 1, 250, "MAVLink system id (applied at boot)"),
+        "COM_OF_LOSS_T": ParamSpec(
+            1.0, PARAM_REAL32, 0.0, 60.0, "s: an offboard setpoint older = signal lost"
+        ),
+        "COM_OBL_RC_ACT": ParamSpec(
+            0, PARAM_INT32, 0, 5, "offboard loss: 0 Position, 1 Altitude, 2 Manual (no RC: NAV_RCL_ACT), "
+            "3 Return, 4 Land, 5 Hold"
+        ),
+        "NAV_RCL_ACT": ParamSpec(2, PARAM_INT32, 1, 3, "manual control lost: 1 Hold, 2 Return, 3 Land"),
+        "COM_RC_IN_MODE": ParamSpec(1, PARAM_INT32, 0, 4, "manual control source (none connected here)"),
+        "COM_RCL_EXCEPT": ParamSpec(0, PARAM_INT32, 0, 31, "RC loss exceptions (not modelled)"),
+        "NAV_DLL_ACT": ParamSpec(0, PARAM_INT32, 0, 0, "data link loss action (0: disabled)"),
+        "COM_FAIL_ACT_T": ParamSpec(5.0, PARAM_REAL32, 0.0, 25.0, "s of Hold before a failsafe action "
+                                    "(not applied to offboard loss)"),
+        "COM_SPOOLUP_TIME": ParamSpec(1.0, PARAM_REAL32, 0.0, 30.0, "s; gates manual throttle and auto "
+                                      "take-off only, not OFFBOARD"),
+        "COM_DISARM_PRFLT": ParamSpec(10.0, PARAM_REAL32, -1.0, 20.0, "s armed without take-off -> disarm"),
+        "COM_DISARM_LAND": ParamSpec(2.0, PARAM_REAL32, -1.0, 20.0, "s after landing detected -> disarm"),
+        "COM_ARM_WO_GPS": ParamSpec(1, PARAM_INT32, 0, 2, "arming without GPS allowed"),
+        "MAV_FWDEXTSP": ParamSpec(1, PARAM_INT32, 0, 1, "1: SET_ATTITUDE_TARGET is accepted"),
+        "MPC_THR_HOVER": ParamSpec(0.5, PARAM_REAL32, 0.125, 0.6875, "hover thrust of the position "
+                                   "modes (not used in OFFBOARD)"),
+        "RTL_RETURN_ALT": ParamSpec(30.0, PARAM_REAL32, 2.0, 150.0, "m above home on the way back"),
+    }
+
+
+def _int32_as_float(v: int) -> float:
+    return float(struct.unpack("<f", struct.pack("<i", int(v)))[0])
+
+
+def _float_as_int32(f: float) -> int:
+    return int(struct.unpack("<i", struct.pack("<f", float(f)))[0])
+
+
+class Px4Autopilot(Autopilot):
+    """PX4 as measured on PX4 SITL with SIH (docs/sitl.md, "PX4 personality"), on the same controllers.
+
+    * HEARTBEAT: autopilot 12, custom_mode = main mode << 16 | sub mode << 24, boot mode AUTO.LOITER
+      (Hold) with base_mode 29; system_status UNINIT while the checks fail, STANDBY when they pass
+      ([S] streams/HEARTBEAT.hpp), ACTIVE armed, CRITICAL in a failsafe.
+    * MAV_CMD_DO_SET_MODE(param1 base mode with CUSTOM_MODE_ENABLED, param2 main, param3 sub).
+      Disarmed, OFFBOARD is accepted with no setpoint stream (the user-intended mode, no fallback).
+      Armed, OFFBOARD needs the offboard signal.
+    * The offboard signal: the last SET_ATTITUDE_TARGET with the attitude or the body rates not
+      ignored is younger than COM_OF_LOSS_T (1 s), checked every 100 ms. Arming in OFFBOARD without it
+      is TEMPORARILY_REJECTED ("Arming denied: Resolve system health failures first"); arming in other
+      modes does not need it. Armed in OFFBOARD without it: the mode falls back (COM_OBL_RC_ACT; 0-2
+      with no RC are replaced by NAV_RCL_ACT, default Return) at the next check, without
+      COM_FAIL_ACT_T's delay, "Failsafe activated"; the fallback clears when the signal returns (the
+      user-intended mode stays OFFBOARD) and after a disarm.
+    * SET_ATTITUDE_TARGET (MAV_FWDEXTSP 1) counts as the stream in any mode, flies only in OFFBOARD:
+      the attitude unless bit 7, the body rates unless both roll and pitch rate bits are set; thrust is
+      the normalized collective thrust straight to the motors: not clamped by the autopilot (the
+      ATTITUDE_TARGET echo shows |thrust|, the motors saturate at 0 and 1), no hover rescaling, no
+      tilt compensation, no arming delay and no spool-up.
+    * Auto-disarm: COM_DISARM_PRFLT (+ COM_SPOOLUP_TIME) armed on the ground without a take-off;
+      COM_DISARM_LAND after "Landing detected" (1 s on the ground after a flight): "Disarmed by landing".
+    * STATUSTEXT only to GCS-type heartbeat peers (the link); INT32 parameters byte-wise in
+      PARAM_VALUE / PARAM_SET.
+    """
+
+    MAV_AUTOPILOT = MAV_AUTOPILOT_PX4
+    NAV_MODES = {
+        "LAND": int(Px4Mode.AUTO_LAND), "RTL": int(Px4Mode.AUTO_RTL), "LOITER": int(Px4Mode.AUTO_LOITER)
+    }
+    STATUSTEXT_NEEDS_GCS = True
+    DISARM_ON_LAND_COMPLETE = False
+
+    def __init__(
+        self,
+        params: dict[str, float] | None = None,
+        timeline: BootTimeline | None = None,
+    ) -> None:
+        specs = px4_param_specs()
+        hover = float((params or {}).get("MPC_THR_HOVER", specs["MPC_THR_HOVER"].default))
+        super().__init__(hover_throttle_param=hover, timeline=timeline or PX4_TIMELINE, arming_delay_s=0.0)
+        # the controllers' own settings (internal, ArduCopter names): thrust is thrust, no angle boost,
+        # no spool-up, no ArduCopter idle disarm (PX4's own below)
+        internal = {"GUID_OPTIONS": 8.0, "ATC_ANGLE_BOOST": 0.0, "MOT_SPOOL_TIME": 0.0, "DISARM_DELAY": 0.0}
+        self.params.update(internal)
+        self.specs = specs
+        for k, s in specs.items():
+            self.params[k] = float(s.default)
+        for k, v in (params or {}).items():
+            self.param_set(k, v)
+        self.sysid = int(self.params["MAV_SYS_ID"])
+        #: the user-intended mode and the failsafe fallback (None: none active)
+        self.px4_mode = Px4Mode.AUTO_LOITER
+        self.fallback: Px4Mode | None = None
+        self.mode = _PX4_BEHAVIOUR[self.px4_mode]
+        #: simulated time of the last SET_ATTITUDE_TARGET that counts as the offboard stream
+        self.offboard_sp_s = -math.inf
+        self.offboard_signal_ok = False
+        self._offboard_attitude = False
+        self._next_check_s = 0.0
+        self.origin_set_at_s = math.nan
+        self.home_set_at_s = math.nan
+        self._said_preflight = False
+        self._took_off = False
+        self._ground_since: float | None = None
+        self._landing_detected_s: float | None = None
+
+    # --- identity -------------------------------------------------------------------------------
+    @property
+    def nav_mode(self) -> Px4Mode:
+        """The live mode (the fallback while one is active)."""
+        return self.fallback if self.fallback is not None else self.px4_mode
+
+    @property
+    def custom_mode(self) -> int:
+        return int(self.nav_mode)
+
+    @property
+    def mode_name(self) -> str:
+        name = self.nav_mode.name
+        return name.replace("_", ".", 1) if self.nav_mode in _PX4_AUTO_MODES else name
+
+    @property
+    def base_mode(self) -> int:
+        m = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+        if self.armed:
+            m |= MAV_MODE_FLAG_SAFETY_ARMED
+        nav = self.nav_mode
+        if nav in _PX4_MANUAL_MODES:
+            m |= MAV_MODE_FLAG_MANUAL_INPUT_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED
+        elif nav in _PX4_AUTO_MODES:
+            m |= MAV_MODE_FLAG_AUTO_ENABLED | MAV_MODE_FLAG_STABILIZE_ENABLED | MAV_MODE_FLAG_GUIDED_ENABLED
+        elif nav == Px4Mode.OFFBOARD and self._offboard_attitude:
+            m |= MAV_MODE_FLAG_STABILIZE_ENABLED  # [S] control_mode.cpp: attitude control enabled
+        return m
+
+    @property
+    def system_status(self) -> int:
+        if self.armed:
+            return MAV_STATE_CRITICAL if self.fallback is not None else MAV_STATE_ACTIVE
+        return MAV_STATE_STANDBY if self._arm_denied() is None else MAV_STATE_UNINIT
+
+    @property
+    def landed_state(self) -> int:
+        if not self.armed or not self._took_off or self._landing_detected_s is not None:
+            return MAV_LANDED_STATE_ON_GROUND
+        if self.mode == Mode.LAND or (self.mode == Mode.RTL and self._rtl_phase == "land"):
+            return MAV_LANDED_STATE_LANDING
+        return MAV_LANDED_STATE_IN_AIR
+
+    # --- parameters -------------------------------------------------------------------------------
+    def param_set(self, name: str, value: float) -> bool:
+        if not super().param_set(name, value):
+            return False
+        if name == "MPC_THR_HOVER":
+            self.params["MOT_THST_HOVER"] = self.params[name]
+        elif name == "RTL_RETURN_ALT":
+            self.params["RTL_ALT"] = self.params[name] * 100.0
+        return True
+
+    def param_wire(self, name: str) -> float:
+        """PX4 sends INT32 parameters byte-wise: the int's bytes in the float field."""
+        if self.specs[name].mav_type == PARAM_INT32:
+            return _int32_as_float(int(self.params[name]))
+        return float(self.params[name])
+
+    def param_set_wire(self, name: str, wire_value: float) -> bool:
+        spec = self.specs.get(name)
+        if spec is not None and spec.mav_type == PARAM_INT32:
+            return self.param_set(name, float(_float_as_int32(wire_value)))
+        return self.param_set(name, float(wire_value))
+
+    # --- modes ------------------------------------------------------------------------------------
+    def _fly(self, mode: Px4Mode) -> None:
+        behaviour = _PX4_BEHAVIOUR[mode]
+        st = self._state
+        if mode == Px4Mode.AUTO_RTL and st is not None:
+            # [S] navigator/rtl_params.c: within RTL_MIN_DIST (10 m) of home the return altitude is
+            # only what the RTL_CONE_ANG (45 deg) cone asks, not RTL_RETURN_ALT
+            dist = float(np.linalg.norm(st.p_ned[:2] - self.home_ned[:2]))
+            alt = self.params["RTL_RETURN_ALT"]
+            if dist < PX4_RTL_MIN_DIST_M:
+                alt = min(alt, max(float(self.home_ned[2] - st.p_ned[2]), dist))
+            self.params["RTL_ALT"] = alt * 100.0
+        if behaviour != self.mode:
+            self.mode = behaviour
+            self._enter_mode()
+
+    def set_mode(self, number: int) -> int:
+        """A PX4 custom_mode value: ACCEPTED or TEMPORARILY_REJECTED (Commander's answers)."""
+        try:
+            mode = Px4Mode(int(number))
+        except ValueError:
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        if mode in _PX4_NEEDS_POSITION and not self.position_ok:
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        if mode == Px4Mode.OFFBOARD and self.armed and not self.offboard_signal_ok:
+            return MAV_RESULT_TEMPORARILY_REJECTED
+        self.px4_mode = mode
+        self.fallback = None
+        self._fly(mode)
+        return MAV_RESULT_ACCEPTED
+
+    def set_px4_mode(self, base_mode: float, main: float, sub: float) -> int:
+        """MAV_CMD_DO_SET_MODE as PX4 reads it: param1 base mode, param2 main mode, param3 sub mode."""
+        vals = (base_mode, main, sub)
+        if not all(math.isfinite(v) for v in vals) or not int(base_mode) & MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+            return MAV_RESULT_UNSUPPORTED
+        main_i = int(main)
+        return self.set_mode(px4_custom_mode(main_i, int(sub) if main_i == PX4_MAIN_AUTO else 0))
+
+    def _arm_denied(self) -> str | None:
+        if not self.prearm_ok:
+            return "Resolve system health failures first"
+        if self.px4_mode == Px4Mode.OFFBOARD and not self.offboard_signal_ok:
+            return "Resolve system health failures first"
+        if self.px4_mode in _PX4_NEEDS_POSITION and not self.position_ok:
+            return "Resolve system health failures first"
+        return None
+
+    def arm(self, arm: bool, force_param: float = 0.0) -> int:
+        if arm:
+            if self.armed:
+                return MAV_RESULT_ACCEPTED
+            why = None if force_param == FORCE_DISARM_MAGIC else self._arm_denied()
+            if why is not None:
+                self._say(MAV_SEVERITY_CRITICAL, f"Arming denied: {why}")
+                return MAV_RESULT_TEMPORARILY_REJECTED
+            self._took_off = False
+            self._ground_since = None
+            self._landing_detected_s = None
+            self._arm_now("Armed by external command")
+            return MAV_RESULT_ACCEPTED
+        return self._disarm_command(
+            force_param, "Disarming denied: not landed", MAV_RESULT_TEMPORARILY_REJECTED,
+            "Disarmed by external command",
+        )
+
+    def _disarm(self, text: str) -> None:
+        super()._disarm(text)
+        self.fallback = None
+        self._fly(self.px4_mode)  # the heartbeat shows the user-intended mode again
+
+    def takeoff(self, alt_m: float) -> int:
+        return MAV_RESULT_UNSUPPORTED  # AUTO.TAKEOFF is not modelled
+
+    # --- SET_ATTITUDE_TARGET ----------------------------------------------------------------------
+    def attitude_target(
+        self, type_mask: int, q: npt.ArrayLike, body_rates: npt.ArrayLike, thrust: float
+    ) -> bool:
+        if self.params["MAV_FWDEXTSP"] < 1:
+            return False
+        use_att = not type_mask & ATTITUDE_IGNORE
+        both = BODY_ROLL_RATE_IGNORE | BODY_PITCH_RATE_IGNORE
+        use_rates = (type_mask & both) != both
+        q_ = np.asarray(q, dtype=float).reshape(4)
+        rates = np.asarray(body_rates, dtype=float).reshape(3)
+        if not (use_att or use_rates) or not math.isfinite(thrust):
+            return False
+        if use_att and (not np.all(np.isfinite(q_)) or float(np.linalg.norm(q_)) < 1e-6):
+            return False
+        if use_rates and not np.all(np.isfinite(rates)):
+            return False
+        self.offboard_sp_s = self._state.t_s if self._state is not None else 0.0
+        self._offboard_attitude = bool(use_att)
+        if self.nav_mode != Px4Mode.OFFBOARD:
+            return True  # [S] only counts as "stream present" outside OFFBOARD
+        self._att_rates_only = not use_att
+        self._att_rates = np.zeros(3) if not use_rates else rates.copy()
+        if type_mask & BODY_YAW_RATE_IGNORE:
+            self._att_rates[2] = 0.0
+        if use_att:
+            self._att_q = q_ / np.linalg.norm(q_)
+        elif self._submode != "angle":
+            self._att_q = self.q_target.copy()
+        self._att_use_thrust = True
+        self._att_thrust = float(thrust)
+        self._att_time_s = self.offboard_sp_s
+        self._submode = "angle"
+        return True
+
+    def _angle(self, s: VehicleState, dt: float, yaw: float) -> Actuation:
+        """OFFBOARD attitude: the last setpoint held (the offboard check, not a timeout, ends it)."""
+        if self._att_rates_only:
+            self._att_q = _quat_integrate_body_rates(self._att_q, self._att_rates, dt)
+        t = self._att_thrust
+        return self._out(self._att_q, abs(t), t)
+
+    # --- the control step -------------------------------------------------------------------------
+    def _check_ekf(self, s: VehicleState) -> None:
+        tl = self.timeline
+        if not self._said_preflight:
+            self._said_preflight = True
+            self._say(MAV_SEVERITY_CRITICAL, "Preflight Fail: heading estimate not stable")
+        if not self.ekf_ready and s.t_s >= tl.position_s:
+            self.ekf_ready = True
+        if not self.origin_set and s.t_s >= tl.origin_s:
+            self.origin_set = True
+            self.origin_changed = True
+            self.origin_set_at_s = s.t_s
+        if not self.home_set and self.origin_set and s.t_s >= max(PX4_HOME_S, tl.origin_s):
+            self.home_ned = s.p_ned.copy()
+            self.home_set = True
+            self.home_changed = True
+            self.home_set_at_s = s.t_s
+        if not self.prearm_ok and self.origin_set and s.t_s >= tl.prearm_s:
+            self.prearm_ok = True
+            self._say(MAV_SEVERITY_INFO, "Ready for takeoff!")
+
+    def _offboard_loss_mode(self) -> Px4Mode:
+        act = int(self.params["COM_OBL_RC_ACT"])
+        if act <= 2:  # Position / Altitude / Manual need manual control; there is none: NAV_RCL_ACT
+            rcl = int(self.params["NAV_RCL_ACT"])
+            return {1: Px4Mode.AUTO_LOITER, 3: Px4Mode.AUTO_LAND}.get(rcl, Px4Mode.AUTO_RTL)
+        return {3: Px4Mode.AUTO_RTL, 4: Px4Mode.AUTO_LAND}.get(act, Px4Mode.AUTO_LOITER)
+
+    def _check_offboard(self, s: VehicleState) -> None:
+        """Commander's 10 Hz check: the offboard signal, and the mode fallback it drives."""
+        if s.t_s < self._next_check_s:
+            return
+        self._next_check_s = (math.floor(s.t_s / PX4_CHECK_PERIOD_S + 1e-9) + 1) * PX4_CHECK_PERIOD_S
+        self.offboard_signal_ok = s.t_s - self.offboard_sp_s < self.params["COM_OF_LOSS_T"]
+        want = None
+        if self.armed and self.px4_mode == Px4Mode.OFFBOARD and not self.offboard_signal_ok:
+            want = self._offboard_loss_mode()
+        if want != self.fallback:
+            if want is not None and self.fallback is None:
+                self._say(MAV_SEVERITY_CRITICAL, "Failsafe activated")
+            self.fallback = want
+            self._fly(self.nav_mode)
+
+    def update(self, s: VehicleState) -> Actuation:
+        if self._state is not None:
+            self._check_offboard(s)
+        act = super().update(s)
+        if self.armed:
+            self._auto_disarm(s)
+            if not self.armed:
+                return self._out(quat_from_euler(0.0, 0.0, euler_from_quat(s.q_frd2ned)[2]), 0.0, 0.0)
+        return act
+
+    def _auto_disarm(self, s: VehicleState) -> None:
+        """COM_DISARM_PRFLT without a take-off, COM_DISARM_LAND after a landing ([S] Commander.cpp)."""
+        if not s.landed:
+            self._took_off = True
+            self._ground_since = None
+            self._landing_detected_s = None
+            return
+        if self._ground_since is None:
+            self._ground_since = s.t_s
+        armed_at = self.armed_at_s if self.armed_at_s is not None else s.t_s
+        if not self._took_off:
+            prflt = self.params["COM_DISARM_PRFLT"]
+            if prflt > 0 and s.t_s - armed_at >= prflt + self.params["COM_SPOOLUP_TIME"]:
+                self._disarm("Disarmed by auto preflight disarming")
+            return
+        if self._landing_detected_s is None and s.t_s - self._ground_since >= self.LAND_DETECT_S:
+            self._landing_detected_s = s.t_s
+            self._say(MAV_SEVERITY_INFO, "Landing detected")
+        land = self.params["COM_DISARM_LAND"]
+        if self._landing_detected_s is not None and land >= 0 and s.t_s - self._landing_detected_s >= land:
+            self._disarm("Disarmed by landing")

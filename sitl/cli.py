@@ -187,13 +187,14 @@ def _jump(text: str) -> Any:
 
 
 def _param(text: str) -> tuple[str, float]:
-    from sitl.autopilot import default_param_specs
+    from sitl.autopilot import default_param_specs, px4_param_specs
 
     name, sep, value = text.partition("=")
     name = name.strip().upper()
     if not sep:
         raise argparse.ArgumentTypeError(f"'{text}': expected NAME=VALUE, e.g. GUID_OPTIONS=8")
-    specs = default_param_specs()
+    # both personalities' names; run_sitl checks the name belongs to the --autopilot chosen
+    specs = {**default_param_specs(), **px4_param_specs()}
     if name not in specs:
         raise argparse.ArgumentTypeError(
             f"'{text}': unknown parameter {name} (known: {', '.join(sorted(specs))})"
@@ -242,6 +243,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         metavar="LAT,LON,ALT",
         help="home, the start location on the ground: degrees, degrees, metres AMSL (default "
         "-35.363261,149.165230,584); the EKF origin is set near it (see --origin-offset)",
+    )
+    p.add_argument(
+        "--autopilot",
+        choices=("ardupilot", "px4"),
+        default="ardupilot",
+        help="the autopilot personality: ArduCopter (default) or PX4 as measured on PX4 SITL with SIH "
+        "(HEARTBEAT autopilot 12, PX4's modes and OFFBOARD rules, the onboard link's streams from boot; "
+        "docs/sitl.md); default home then PX4's, 47.3977379,8.5455963,489",
     )
     p.add_argument(
         "--seed", type=_seed, default=0, help="seed of the drawn vehicle and of the gusts (default 0)"
@@ -379,9 +388,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument(
         "--heading",
         type=_heading,
-        default=-4.7,
+        default=None,
         metavar="DEG",
-        help="initial heading in degrees (default -4.7, as measured)",
+        help="initial heading in degrees (default -4.7, as measured; --autopilot px4: -0.1)",
     )
     r.add_argument(
         "--no-yaw-reset",
@@ -574,11 +583,22 @@ def _load_store_files(args: argparse.Namespace) -> dict[str, Any]:
 
 def run_sitl(args: argparse.Namespace) -> int:
     """The real-time SITL (the default command)."""
+    from sitl.autopilot import px4_param_specs
     from sitl.groundtruth import LogError
     from sitl.link import SigningKeyError, load_signing_key
-    from sitl.server import DEFAULT_HOME, Sitl, SitlConfig, fmt_info
+    from sitl.server import DEFAULT_HOME, PX4_HOME, Sitl, SitlConfig, fmt_info
 
-    home = args.home or DEFAULT_HOME
+    px4 = args.autopilot == "px4"
+    home = args.home or (PX4_HOME if px4 else DEFAULT_HOME)
+    if px4 and args.no_gps:
+        print("mavguide-sitl: error: --no-gps is ArduCopter's (--autopilot ardupilot)", file=sys.stderr)
+        return 2
+    px4_names = set(px4_param_specs())
+    wrong = sorted(n for n, _ in args.param if (n in px4_names) != px4)
+    if wrong:
+        print(f"mavguide-sitl: error: --param {', '.join(wrong)}: not a parameter of --autopilot "
+              f"{args.autopilot}", file=sys.stderr)
+        return 2
     if args.tcp_drop_at and args.tcp is None:
         print("mavguide-sitl: error: --tcp-drop-at needs --tcp HOST:PORT (it drops the TCP connection)",
               file=sys.stderr)
@@ -624,6 +644,7 @@ def run_sitl(args: argparse.Namespace) -> int:
         faults=faults,
         signing_key=key,
         no_gps=args.no_gps,
+        autopilot=args.autopilot,
         **stored,
     )
     try:

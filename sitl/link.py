@@ -92,6 +92,7 @@ from sitl.autopilot import (
     MAV_SEVERITY_WARNING,
     Autopilot,
     Event,
+    Px4Autopilot,
     VehicleState,
     euler_from_quat,
 )
@@ -131,6 +132,25 @@ STREAM_GROUPS: dict[int, tuple[int, ...]] = {
     ML.MAV_DATA_STREAM_EXTRA2: (ML.MAVLINK_MSG_ID_VFR_HUD,),
     ML.MAV_DATA_STREAM_EXTRA3: (ML.MAVLINK_MSG_ID_SYSTEM_TIME, ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE),
 }
+
+#: PX4's onboard link (mode Onboard, UDP 14580 -> 14540) streams these from boot without being asked
+#: (measured on PX4 SITL with SIH over 5 s: LOCAL_POSITION_NED 29.8 Hz, ATTITUDE 91, ATTITUDE_QUATERNION
+#: 45.6, ATTITUDE_TARGET 9.8, GLOBAL_POSITION_INT 34.6, SYS_STATUS 4.8, EXTENDED_SYS_STATE 4.8,
+#: HOME_POSITION 0.4, VFR_HUD 9.8); GPS_GLOBAL_ORIGIN only when the origin is set, and on request
+PX4_ONBOARD_RATES_HZ: dict[int, float] = {
+    ML.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
+    ML.MAVLINK_MSG_ID_SYS_STATUS: 5.0,
+    ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 30.0,
+    ML.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 35.0,
+    ML.MAVLINK_MSG_ID_ATTITUDE: 90.0,
+    ML.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 45.0,
+    ML.MAVLINK_MSG_ID_ATTITUDE_TARGET: 10.0,
+    ML.MAVLINK_MSG_ID_VFR_HUD: 10.0,
+    ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
+    ML.MAVLINK_MSG_ID_HOME_POSITION: 0.4,
+}
+#: [S] PX4's mavlink_receiver: a MAV_TYPE_GCS heartbeat counts for this long (HEARTBEAT_TIMEOUT_US)
+PX4_GCS_HEARTBEAT_TIMEOUT_S = 2.5
 
 # messages MAV_CMD_REQUEST_MESSAGE can produce beyond the streams
 _ON_REQUEST = (ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION,)
@@ -194,6 +214,8 @@ class Channel:
         self.default_rates_hz = dict(DEFAULT_RATES_HZ if default_rates_hz is None else default_rates_hz)
         self.intervals: dict[int, float | None] = {}
         self.next_due: dict[int, float] = {}
+        #: simulated time of the last MAV_TYPE_GCS heartbeat heard here (PX4 sends STATUSTEXT after one)
+        self.gcs_heard_s = -math.inf
         self.reset_streams()
         self.sent = 0
         self.send_errors = 0
@@ -460,7 +482,12 @@ class Link:
         self.origin = origin
         self.gcs_heartbeats = bool(gcs_heartbeats)
         self._gcs_next_s = OTHER_GCS_PHASE_S
-        rates = DEFAULT_RATES_HZ if stream_defaults else ASKED_ONLY_RATES_HZ
+        #: the PX4 personality (sitl.autopilot.Px4Autopilot)
+        self.px4 = isinstance(autopilot, Px4Autopilot)
+        if self.px4:
+            rates = PX4_ONBOARD_RATES_HZ
+        else:
+            rates = DEFAULT_RATES_HZ if stream_defaults else ASKED_ONLY_RATES_HZ
         self.sysid = autopilot.sysid
         #: the mission, fence and rally storage (kept across reboots) and the protocol over it
         self.store = store if store is not None else MissionStore()
@@ -648,7 +675,11 @@ class Link:
 
     def _handle(self, ch: Channel, m: Any) -> None:
         t = m.get_type()
-        if t == "HEARTBEAT" or not self._for_us(m):
+        if t == "HEARTBEAT":
+            if int(m.type) == ML.MAV_TYPE_GCS:
+                ch.gcs_heard_s = self._vs.t_s if self._vs is not None else 0.0
+            return
+        if not self._for_us(m):
             return
         if t == "COMMAND_LONG":
             self._command(
@@ -656,6 +687,13 @@ class Link:
             )
         elif t == "COMMAND_INT":
             self._command(ch, m, int(m.command), [m.param1, m.param2, m.param3, m.param4, m.x, m.y, m.z])
+        elif t == "SET_MODE" and isinstance(self.ap, Px4Autopilot):
+            # [S] PX4's mavlink_receiver turns SET_MODE into MAV_CMD_DO_SET_MODE(base, main, sub)
+            cm = int(m.custom_mode)
+            main, sub = float((cm >> 16) & 0xFF), float((cm >> 24) & 0xFF)
+            result = self.ap.set_px4_mode(float(m.base_mode), main, sub)
+            ch.send(ch.mav.command_ack_encode(
+                ML.MAV_CMD_DO_SET_MODE, result, 0, 0, m.get_srcSystem(), m.get_srcComponent()))
         elif t == "SET_MODE":
             result = self._set_mode(int(m.base_mode), float(m.custom_mode))
             ch.send(
@@ -671,23 +709,23 @@ class Link:
                     self._vs.t_s, int(m.type_mask), tuple(m.q), rates, float(m.thrust), ok
                 )
         elif t == "PARAM_REQUEST_LIST":
-            names = sorted(self.ap.params)
+            names = sorted(self.ap.specs)
             for i, name in enumerate(names):
                 ch.send(self._param_value(name, i, len(names)))
         elif t == "PARAM_REQUEST_READ":
-            names = sorted(self.ap.params)
+            names = sorted(self.ap.specs)
             name = _param_name(m.param_id)
             if int(m.param_index) >= 0:
                 if int(m.param_index) < len(names):
                     name = names[int(m.param_index)]
                 else:
                     return
-            if name in self.ap.params:
+            if name in self.ap.specs:
                 ch.send(self._param_value(name, names.index(name), len(names)))
         elif t == "PARAM_SET":
             name = _param_name(m.param_id)
-            if self.ap.param_set(name, float(m.param_value)):
-                names = sorted(self.ap.params)
+            if self.ap.param_set_wire(name, float(m.param_value)):
+                names = sorted(self.ap.specs)
                 msg = self._param_value(name, names.index(name), len(names))
                 for c in self.channels:
                     c.send(msg)
@@ -791,6 +829,8 @@ class Link:
 
     def _run_command(self, ch: Channel, cmd: int, p: list[float]) -> int:
         now = self._vs.t_s if self._vs is not None else 0.0
+        if cmd == ML.MAV_CMD_DO_SET_MODE and isinstance(self.ap, Px4Autopilot):
+            return self.ap.set_px4_mode(p[0], p[1], p[2])
         if cmd == ML.MAV_CMD_DO_SET_MODE:
             return self._set_mode(int(p[0]) if math.isfinite(p[0]) else 0, p[1])
         if cmd == ML.MAV_CMD_COMPONENT_ARM_DISARM:
@@ -802,11 +842,11 @@ class Link:
         if cmd == ML.MAV_CMD_NAV_TAKEOFF:
             return self.ap.takeoff(float(p[6]))
         if cmd == ML.MAV_CMD_NAV_LAND:
-            return self.ap.set_mode(9)
+            return self.ap.set_mode(self.ap.NAV_MODES["LAND"])
         if cmd == ML.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            return self.ap.set_mode(6)
+            return self.ap.set_mode(self.ap.NAV_MODES["RTL"])
         if cmd == ML.MAV_CMD_NAV_LOITER_UNLIM:
-            return self.ap.set_mode(5)
+            return self.ap.set_mode(self.ap.NAV_MODES["LOITER"])
         if cmd == ML.MAV_CMD_SET_MESSAGE_INTERVAL:
             msg_id = int(p[0]) if math.isfinite(p[0]) else -1
             if msg_id not in DEFAULT_RATES_HZ or not math.isfinite(p[1]):
@@ -849,7 +889,11 @@ class Link:
     # --- sending ----------------------------------------------------------------------------------
     def _statustext(self, ev: Event) -> None:
         msg = self.channels[0].mav.statustext_encode(ev.severity, ev.text.encode()[:50])
+        now = self._vs.t_s if self._vs is not None else 0.0
         for c in self.channels:
+            # PX4 ([S] STATUSTEXT.hpp, is_gcs_connected): only where a GCS heartbeat was heard lately
+            if self.ap.STATUSTEXT_NEEDS_GCS and now - c.gcs_heard_s > PX4_GCS_HEARTBEAT_TIMEOUT_S:
+                continue
             c.send(msg)
 
     def _send_now(self, ch: Channel, msg_id: int) -> None:
@@ -860,7 +904,7 @@ class Link:
     def _param_value(self, name: str, index: int, count: int) -> Any:
         spec = self.ap.specs[name]
         return self.channels[0].mav.param_value_encode(
-            name.encode(), float(self.ap.params[name]), spec.mav_type, count, index
+            name.encode(), self.ap.param_wire(name), spec.mav_type, count, index
         )
 
     def send_events(self, vs: VehicleState, events: list[Event]) -> None:
@@ -937,9 +981,9 @@ class Link:
         if msg_id == ML.MAVLINK_MSG_ID_HEARTBEAT:
             return mav.heartbeat_encode(
                 ML.MAV_TYPE_QUADROTOR,
-                ML.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                ap.MAV_AUTOPILOT,
                 ap.base_mode,
-                int(ap.mode),
+                ap.custom_mode,
                 ap.system_status,
                 3,
             )
@@ -1007,17 +1051,22 @@ class Link:
         if msg_id == ML.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
             if not ap.origin_set:
                 return None
+            # PX4: the time (since boot) the origin was set, as measured; ArduPilot: the time now
+            t_us = (int(ap.origin_set_at_s * 1e6) if isinstance(ap, Px4Autopilot)
+                    else int((self.unix_boot_s + vs.t_s) * 1e6))
             return mav.gps_global_origin_encode(
                 int(round(o.lat_deg * 1e7)),
                 int(round(o.lon_deg * 1e7)),
                 int(round(o.alt_m * 1000)),
-                int((self.unix_boot_s + vs.t_s) * 1e6),
+                t_us,
             )
         if msg_id == ML.MAVLINK_MSG_ID_HOME_POSITION:
             if not (ap.home_set and ap.origin_set):
                 return None
             h = ap.home_ned
             lat, lon, alt = ned_to_lla(h, o)
+            h_us = (int(ap.home_set_at_s * 1e6) if isinstance(ap, Px4Autopilot)
+                    else int((self.unix_boot_s + vs.t_s) * 1e6))
             return mav.home_position_encode(
                 int(round(lat * 1e7)),
                 int(round(lon * 1e7)),
@@ -1029,7 +1078,7 @@ class Link:
                 0.0,
                 0.0,
                 0.0,
-                int((self.unix_boot_s + vs.t_s) * 1e6),
+                h_us,
             )
         # everything below needs the position estimate
         if not ap.ekf_ready:

@@ -62,7 +62,7 @@ import select
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -80,7 +80,7 @@ from sitl.autopilot import (
     Actuation,
     Autopilot,
     BootTimeline,
-    Mode,
+    Px4Autopilot,
     VehicleState,
     quat_from_euler,
 )
@@ -92,6 +92,7 @@ from sitl.params import (
     DRAG_SITL_N_PER_MPS,
     TRUE_HOVER_PER_MOT_THST_HOVER,
     VehicleParams,
+    nominal_params,
     params_for_seed,
     sitl_params,
 )
@@ -102,6 +103,13 @@ FloatArray = npt.NDArray[np.float64]
 LOCAL_POSITION_NED_ID = ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED
 
 DEFAULT_HOME = GeoOrigin(-35.363261, 149.165230, 584.0)
+#: PX4 SITL's home (measured HOME_POSITION: 47.3977379, 8.5455963; the origin's altitude 489.056 m)
+PX4_HOME = GeoOrigin(47.3977379, 8.5455963, 489.0)
+#: PX4 SITL's heading at start (measured: -0.1 deg, about north)
+PX4_HEADING_DEG = -0.1
+AUTOPILOTS = ("ardupilot", "px4")
+#: PX4 SIH quad's hover thrust: 1 kg x 9.80665 / (4 x SIH_T_MAX 5 N)
+PX4_SIH_HOVER_THRUST = 9.80665 / 20.0
 DEFAULT_UDP = ("127.0.0.1", 5760)
 AUTOPILOT_RATE_HZ = 100.0
 STATUS_PERIOD_S = 10.0  # wall time between progress lines
@@ -147,7 +155,8 @@ class SitlConfig:
     gcs_heartbeats: bool = True
     #: MOT_THST_HOVER equal to the true hover throttle (default: true = 0.94 x MOT_THST_HOVER)
     hover_param_exact: bool = False
-    heading_deg: float = DEFAULT_HEADING_DEG
+    #: None: the autopilot's own (ArduCopter -4.7 deg, PX4 -0.1 deg)
+    heading_deg: float | None = None
     #: the EKF yaw error and its in-flight reset 3.5 s after arming
     yaw_reset: bool = True
     arming_delay_s: float = ARMING_DELAY_S
@@ -165,6 +174,18 @@ class SitlConfig:
     mission_items: Sequence[StoredItem] = ()
     fence_items: Sequence[StoredItem] = ()
     rally_items: Sequence[StoredItem] = ()
+    #: the autopilot personality (``--autopilot``): "ardupilot" (ArduCopter) or "px4"
+    autopilot: str = "ardupilot"
+
+
+def px4_sih_params() -> VehicleParams:
+    """A vehicle that flies like PX4 SIH's quad (sihsim_quadx: 1 kg, 4 x 5 N at full thrust, so it
+    hovers at 9.81 / 20 = 0.490, measured 0.488-0.493; linear drag SIH_KDV 1 N s/m, measured: pitch
+    -10 deg for 2 s gives 1.49 m/s). The physics' ESC assumes the paper frame's full-throttle thrust,
+    so this is that frame with the mass that hovers at 0.490 and the drag per kilogram of SIH."""
+    base = nominal_params()
+    mass = PX4_SIH_HOVER_THRUST * base.full_throttle_thrust_n / base.gravity_mps2
+    return replace(base, mass_kg=mass, drag_n_per_mps=mass * 1.0, drag_vertical_n_per_mps=mass * 1.0)
 
 
 def _disturbance(cfg: SitlConfig) -> Callable[[float], FloatArray | None]:
@@ -219,18 +240,28 @@ class Sitl:
     def __init__(self, cfg: SitlConfig, out: TextIO | None = None) -> None:
         self.cfg = cfg
         self.out = out or sys.stdout
-        base = sitl_params(cfg.drag_n_per_mps)
+        if cfg.autopilot not in AUTOPILOTS:
+            raise ValueError(f"autopilot {cfg.autopilot!r}: expected one of {', '.join(AUTOPILOTS)}")
+        self.px4 = cfg.autopilot == "px4"
+        if self.px4 and cfg.no_gps:
+            raise ValueError("the PX4 personality has no --no-gps mode")
+        #: the heading reported at boot
+        self.heading_deg = (cfg.heading_deg if cfg.heading_deg is not None
+                            else PX4_HEADING_DEG if self.px4 else DEFAULT_HEADING_DEG)
+        base = px4_sih_params() if self.px4 else sitl_params(cfg.drag_n_per_mps)
         self.vehicle: VehicleParams = params_for_seed(cfg.seed, base) if cfg.uncertainty else base
         self.dt_s = DEFAULT_DT_S
         self.decim = max(1, round(1.0 / (AUTOPILOT_RATE_HZ * self.dt_s)))
         #: the EKF origin's NED position relative to home, and the origin itself
         self.origin_offset_ned, self._yaw_err = origin_offset_and_yaw_error(cfg)
+        if self.px4:
+            self._yaw_err = 0.0  # ArduPilot's EKF3 in-flight yaw alignment is not PX4's
         # the heading is what the vehicle REPORTS at boot: the true one is off by the EKF's yaw error
         self.quad = QuadBatch(
             [self.vehicle],
             GAINS[cfg.gains],
             self.dt_s,
-            q0_frd2ned=quat_from_euler(0.0, 0.0, np.radians(cfg.heading_deg) - self._yaw_err),
+            q0_frd2ned=quat_from_euler(0.0, 0.0, np.radians(self.heading_deg) - self._yaw_err),
         )
         self.yaw_error_at_start_rad = self._yaw_err
         lat, lon, alt = ned_to_lla(self.origin_offset_ned, cfg.home)
@@ -264,7 +295,7 @@ class Sitl:
                 signing_key=cfg.signing_key,
                 say=self.say,
                 stream_defaults=cfg.stream_defaults,
-                gcs_heartbeats=cfg.gcs_heartbeats,
+                gcs_heartbeats=cfg.gcs_heartbeats and not self.px4,  # ArduPilot forwards them
                 store=self.store,
                 tcp=cfg.tcp,
             )
@@ -279,7 +310,7 @@ class Sitl:
         self._step_i = 0
         self._next_due = 0.0
         self._inside: dict[int, float] = {}
-        self._last_mode = self.ap.mode
+        self._last_mode = self.ap.custom_mode
         self._last_armed = False
         self.lagging = False
         self.max_lag_s = 0.0
@@ -298,6 +329,9 @@ class Sitl:
         return true_hover if self.cfg.hover_param_exact else true_hover / TRUE_HOVER_PER_MOT_THST_HOVER
 
     def _new_autopilot(self, params: dict[str, float]) -> Autopilot:
+        if self.cfg.autopilot == "px4":
+            tl = BootTimeline.all_at(self.cfg.ekf_delay_s) if self.cfg.ekf_delay_s is not None else None
+            return Px4Autopilot(params=params, timeline=tl)
         return Autopilot(
             hover_throttle_param=round(self.mot_thst_hover, 4),
             params=params,
@@ -334,7 +368,7 @@ class Sitl:
             "origin_offset_ned": [float(x) for x in self.origin_offset_ned],
             "ekf_origin": [self.ekf_origin.lat_deg, self.ekf_origin.lon_deg, self.ekf_origin.alt_m],
             "frame": "p_ned: NED around home (ground D = 0); LOCAL_POSITION_NED = p_ned - origin_offset_ned",
-            "heading_deg": self.cfg.heading_deg,
+            "heading_deg": self.heading_deg,
             "yaw_error_deg": math.degrees(self.yaw_error_at_start_rad),
             "timeline_s": [self.timeline.origin_s, self.timeline.prearm_s, self.timeline.position_s],
             "arming_delay_s": self.cfg.arming_delay_s,
@@ -344,6 +378,7 @@ class Sitl:
             "faults": self.cfg.faults.describe(),
             "signing": self.cfg.signing_key is not None,
             "no_gps": self.cfg.no_gps,
+            **({"autopilot": "px4"} if self.px4 else {}),
         }
 
     @property
@@ -443,12 +478,12 @@ class Sitl:
             if self.log is not None:
                 self.log.event(vs.t_s, ev.text)
         self.link.send_events(self.reported_state() if faults.position_jumps else vs, events)
-        if self.ap.mode != self._last_mode or self.ap.armed != self._last_armed:
-            text = f"mode {Mode(self.ap.mode).name}, {'armed' if self.ap.armed else 'disarmed'}"
+        if self.ap.custom_mode != self._last_mode or self.ap.armed != self._last_armed:
+            text = f"mode {self.ap.mode_name}, {'armed' if self.ap.armed else 'disarmed'}"
             self.say(text)
             if self.log is not None:
                 self.log.event(vs.t_s, text)
-            self._last_mode, self._last_armed = self.ap.mode, self.ap.armed
+            self._last_mode, self._last_armed = self.ap.custom_mode, self.ap.armed
         if self.cfg.obstacles:
             self._check_obstacles(vs)
 
@@ -502,7 +537,7 @@ class Sitl:
                 qb.w_frd[0],
                 self._q_t[0],
                 float(self._thr[0]),
-                int(self.ap.mode),
+                self.ap.custom_mode,
                 self.ap.armed,
                 bool(qb.landed[0]),
             )
@@ -579,7 +614,7 @@ class Sitl:
         """The progress line printed every STATUS_PERIOD_S of wall time."""
         p = self.quad.p_ned[0]
         return (
-            f"status: {Mode(self.ap.mode).name}, {'armed' if self.ap.armed else 'disarmed'}, "
+            f"status: {self.ap.mode_name}, {'armed' if self.ap.armed else 'disarmed'}, "
             f"p_ned ({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}) m, {rate:.1f} x real time, "
             f"{self.link.rx_count} messages received"
         )
@@ -622,6 +657,17 @@ def fmt_info(cfg: SitlConfig, vehicle: VehicleParams, sitl: Sitl) -> str:
     """One line that describes the simulated vehicle (printed at start)."""
     o = sitl.origin_offset_ned
     tl = sitl.timeline
+    if sitl.px4:
+        return (
+            f"SITL vehicle: PX4 personality (PX4 SIH quad, true hover thrust {vehicle.hover_throttle:.3f}), "
+            f"{'drawn from Table 1 with seed ' + str(cfg.seed) if cfg.uncertainty else 'nominal'}, "
+            f"wind {tuple(cfg.wind_ned)} N, gusts {'on' if cfg.gusts else 'off'}, speedup {cfg.speedup:g}, "
+            f"home {cfg.home.lat_deg:.7f},{cfg.home.lon_deg:.7f},{cfg.home.alt_m:g}, "
+            f"heading {sitl.heading_deg:g} deg, "
+            f"EKF origin {o[0]:+.2f},{o[1]:+.2f},{o[2]:+.2f} m NED from home, "
+            "the onboard link's streams from boot, no arming delay, STATUSTEXT only to GCS heartbeats, "
+            f"signing {'on (commands need a signature)' if cfg.signing_key is not None else 'off'}"
+        )
     return (
         f"SITL vehicle: {'drawn from Table 1 with seed ' + str(cfg.seed) if cfg.uncertainty else 'nominal'}, "
         f"true hover throttle {vehicle.hover_throttle:.3f}, gains {cfg.gains}, "
@@ -629,7 +675,7 @@ def fmt_info(cfg: SitlConfig, vehicle: VehicleParams, sitl: Sitl) -> str:
         f"home {cfg.home.lat_deg:.6f},{cfg.home.lon_deg:.6f},{cfg.home.alt_m:g}, "
         f"MOT_THST_HOVER {round(sitl.mot_thst_hover, 4):g}, "
         f"{_drag_info(vehicle)}, "
-        f"heading {cfg.heading_deg:g} deg, EKF origin {o[0]:+.2f},{o[1]:+.2f},{o[2]:+.2f} m NED from home, "
+        f"heading {sitl.heading_deg:g} deg, EKF origin {o[0]:+.2f},{o[1]:+.2f},{o[2]:+.2f} m NED from home, "
         f"origin/pre-arm/position at {tl.origin_s:g}/{tl.prearm_s:g}/{tl.position_s:g} s, "
         f"arming delay {cfg.arming_delay_s:g} s, "
         f"streams {'default' if cfg.stream_defaults else 'HEARTBEAT only until asked'}, "
