@@ -86,6 +86,7 @@ guidance:                 # a GuidanceConfig: defaults are the paper's Table 2 (
   #                                 # when slow near an obstacle): set it when flying near obstacles
 
 vehicle:
+  autopilot: auto         # auto: from the HEARTBEAT (3 ArduPilot, 12 PX4) | ardupilot | px4 (docs/px4.md)
   mass_kg: 1.0
   # hover_throttle: 0.39        # default: read MOT_THST_HOVER from the vehicle
   # angle_max_deg: 30       # lean-angle limit; default: read ANGLE_MAX (or 4.7's ATC_ANGLE_MAX). No

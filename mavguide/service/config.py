@@ -123,9 +123,14 @@ class MissionConfig(_Section):
 
 
 class VehicleConfig(_Section):
+    autopilot: Literal["auto", "ardupilot", "px4"] = Field(
+        "auto", description="the autopilot's MAVLink dialect of modes, thrust and arming "
+        "(mavguide.service.autopilot; docs/px4.md); auto: from its HEARTBEAT (3 ArduPilot, 12 PX4); "
+        "a vehicle whose heartbeat says another autopilot is refused")
     mass_kg: float | None = Field(None, gt=0.0, le=10_000.0, description="None: guidance.mass_kg")
     hover_throttle: float | None = Field(
-        None, gt=0.0, lt=1.0, description="normalized hover throttle; None: read MOT_THST_HOVER"
+        None, gt=0.0, lt=1.0, description="normalized hover throttle; None: read MOT_THST_HOVER (PX4: start "
+        "from MPC_THR_HOVER and measure it in the take-off's climb)"
     )
     angle_max_deg: float | None = Field(
         None, gt=0.0, lt=90.0, description="the vehicle's lean-angle limit; None: read ANGLE_MAX (cdeg) or, "
@@ -208,7 +213,8 @@ class TakeoffConfig(_Section):
 
 
 class FailsafeConfig(_Section):
-    mode: Literal["LAND", "LOITER", "BRAKE", "RTL"] = Field("LAND", description="LOITER/BRAKE/RTL need GPS")
+    mode: Literal["LAND", "LOITER", "BRAKE", "RTL"] = Field("LAND", description="LOITER/BRAKE/RTL need GPS; "
+                                                                     "PX4: AUTO.LAND/LOITER/RTL, no BRAKE")
     stale_position_s: float = Field(0.5, gt=0.0, le=60.0,
                                     description="vehicle seconds without a position sample")
     max_solver_failures: int = Field(10, ge=1, le=100_000,
@@ -264,13 +270,38 @@ class ServiceConfig(_Section):
         q = Path(p).expanduser()
         return q if q.is_absolute() else Path(self.base_dir) / q
 
+    @model_validator(mode="after")
+    def _px4_can_fly_it(self) -> ServiceConfig:
+        if self.vehicle.autopilot == "px4":
+            problem = px4_config_problem(self)
+            if problem is not None:
+                raise ValueError(problem)
+        return self
+
     @property
     def guided_mode(self) -> int:
+        """ArduCopter's number of behaviour.mode (the service asks its autopilot adapter)."""
         return COPTER_MODES[self.behaviour.mode]
 
     @property
     def failsafe_mode(self) -> int:
         return COPTER_MODES[self.failsafe.mode]
+
+
+#: the failsafe.mode settings PX4 has: AUTO.LAND, AUTO.LOITER, AUTO.RTL (BRAKE has none)
+PX4_FAILSAFE_MODES = ("LAND", "LOITER", "RTL")
+
+
+def px4_config_problem(cfg: ServiceConfig) -> str | None:
+    """What of the configuration PX4 cannot fly (a sentence saying what to change), or None."""
+    if cfg.failsafe.mode not in PX4_FAILSAFE_MODES:
+        return (f"failsafe.mode {cfg.failsafe.mode} has no PX4 equivalent (PX4 has AUTO.LAND, AUTO.LOITER "
+                f"and AUTO.RTL): set failsafe.mode to LAND, LOITER or RTL")
+    if cfg.vehicle.angle_boost == "on":
+        return "vehicle.angle_boost: on is ArduCopter's ATC_ANGLE_BOOST; PX4 does not boost: remove it"
+    if cfg.behaviour.set_guid_options:
+        return "behaviour.set_guid_options is ArduCopter's GUID_OPTIONS; PX4 has none: remove it"
+    return None
 
 
 def load_service_config(

@@ -22,7 +22,8 @@ import numpy as np
 
 from mavguide.guidance.takeoff import Takeoff, TakeoffSettings
 from mavguide.guidance.types import Command
-from mavguide.service.config import ServiceConfig, mode_name
+from mavguide.service.autopilot import AutopilotAdapter, apply_writes, make_adapter, recognise
+from mavguide.service.config import ServiceConfig
 from mavguide.service.failsafe import HeartbeatWatch, SolverWatch, StaleWatch
 from mavguide.service.flightlog import FlightLog, LogWriter, Opener, Tlog, new_flight_dir
 from mavguide.service.link import Link, LinkError, mavlink
@@ -44,7 +45,6 @@ EXIT_OK, EXIT_REFUSED, EXIT_CONFIG, EXIT_INTERNAL = 0, 1, 2, 3
 MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION = 32, 30, 49, 242
 MSG_EXTENDED_SYS_STATE = 245
 EXTENDED_SYS_STATE_PERIOD_S = 0.2   # landed state: enough to see the take-off and the touchdown
-GUID_OPTIONS_THRUST_AS_THRUST = 8
 
 LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a lossy radio loses some
 DISARM_CONFIRM_S = 0.5      # a disarm ends the run only if no restart shows up this soon after it
@@ -111,6 +111,13 @@ class Service:
         self.log_writer: LogWriter | None = None
         self.link = Link(cfg.link, self._on_message, self._on_raw, out=self.out,
                          angle_boost=cfg.vehicle.angle_boost)
+        # everything autopilot-specific (mavguide.service.autopilot); with vehicle.autopilot auto the
+        # vehicle's first heartbeat decides (_startup)
+        self.ap: AutopilotAdapter = make_adapter(
+            "px4" if cfg.vehicle.autopilot == "px4" else "ardupilot", cfg)
+        self.ap.attach(self.link)
+        self._keepalive = False            # PX4: the setpoint stream before and while arming
+        self._keepalive_sent = 0
         self.link_delay = LinkDelay(cfg.link.time_scale)
         tc = cfg.telemetry
         self.telemetry = (TelemetrySender(self.link.named_value_float, tc.rate_hz, tc.names)
@@ -235,6 +242,7 @@ class Service:
         self._hover_since_ms = None
         self._handover_mode = None
         self._handover_end = None
+        self._keepalive = False
         self.takeoff = None
         self._last_jumps = 0
         self._status_ms = -1
@@ -284,7 +292,14 @@ class Service:
             await self._sleep_progress(t0, "waiting for the vehicle's heartbeat")
         self.link_up = True
         s = self.tracker.state
-        self.out(f"vehicle found: mode {mode_name(s.custom_mode)}, {'armed' if s.armed else 'disarmed'}")
+        key = recognise(c, s.autopilot)
+        if key != self.ap.key:
+            self.ap = make_adapter(key, c)
+            self.ap.attach(self.link)
+        how = "vehicle.autopilot" if c.vehicle.autopilot != "auto" else "from its heartbeat"
+        self.out(f"autopilot: {self.ap.name} ({how}, HEARTBEAT autopilot {s.autopilot})")
+        self.out(f"vehicle found: mode {self.ap.mode_name(s.custom_mode)}, "
+                 f"{'armed' if s.armed else 'disarmed'}")
         if self.link.vehicle_signs:
             # ArduPilot obeys only signed commands on a link with a key: not even the streams would come
             raise Refused("the vehicle signs its messages and obeys only signed commands: set "
@@ -296,25 +311,8 @@ class Service:
             await self._sleep_progress(t0, "waiting for LOCAL_POSITION_NED (ArduCopter sends it once its "
                                        "EKF has a position: ~40 s after boot with GPS)",
                                        resend=self._request_streams)
-        guid = await self.link.read_param("GUID_OPTIONS", retries=LINK_RETRIES)
-        hover_param = await self.link.read_param("MOT_THST_HOVER", retries=LINK_RETRIES)
-        if guid is None:
-            raise Refused("cannot read GUID_OPTIONS from the vehicle (no PARAM_VALUE answer)")
-        gi = int(guid)
-        if not gi & GUID_OPTIONS_THRUST_AS_THRUST and not c.behaviour.set_guid_options:
-            raise Refused(
-                f"GUID_OPTIONS is {gi}: bit 3 (value 8, thrust as thrust) is not set, so the vehicle "
-                f"would read our thrust as a climb rate. Set GUID_OPTIONS={gi | 8} on the vehicle, or "
-                f"put 'behaviour: {{set_guid_options: true}}' in the config")
-        if c.vehicle.hover_throttle is not None:
-            hover = c.vehicle.hover_throttle
-        elif hover_param is not None and 0.05 < hover_param < 0.95:
-            hover = hover_param
-        else:
-            raise Refused("no hover throttle: MOT_THST_HOVER unreadable; give vehicle.hover_throttle")
-        src = " (MOT_THST_HOVER)" if c.vehicle.hover_throttle is None else ""
-        self.out(f"hover throttle {hover:.3f}{src}")
-        angle_max = await self._vehicle_angle_max_deg()
+        pre = await self.ap.preflight(self.link, self.out)
+        hover, angle_max = pre.hover_throttle, pre.angle_max_deg
         await self._get_origin_home()
         if c.mission.source == "vehicle":
             self.vehicle_plan = await self._download_plan()
@@ -325,10 +323,7 @@ class Service:
         self._describe_plan(self.setup)
         self.guidance = self.guidance_factory(self.setup)
         # the vehicle is changed only now that everything has been checked
-        if not gi & GUID_OPTIONS_THRUST_AS_THRUST:
-            if not await self.link.set_param("GUID_OPTIONS", float(gi | 8), retries=LINK_RETRIES):
-                raise Refused(f"could not set GUID_OPTIONS to {gi | 8} (no confirmation from the vehicle)")
-            self.out(f"GUID_OPTIONS set to {gi | 8} (thrust as thrust)")
+        await apply_writes(self.link, pre.writes, self.out)
         await self._take_control()
 
     def _plan(self) -> FlightSetup:
@@ -387,25 +382,6 @@ class Service:
         self.guidance = self.guidance_factory(self.setup)
         self.link.statustext("mavguide: new mission planned")
         return True
-
-    async def _vehicle_angle_max_deg(self) -> float:
-        """The vehicle's lean-angle limit: vehicle.angle_max_deg, else ANGLE_MAX (centidegrees), else
-        ATC_ANGLE_MAX (degrees; ArduPilot 4.7 renamed it), else ArduCopter's default 30 deg, said."""
-        given = self.cfg.vehicle.angle_max_deg
-        if given is not None:
-            self.out(f"lean-angle limit {given:g} deg (vehicle.angle_max_deg)")
-            return float(given)
-        v = await self.link.read_param("ANGLE_MAX", retries=3)
-        if v is not None and 100.0 <= v < 9000.0:
-            self.out(f"lean-angle limit {v / 100.0:g} deg (ANGLE_MAX)")
-            return v / 100.0
-        v = await self.link.read_param("ATC_ANGLE_MAX", retries=3)
-        if v is not None and 1.0 <= v < 90.0:
-            self.out(f"lean-angle limit {v:g} deg (ATC_ANGLE_MAX)")
-            return float(v)
-        self.out("WARNING: neither ANGLE_MAX nor ATC_ANGLE_MAX could be read: assuming ArduCopter's default "
-                 "lean-angle limit of 30 deg; set vehicle.angle_max_deg")
-        return 30.0
 
     @staticmethod
     def _landed(s: Any) -> bool | None:
@@ -480,19 +456,22 @@ class Service:
                 raise Refused("the vehicle accepted its home but sent no HOME_POSITION")
 
     async def _take_control(self) -> None:
-        c, gm = self.cfg, self.cfg.guided_mode
+        c, gm = self.cfg, self.ap.guided_mode
+        gname = self.ap.mode_name(gm)
         s = self.tracker.state
         if self._pilot_had_it:
             self.out("the vehicle restarted while the pilot had it: not arming it nor selecting "
-                     f"{c.behaviour.mode}")
+                     f"{gname}")
+        if self.ap.stream_before_arming:
+            await self._start_keepalive()
         if c.behaviour.arm == "auto" and not s.armed and not self._pilot_had_it:
             if not s.in_mode(gm):
-                self.out(f"switching to {c.behaviour.mode}")
-                self.link.set_mode(gm)
-                if not await self._wait_state(lambda st: st.in_mode(gm), 5.0, lambda: self.link.set_mode(gm)):
-                    raise Refused(f"the vehicle did not switch to {c.behaviour.mode}")
+                self.out(f"switching to {gname}")
+                self._set_mode(gm)
+                if not await self._wait_state(lambda st: st.in_mode(gm), 5.0, lambda: self._set_mode(gm)):
+                    raise Refused(f"the vehicle did not switch to {gname}")
             self.out("arming")
-            res = await self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, retries=LINK_RETRIES)
+            res = await self._arm()
             if res not in (None, mavlink.MAV_RESULT_ACCEPTED):
                 raise Refused(f"the vehicle refused to arm (MAV_RESULT {res})")
             if not await self._wait_state(lambda st: st.armed, 5.0):
@@ -500,16 +479,16 @@ class Service:
         else:
             if c.behaviour.arm == "auto" and not self._pilot_had_it:
                 self.out("the vehicle is already armed: not taking it; select "
-                         f"{c.behaviour.mode} to hand it over")
+                         f"{gname} to hand it over")
             self.phase = Phase.WAITING
-            self.out(f"waiting for the pilot: arm and select {c.behaviour.mode}")
+            self.out(f"waiting for the pilot: arm and select {gname}")
             self.notifier.status("waiting for the pilot")
             # armed in the guided mode already: after a restart, or at start with `arm: auto` (e.g. left
             # so by a run that exited 3), that is nobody's hand-over: wait for the pilot to re-select it
             if (self.vehicle_restarts or c.behaviour.arm == "auto") and s.armed and s.in_mode(gm):
                 how = "came back from a restart" if self.vehicle_restarts else "is already"
-                self.out(f"the vehicle {how} armed in {c.behaviour.mode}: not taking "
-                         f"it; select another mode and then {c.behaviour.mode} again to hand it over")
+                self.out(f"the vehicle {how} armed in {gname}: not taking "
+                         f"it; select another mode and then {gname} again to hand it over")
                 while self.tracker.state.armed and self.tracker.state.in_mode(gm):
                     await asyncio.sleep(0.05)
             # the hand-over as of a clock message of this boot: a restarted autopilot's first heartbeat
@@ -526,6 +505,45 @@ class Service:
                 # the guided mode with nothing commanded yet; never in the air
                 await self._vehicle_plan_changed(2.0)
         self._start_flying("flying the mission")
+
+    async def _arm(self) -> int | None:
+        """MAV_CMD_COMPONENT_ARM_DISARM(1) until its COMMAND_ACK; an autopilot whose checks settle after
+        boot (PX4: TEMPORARILY_REJECTED until "Ready for takeoff!") is asked again for its adapter's
+        arm_retry_s vehicle seconds."""
+        t0 = time.monotonic()
+        bound_s = self.ap.arm_retry_s / self.cfg.link.time_scale
+        said = False
+        while True:
+            res = await self.link.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, retries=LINK_RETRIES)
+            if res != mavlink.MAV_RESULT_TEMPORARILY_REJECTED or time.monotonic() - t0 >= bound_s:
+                return res
+            if not said:
+                said = True
+                self.out(f"the vehicle refused to arm for now (TEMPORARILY_REJECTED): asking again for up to "
+                         f"{self.ap.arm_retry_s:g} s")
+            await asyncio.sleep(0.5 / self.cfg.link.time_scale)
+
+    async def _start_keepalive(self) -> None:
+        """PX4: the setpoint stream (level, idle on the ground, hover thrust in the air) from now until
+        the first step's setpoint, one per position sample (vehicle time), so that arming and
+        entering OFFBOARD find a setpoint younger than COM_OF_LOSS_T; waits for the first few."""
+        if not self._keepalive:
+            self._keepalive, self._keepalive_sent = True, 0
+            self.out(f"{self.ap.name}: streaming level setpoints (idle on the ground) before arming and "
+                     f"{self.ap.mode_name(self.ap.guided_mode)}")
+        if not await self._wait_state(lambda _: self._keepalive_sent >= 3, 5.0):
+            raise Refused("no position samples to pace the setpoint stream before arming")
+
+    def _send_keepalive(self) -> None:
+        s = self.tracker.state
+        if self.phase not in (Phase.PREFLIGHT, Phase.WAITING, Phase.TAKEOFF, Phase.PILOT):
+            return
+        yaw = (s.attitude_rpy[2] if s.attitude_rpy is not None
+               else math.radians(float(self.cfg.guidance.yaw_deg)))
+        q = (math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0))
+        thrust = 0.0 if self._on_the_ground() else self._plan_inputs[0]
+        if self.ap.send_setpoint(self.link, s.time_boot_ms, q, thrust):
+            self._keepalive_sent += 1
 
     def _start_flying(self, why: str) -> None:
         self._last_step_ms = -1
@@ -644,6 +662,8 @@ class Service:
                 self.stale.feed(now, self.tracker.state.time_boot_ms)
                 if self.phase in COMMANDING_PHASES:
                     self._step(t_recv)
+                if self._keepalive:
+                    self._send_keepalive()
         except Exception as e:  # surfaces in run(): failsafe and exit non-zero
             self._fatal = e
             if self._done is not None:
@@ -735,7 +755,7 @@ class Service:
         self._request_streams()
         await self._get_origin_home()
         s = self.tracker.state
-        self.out(f"vehicle after the restart: mode {mode_name(s.custom_mode)}, "
+        self.out(f"vehicle after the restart: mode {self.ap.mode_name(s.custom_mode)}, "
                  f"{'armed' if s.armed else 'disarmed'}")
         if (self.phase == Phase.FAILSAFE or self._pilot_restart) and self.tracker.has_heartbeat \
                 and not s.armed:
@@ -744,39 +764,41 @@ class Service:
 
     def _on_heartbeat(self) -> None:
         s = self.tracker.state
-        gm, fm = self.cfg.guided_mode, self.cfg.failsafe_mode
+        gm, fm = self.ap.guided_mode, self.ap.failsafe_mode
         if self._failsafe_pending and self.phase == Phase.FAILSAFE:
             self._failsafe_pending = False
             if s.armed and not s.in_mode(fm):
-                self.out(f"FAILSAFE: the vehicle came back armed in {mode_name(s.custom_mode)}: "
-                         f"switching to {mode_name(fm)}")
-                self.link.set_mode(fm)
+                self.out(f"FAILSAFE: the vehicle came back armed in {self.ap.mode_name(s.custom_mode)}: "
+                         f"switching to {self.ap.mode_name(fm)}")
+                self._set_mode(fm)
                 self._last_failsafe_send = time.monotonic()
         if not self.link_up and self.phase != Phase.CONNECTING:
             self.link_up = True
             armed = 'armed' if s.armed else 'disarmed'
-            self.out(f"link back: vehicle in {mode_name(s.custom_mode)}, {armed}")
+            self.out(f"link back: vehicle in {self.ap.mode_name(s.custom_mode)}, {armed}")
             self._request_streams()
         if self.phase in COMMANDING_PHASES and not (s.armed and s.in_mode(gm)):
             self._hands_off_clock = self.tracker.clock_count
             if not s.armed:
-                self._disarmed_mid_mission(mode_name(s.custom_mode))
+                self._disarmed_mid_mission(self.ap.mode_name(s.custom_mode))
             else:
-                self.out(f"pilot took over (mode {mode_name(s.custom_mode)}): stopped commanding")
-                self.link.statustext(f"mavguide: hands off ({mode_name(s.custom_mode)})")
+                self.out(f"pilot took over (mode {self.ap.mode_name(s.custom_mode)}): stopped commanding")
+                self.link.statustext(f"mavguide: hands off ({self.ap.mode_name(s.custom_mode)})")
                 self.phase = Phase.PILOT
+                # PX4 takes OFFBOARD back only with a live stream: keep one for behaviour.resume
+                self._keepalive = self.ap.stream_before_arming and self.cfg.behaviour.resume
         elif self.phase == Phase.FAILSAFE and not self._failsafe_confirmed and not s.in_mode(gm):
             self._failsafe_confirmed = True
             if s.in_mode(fm):
-                self.out(f"FAILSAFE: vehicle in {mode_name(s.custom_mode)}")
+                self.out(f"FAILSAFE: vehicle in {self.ap.mode_name(s.custom_mode)}")
             else:
-                self.out(f"FAILSAFE: the pilot chose {mode_name(s.custom_mode)}: hands off")
+                self.out(f"FAILSAFE: the pilot chose {self.ap.mode_name(s.custom_mode)}: hands off")
                 self._left_failsafe = True
         elif self.phase == Phase.HANDED_OVER and self._handover_mode is not None and not s.in_mode(gm):
             if s.in_mode(self._handover_mode):
-                self.out(f"handed over: vehicle in {mode_name(s.custom_mode)}")
+                self.out(f"handed over: vehicle in {self.ap.mode_name(s.custom_mode)}")
             else:
-                self.out(f"handed over to the pilot: vehicle in {mode_name(s.custom_mode)}")
+                self.out(f"handed over to the pilot: vehicle in {self.ap.mode_name(s.custom_mode)}")
             self._finish(EXIT_OK)
             return
         if self.phase == Phase.FAILSAFE and self._failsafe_confirmed and not s.in_mode(fm):
@@ -786,7 +808,7 @@ class Service:
         stopping = stopping or self._pilot_restart
         if self.cfg.behaviour.resume and s.armed and s.in_mode(gm) and fresh and not stopping \
                 and (self.phase == Phase.PILOT or (self.phase == Phase.FAILSAFE and self._left_failsafe)):
-            self._start_flying(f"{mode_name(gm)} again: resuming")
+            self._start_flying(f"{self.ap.mode_name(gm)} again: resuming")
             return
         rereading = self._reread is not None and not self._reread.done()
         if self.phase in (Phase.PILOT, Phase.FAILSAFE) and not s.armed and self._finish_at is None \
@@ -849,9 +871,11 @@ class Service:
             self.out(f"WARNING: position jump of {size:.2f} m (EKF reset / GPS glitch): "
                      "not taken as a velocity, flying on from the new estimate")
             self.link.statustext(f"mavguide: position jump {size:.1f} m", mavlink.MAV_SEVERITY_WARNING)
-        ok = s.armed and s.in_mode(self.cfg.guided_mode) and self.phase in COMMANDING_PHASES
+        ok = s.armed and s.in_mode(self.ap.guided_mode) and self.phase in COMMANDING_PHASES
         t_call = time.perf_counter()
-        sent = bool(ok and self.link.send_attitude_target(s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
+        sent = bool(ok and self.ap.send_setpoint(self.link, s.time_boot_ms, cmd.q_frd2ned, cmd.thrust))
+        if sent:
+            self._keepalive = False     # the steps' setpoints are the stream from now on
         latency = time.perf_counter() - t_recv
         if sent:
             self.latencies_s.append(latency)
@@ -950,7 +974,11 @@ class Service:
                 self._hover_since_ms = s.time_boot_ms
             elif s.time_boot_ms - self._hover_since_ms >= 1000 * self.cfg.behaviour.exit_when_hovering_s:
                 self.out(f"hovered at the last waypoint for {self.cfg.behaviour.exit_when_hovering_s:g} s")
-                self._finish(EXIT_OK)
+                hold = self.ap.exit_hold_mode
+                if hold is not None:    # PX4 would take the end of the stream for an offboard loss
+                    self._hand_over_to(hold)
+                else:
+                    self._finish(EXIT_OK)
 
     def _status_line(self, time_boot_ms: int) -> None:
         """Every STATUS_EVERY_S vehicle seconds while flying: steps, waypoint, latency, tasks, memory."""
@@ -976,12 +1004,18 @@ class Service:
         self.link.statustext(f"mavguide: {text}")
 
     def _handover(self, end: str) -> None:
-        mode = 9 if end == "land" else 6
+        self._hand_over_to(self.ap.handover_mode(end))
+
+    def _hand_over_to(self, mode: int) -> None:
         self._handover_mode = mode
         self.phase = Phase.HANDED_OVER
-        self._say(f"handing over to {mode_name(mode)}")
-        self.link.set_mode(mode)
+        self._say(f"handing over to {self.ap.mode_name(mode)}")
+        self._set_mode(mode)
         self._last_failsafe_send = time.monotonic()
+
+    def _set_mode(self, custom_mode: int) -> None:
+        """MAV_CMD_DO_SET_MODE as the autopilot reads it (its adapter's params)."""
+        self.link.command_long(mavlink.MAV_CMD_DO_SET_MODE, *self.ap.set_mode_params(custom_mode))
 
     def _finish(self, code: int) -> None:
         self.exit_code = code
@@ -1000,11 +1034,11 @@ class Service:
         self.failsafe_reason = reason
         self._failsafe_confirmed = False
         self._left_failsafe = False
-        fm = self.cfg.failsafe_mode
-        self.out(f"FAILSAFE: {reason}: stopped commanding, switching to {mode_name(fm)}")
+        fm = self.ap.failsafe_mode
+        self.out(f"FAILSAFE: {reason}: stopped commanding, switching to {self.ap.mode_name(fm)}")
         self.link.statustext(f"mavguide failsafe: {reason}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
         if self.tracker.has_heartbeat:
-            self.link.set_mode(fm)
+            self._set_mode(fm)
         else:  # the vehicle just restarted: command it once its new boot says it is armed
             self._failsafe_pending = True
         self._last_failsafe_send = time.monotonic()
@@ -1041,11 +1075,11 @@ class Service:
             # mode, ours was applied or the pilot chose one, and the service never fights the pilot
             resend = (self.phase == Phase.FAILSAFE and not self._failsafe_confirmed) or (
                 self.phase == Phase.HANDED_OVER)
-            resend = resend and s.in_mode(self.cfg.guided_mode)
+            resend = resend and s.in_mode(self.ap.guided_mode)
             if resend and now - self._last_failsafe_send > 0.5:
-                mode = self.cfg.failsafe_mode if self.phase == Phase.FAILSAFE else self._handover_mode
+                mode = self.ap.failsafe_mode if self.phase == Phase.FAILSAFE else self._handover_mode
                 assert mode is not None
-                self.link.set_mode(mode)
+                self._set_mode(mode)
                 self._last_failsafe_send = now
 
     def _streams_watch(self, now: float) -> None:
@@ -1082,7 +1116,7 @@ class Service:
     async def _on_sigterm(self) -> None:
         self.out("SIGTERM: stopping")
         s = self.tracker.state
-        if self.phase in COMMANDING_PHASES or (s.armed and s.in_mode(self.cfg.guided_mode)
+        if self.phase in COMMANDING_PHASES or (s.armed and s.in_mode(self.ap.guided_mode)
                                                and self.phase != Phase.WAITING):
             await self._emergency_failsafe("service stopping")
 
@@ -1092,17 +1126,18 @@ class Service:
         if self.link.conn is None and not await self._reopen_for_failsafe():
             return
         s = self.tracker.state
-        if not s.armed or s.in_mode(self.cfg.failsafe_mode):
+        if not s.armed or s.in_mode(self.ap.failsafe_mode):
             return
         self.phase = Phase.FAILSAFE
         self._failsafe_confirmed = False
         self._left_failsafe = False
-        fm = self.cfg.failsafe_mode
-        self.out(f"FAILSAFE: {reason}: switching to {mode_name(fm)}")
+        fm = self.ap.failsafe_mode
+        self.out(f"FAILSAFE: {reason}: switching to {self.ap.mode_name(fm)}")
         self.link.statustext(f"mavguide failsafe: {reason}"[:50], mavlink.MAV_SEVERITY_CRITICAL)
-        ok = await self._wait_state(lambda st: st.in_mode(fm), 3.0, lambda: self.link.set_mode(fm))
-        self.link.set_mode(fm)
-        self.out(f"vehicle in {mode_name(fm)}" if ok else f"WARNING: no confirmation of {mode_name(fm)}")
+        ok = await self._wait_state(lambda st: st.in_mode(fm), 3.0, lambda: self._set_mode(fm))
+        self._set_mode(fm)
+        name = self.ap.mode_name(fm)
+        self.out(f"vehicle in {name}" if ok else f"WARNING: no confirmation of {name}")
 
     async def _reopen_for_failsafe(self) -> bool:
         """The link is closed (being reopened after a loss, e.g. a serial device that went away): try

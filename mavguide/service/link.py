@@ -374,6 +374,16 @@ class Link:
                           self.cfg.target_system, self.cfg.target_component, ATTITUDE_THRUST_MASK,
                           q, 0.0, 0.0, 0.0, t) if self.conn is not None else False
 
+    def send_attitude_target_as_is(self, time_boot_ms: int, q_frd2ned: Any, thrust: float,
+                                   type_mask: int = ATTITUDE_THRUST_MASK) -> bool:
+        """SET_ATTITUDE_TARGET with the thrust exactly as given (no angle boost handling): PX4's
+        normalized collective thrust (mavguide.service.autopilot.Px4Adapter)."""
+        if self.conn is None:
+            return False
+        return self._send(self.conn.mav.set_attitude_target_send, int(time_boot_ms) & 0xFFFFFFFF,
+                          self.cfg.target_system, self.cfg.target_component, type_mask,
+                          [float(x) for x in q_frd2ned], 0.0, 0.0, 0.0, float(thrust))
+
     def statustext(self, text: str, severity: int = mavlink.MAV_SEVERITY_INFO) -> None:
         if self.conn is not None:
             self._send(self.conn.mav.statustext_send, severity, text[:50].encode("ascii", "replace"))

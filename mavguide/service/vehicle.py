@@ -54,6 +54,7 @@ class VehicleState:
     origin: tuple[float, float, float] | None = None   # lat, lon deg; alt m AMSL
     home: tuple[float, float, float] | None = None
     landed_state: int | None = None      # EXTENDED_SYS_STATE.landed_state; None: never heard (or undefined)
+    autopilot: int = -1                  # HEARTBEAT.autopilot (3 ArduPilot, 12 PX4); -1: none yet
 
     @property
     def guided(self) -> bool:
@@ -144,7 +145,7 @@ class VehicleTracker:
                 return False
             self.state = replace(s, heartbeat_wall_s=now_wall_s, custom_mode=int(msg.custom_mode),
                                  armed=bool(msg.base_mode & MAV_MODE_FLAG_SAFETY_ARMED),
-                                 system_status=int(msg.system_status))
+                                 system_status=int(msg.system_status), autopilot=int(msg.autopilot))
         elif t == "LOCAL_POSITION_NED":
             tb = int(msg.time_boot_ms)
             if tb == s.time_boot_ms:
