@@ -125,7 +125,11 @@ def test_a_mission_uploaded_while_the_service_waits_for_the_pilot_is_the_one_flo
     short.write_text("\n".join(PAPER.read_text().splitlines()[:4]) + "\n")    # header, home, w1, w2
     svc = start_service(tmp_path, vehicle_config(
         tmp_path, sitl.port, time_scale=3.0,
-        extra="behaviour: {arm: pilot, end: hover, exit_when_hovering_s: 1}\n"))
+        # w2, the short mission's end, is next to corner_w2: slowed by it, the paper's literal
+        # reference (20) can stall ~1 m short of w2 for ever (docs/guidance.md, "reference_mode"; seen
+        # here on a loaded machine), which is not what this test is about
+        extra="behaviour: {arm: pilot, end: hover, exit_when_hovering_s: 1}\n"
+              "guidance: {reference_mode: hold_at_waypoint}\n"))
     gcs = None
     try:
         svc.wait_for("the vehicle holds a mission of 4 items", 60)
