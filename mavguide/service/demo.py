@@ -18,6 +18,7 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 
@@ -28,12 +29,16 @@ from mavguide.service.config import (
     LogConfig,
     MissionConfig,
     ServiceConfig,
+    VehicleConfig,
 )
 from mavguide.service.controller import EXIT_OK, EXIT_REFUSED, Service, latency_summary
 from mavguide.service.flightlog import Opener
 from mavguide.service.run import run_service
 
 SITL_READY = "SITL ready"
+#: where the bundled missions are placed (their home row): ArduPilot SITL's home, the SITL's default;
+#: the PX4 personality's own default home is PX4 SITL's, so the demo gives it this one
+BUNDLED_HOME = "-35.363261,149.165230,584"
 
 
 def bounded_number(lo: float, hi: float) -> Callable[[str], float]:
@@ -61,6 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="give up after this many vehicle seconds")
     p.add_argument("--mission", metavar="FILE", help="another mission file (default: the bundled paper one)")
     p.add_argument("--obstacles", metavar="FILE", help="another obstacle file (default: the bundled one)")
+    p.add_argument("--autopilot", choices=("ardupilot", "px4"), default="ardupilot",
+                   help="the SITL's autopilot personality: ArduCopter (default) or PX4 in OFFBOARD "
+                   "(docs/px4.md)")
 
 
 def free_udp_port() -> int:
@@ -141,12 +149,16 @@ class Sitl:
                 await asyncio.wait_for(self._drain, 2.0)
 
 
-def demo_config(port: int, out: Path, speedup: float, mission: Path, obstacles: Path | None) -> ServiceConfig:
+def demo_config(port: int, out: Path, speedup: float, mission: Path, obstacles: Path | None,
+                autopilot: Literal["ardupilot", "px4"] = "ardupilot") -> ServiceConfig:
+    px4 = autopilot == "px4"
     return ServiceConfig(
         link=LinkConfig(connection=f"udpout:127.0.0.1:{port}", time_scale=speedup),
         mission=MissionConfig(file=str(mission), obstacles=str(obstacles) if obstacles else None),
         guidance=GuidanceConfig(profile="recommended"),    # what users fly (docs/guidance.md)
-        behaviour=BehaviourConfig(set_guid_options=True, exit_when_hovering_s=2.0, end="hover"),
+        # PX4 has no GUID_OPTIONS (thrust is always thrust in OFFBOARD)
+        vehicle=VehicleConfig(autopilot=autopilot),
+        behaviour=BehaviourConfig(set_guid_options=not px4, exit_when_hovering_s=2.0, end="hover"),
         log=LogConfig(directory=str(out)),
         base_dir=str(out),
     )
@@ -216,17 +228,21 @@ def main(args: argparse.Namespace) -> int:
             print(f"error: {p}: file not found", file=sys.stderr)
             return 2
     sitl_args = ["--speedup", f"{args.speedup:g}", "--log", str(out / "sitl-truth.csv")]
+    if args.autopilot == "px4":
+        sitl_args += ["--autopilot", "px4", "--home", BUNDLED_HOME]
     if obstacles is not None:
         sitl_args += ["--obstacles", str(obstacles)]
     if args.gcs:
         sitl_args += ["--out", args.gcs]
     print(f"mavguide demo: output in {out}")
     gcs = f", telemetry to {args.gcs}" if args.gcs else ""
-    print(f"flying {mission.name} at speed-up {args.speedup:g}{gcs}")
+    on = " on PX4 (the SITL's PX4 personality, OFFBOARD)" if args.autopilot == "px4" else ""
+    print(f"flying {mission.name}{on} at speed-up {args.speedup:g}{gcs}")
     t0 = time.monotonic()
     try:
-        code, service = asyncio.run(fly(lambda port: demo_config(port, out, args.speedup, mission, obstacles),
-                                        sitl_args, out, args.timeout))
+        code, service = asyncio.run(fly(
+            lambda port: demo_config(port, out, args.speedup, mission, obstacles, args.autopilot),
+            sitl_args, out, args.timeout))
     except (RuntimeError, ConfigError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 1

@@ -193,3 +193,66 @@ def waypoints_in_order(p_ned: np.ndarray, w_ned: np.ndarray, radius_m: float = 0
             return False
         hits.append(int(np.argmax(near)))
     return hits == sorted(hits)
+
+
+# PX4's HEARTBEAT.custom_mode values (main << 16 | sub << 24; measured: 0x03040000 is AUTO.LOITER)
+PX4_MODES = {"POSCTL": 0x00030000, "AUTO.LOITER": 0x03040000, "AUTO.RTL": 0x05040000,
+             "AUTO.LAND": 0x06040000, "OFFBOARD": 0x00060000}
+
+
+def px4_set_mode(gcs: Gcs, custom_mode: int) -> int | None:
+    """MAV_CMD_DO_SET_MODE as PX4 reads it: param1 base mode (CUSTOM_MODE_ENABLED), param2 main mode,
+    param3 sub mode; returns the COMMAND_ACK's result (:func:`command`)."""
+    return command(gcs, ml.MAV_CMD_DO_SET_MODE, ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                   (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF)
+
+
+def command(gcs: Gcs, cmd: int, *params: float, tries: int = 5) -> int | None:
+    """COMMAND_LONG from the ground station until its COMMAND_ACK (1 s per try; what waited in the
+    socket is read first: PX4's onboard link streams from boot); the result, None if never answered."""
+    p = [float(x) for x in params] + [0.0] * (7 - len(params))
+    for attempt in range(tries):
+        while gcs.c.recv_match(blocking=False) is not None:
+            pass
+        gcs.c.mav.command_long_send(1, 1, cmd, attempt, *p)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 1.0:
+            m = gcs.c.recv_match(type="COMMAND_ACK", blocking=True, timeout=0.1)
+            if m is not None and m.command == cmd:
+                return int(m.result)
+    return None
+
+
+def thrust_outside_offboard(truth: dict[str, Any], grace_s: float = 1.1) -> np.ndarray:
+    """PX4: times of setpoints with a thrust above idle that arrived while the vehicle was disarmed or
+    not in OFFBOARD, more than ``grace_s`` after it last was. The setpoint stream itself runs before
+    arming (PX4 refuses to arm in OFFBOARD without it), at idle thrust."""
+    t, mode, armed = truth["t_s"], truth["mode"], truth["armed"]
+    ok = (armed > 0.5) & (mode == PX4_MODES["OFFBOARD"])
+    last_ok = np.maximum.accumulate(np.where(ok, t, -1e9))
+    tc, thrust = np.asarray(truth["cmd_t_s"]), np.asarray(truth["cmd_thrust"])
+    idx = np.searchsorted(t, tc).clip(0, len(t) - 1)
+    bad = (thrust > 1e-6) & ~ok[idx] & (tc - last_ok[idx] > grace_s)
+    return tc[bad]
+
+
+def read_csv_truth_px4(path: Path) -> dict[str, np.ndarray]:
+    """``read_csv_truth`` with the commands' thrust (``cmd_thrust``): the CSV log keeps PX4's whole
+    custom_mode (the NPZ log's int16 ``mode`` column cannot hold 0x03040000)."""
+    z = read_csv_truth(path)
+    commands = path.with_name(path.name[: -len(path.suffix)] + ".commands.csv")
+    z["cmd_thrust"] = np.loadtxt(commands, delimiter=",", skiprows=1, usecols=(9,), ndmin=1)
+    return z
+
+
+def run_until_exit_0(tmp: Path, cfg: Path, timeout_s: float = 240.0) -> str:
+    """``mavguide run --config cfg`` to its end; it must exit 0 without a traceback. Its output."""
+    svc = start_service(tmp, cfg)
+    try:
+        code = svc.wait(timeout_s)
+    finally:
+        svc.stop()
+    out = svc.text()
+    assert code == 0, out[-3000:]
+    assert "Traceback" not in out
+    return out
