@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Literal, Protocol
+from typing import Any, Literal, Protocol
 
 from mavguide.service.config import (
     COPTER_MODES,
@@ -39,6 +39,7 @@ from mavguide.service.link import ATTITUDE_THRUST_MASK, Link, mavlink
 from mavguide.service.plan import Refused
 
 AutopilotName = Literal["ardupilot", "px4"]
+LatLonAlt = tuple[float, float, float]       # degrees, degrees, metres AMSL
 Printer = Callable[[str], None]
 
 MAV_AUTOPILOT_ARDUPILOTMEGA = 3
@@ -133,6 +134,11 @@ class AutopilotAdapter(Protocol):
         """One SET_ATTITUDE_TARGET (attitude + thrust) with the thrust as this autopilot reads it."""
         ...
 
+    def home_for_plan(self, home: LatLonAlt | None, origin: LatLonAlt | None, p_ned: Any,
+                      landed: bool | None) -> LatLonAlt | None:
+        """The vehicle home the plan uses (relative altitudes are above it)."""
+        ...
+
 
 async def apply_writes(link: Link, writes: tuple[ParamWrite, ...], out: Printer) -> None:
     """The parameter writes of a Preflight, each confirmed, else Refused."""
@@ -176,6 +182,10 @@ class ArduPilotAdapter:
 
     def send_setpoint(self, link: Link, time_boot_ms: int, q_frd2ned: object, thrust: float) -> bool:
         return link.send_attitude_target(time_boot_ms, q_frd2ned, thrust)   # angle boost: link.py
+
+    def home_for_plan(self, home: LatLonAlt | None, origin: LatLonAlt | None, p_ned: Any,
+                      landed: bool | None) -> LatLonAlt | None:
+        return home
 
     async def preflight(self, link: Link, out: Printer) -> Preflight:
         c = self.cfg
@@ -272,6 +282,16 @@ class Px4Adapter:
         t = min(1.0, max(0.0, float(thrust))) if math.isfinite(thrust) else 0.0
         return link.send_attitude_target_as_is(time_boot_ms, q_frd2ned, t, ATTITUDE_THRUST_MASK)
 
+    def home_for_plan(self, home: LatLonAlt | None, origin: LatLonAlt | None, p_ned: Any,
+                      landed: bool | None) -> LatLonAlt | None:
+        """PX4 moves its home to where it arms. Before, its HOME_POSITION is a preliminary one (measured
+        on PX4 SITL with SIH: altitude 584.007 m while the EKF origin's 584.425 m and the resting z
+        0.13 m put the ground at 584.29 m, the altitude of the home set at arming). On the ground the
+        plan's home altitude is therefore where the vehicle rests: origin altitude - z."""
+        if home is None or origin is None or p_ned is None or landed is not True:
+            return home
+        return (home[0], home[1], round(float(origin[2]) - float(p_ned[2]), 3))
+
     async def preflight(self, link: Link, out: Printer) -> Preflight:
         v = self.cfg.vehicle
         if v.hover_throttle is not None:
@@ -293,6 +313,14 @@ class Px4Adapter:
             out(f"lean-angle limit {tilt:g} deg (PX4 does not limit OFFBOARD attitude setpoints: "
                 "MPC_MAN_TILT_MAX's default; set vehicle.angle_max_deg)")
         return Preflight(hover_throttle=hover, angle_max_deg=tilt)
+
+
+def reads_angle_boost(cfg: ServiceConfig, heartbeat_autopilot: int) -> bool:
+    """Whether the vehicle of a heartbeat is asked for ArduCopter's ATC_ANGLE_BOOST (vehicle.angle_boost
+    auto): not a PX4 one, by the configuration or, with auto, by its heartbeat."""
+    if cfg.vehicle.autopilot != "auto":
+        return cfg.vehicle.autopilot == "ardupilot"
+    return heartbeat_autopilot != MAV_AUTOPILOT_PX4
 
 
 def make_adapter(key: AutopilotName, cfg: ServiceConfig) -> AutopilotAdapter:

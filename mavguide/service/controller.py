@@ -22,7 +22,13 @@ import numpy as np
 
 from mavguide.guidance.takeoff import Takeoff, TakeoffSettings
 from mavguide.guidance.types import Command
-from mavguide.service.autopilot import AutopilotAdapter, apply_writes, make_adapter, recognise
+from mavguide.service.autopilot import (
+    AutopilotAdapter,
+    apply_writes,
+    make_adapter,
+    reads_angle_boost,
+    recognise,
+)
 from mavguide.service.config import ServiceConfig
 from mavguide.service.failsafe import HeartbeatWatch, SolverWatch, StaleWatch
 from mavguide.service.flightlog import FlightLog, LogWriter, Opener, Tlog, new_flight_dir
@@ -110,7 +116,8 @@ class Service:
         self.tlog: Tlog | None = None
         self.log_writer: LogWriter | None = None
         self.link = Link(cfg.link, self._on_message, self._on_raw, out=self.out,
-                         angle_boost=cfg.vehicle.angle_boost)
+                         angle_boost=cfg.vehicle.angle_boost,
+                         reads_boost=lambda hb: reads_angle_boost(cfg, int(hb.autopilot)))
         # everything autopilot-specific (mavguide.service.autopilot); with vehicle.autopilot auto the
         # vehicle's first heartbeat decides (_startup)
         self.ap: AutopilotAdapter = make_adapter(
@@ -332,8 +339,13 @@ class Service:
         s = self.tracker.state
         assert s.p_ned is not None
         hover, angle_max = self._plan_inputs
-        return prepare_flight(self.cfg, origin=s.origin, home=s.home, start_ned=s.p_ned, hover_throttle=hover,
-                              angle_max_deg=angle_max, landed=self._landed(s), vehicle_plan=self.vehicle_plan)
+        landed = self._landed(s)
+        home = self.ap.home_for_plan(s.home, s.origin, s.p_ned, landed)
+        if home is not None and s.home is not None and home != s.home:
+            self.out(f"home altitude {home[2]:.2f} m AMSL, where the vehicle rests ({self.ap.name} sets its "
+                     f"home there when it arms; its HOME_POSITION says {s.home[2]:.2f} m)")
+        return prepare_flight(self.cfg, origin=s.origin, home=home, start_ned=s.p_ned, hover_throttle=hover,
+                              angle_max_deg=angle_max, landed=landed, vehicle_plan=self.vehicle_plan)
 
     async def _download_plan(self, *, quiet: bool = False, total_s: float | None = None) -> Any:
         """The mission and fence the vehicle holds (mission.source: vehicle), with progress lines;

@@ -75,7 +75,10 @@ class Link:
 
     def __init__(self, cfg: LinkConfig, on_message: MessageHandler,
                  on_raw: Callable[[bytes, bool], None] | None = None, *,
-                 out: Printer | None = None, angle_boost: AngleBoost = "auto") -> None:
+                 out: Printer | None = None, angle_boost: AngleBoost = "auto",
+                 reads_boost: Callable[[Any], bool] | None = None) -> None:
+        """``reads_boost(heartbeat)``: whether the vehicle of that heartbeat is asked for ATC_ANGLE_BOOST
+        with ``angle_boost`` auto (None: always; the service asks ArduPilot vehicles only)."""
         self.cfg = cfg
         self.on_message = on_message
         self.on_raw = on_raw  # (bytes, outgoing) for the tlog
@@ -93,6 +96,7 @@ class Link:
         self.send_errors = 0
         # angle boost (module docstring)
         self.angle_boost = angle_boost
+        self.reads_boost = reads_boost
         self.vehicle_angle_boost: float | None = None   # ATC_ANGLE_BOOST as read from the vehicle
         self._boost_tries = 0
         self._last_addr: Any = None       # UDP: sender of the datagram being parsed
@@ -332,7 +336,8 @@ class Link:
             self.vehicle_signs = True
             self.out("WARNING: the vehicle signs its messages (MAVLink 2 signing) and link.signing_key_file "
                      "is not set: it will ignore our commands and parameter requests")
-        if self.angle_boost == "auto" and self.vehicle_angle_boost is None:
+        if self.angle_boost == "auto" and self.vehicle_angle_boost is None and (
+                self.reads_boost is None or self.reads_boost(msg)):
             if self._boost_tries < BOOST_READ_TRIES:
                 self._boost_tries += 1
                 self._send(self.conn.mav.param_request_read_send, self.cfg.target_system,

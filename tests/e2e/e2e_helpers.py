@@ -27,11 +27,12 @@ MODES = {"GUIDED": 4, "LOITER": 5, "RTL": 6, "LAND": 9, "BRAKE": 17, "GUIDED_NOG
 class Proc:
     """A subprocess whose combined output goes to a file that tests can poll."""
 
-    def __init__(self, args: list[str], log: Path, env: dict[str, str] | None = None) -> None:
+    def __init__(self, args: list[str], log: Path, env: dict[str, str] | None = None,
+                 cwd: Path | None = None) -> None:
         self.log = log
         self._f = open(log, "w", encoding="utf-8")  # noqa: SIM115
         self.p = subprocess.Popen(args, stdout=self._f, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                  env={**os.environ, **(env or {})})
+                                  env={**os.environ, **(env or {})}, cwd=cwd)
 
     def text(self) -> str:
         return self.log.read_text(encoding="utf-8", errors="replace")

@@ -13,6 +13,7 @@ import asyncio
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from mavguide.config import ConfigError
@@ -20,6 +21,7 @@ from mavguide.service.autopilot import (
     ArduPilotAdapter,
     Px4Adapter,
     make_adapter,
+    reads_angle_boost,
     recognise,
 )
 from mavguide.service.config import MissionConfig, ServiceConfig, load_service_config
@@ -167,3 +169,22 @@ def test_ardupilot_preflight_reads_guid_options_and_mot_thst_hover() -> None:
     assert [(w.name, w.value) for w in pre.writes] == [("GUID_OPTIONS", 8.0)]
     with pytest.raises(Refused, match="GUID_OPTIONS is 0"):
         asyncio.run(ArduPilotAdapter(_cfg()).preflight(link, lines.append))   # type: ignore[arg-type]
+
+
+def test_px4_plans_with_the_home_where_it_rests() -> None:
+    """Measured on PX4 SITL with SIH: before arming HOME_POSITION said 584.007 m with the EKF origin at
+    584.425 m and the vehicle resting at z 0.132; at arming PX4 moved its home to 584.293 m (= 584.425 -
+    0.132). On the ground the PX4 adapter plans with that home; ArduPilot's home is taken as it is."""
+    home, origin = (-35.3632648, 149.1652359, 584.007), (-35.3632638, 149.1652396, 584.425)
+    p = np.array([-0.03, -0.01, 0.132])
+    px4 = Px4Adapter(_cfg())
+    assert px4.home_for_plan(home, origin, p, True) == (home[0], home[1], pytest.approx(584.293))
+    assert px4.home_for_plan(home, origin, p, None) == home        # not known to be on the ground
+    assert px4.home_for_plan(None, origin, p, True) is None
+    assert ArduPilotAdapter(_cfg()).home_for_plan(home, origin, p, True) == home
+
+
+def test_only_ardupilot_vehicles_are_asked_for_atc_angle_boost() -> None:
+    assert reads_angle_boost(_cfg(), 3) and not reads_angle_boost(_cfg(), 12)
+    assert not reads_angle_boost(_cfg(vehicle={"autopilot": "px4"}), 3)
+    assert reads_angle_boost(_cfg(vehicle={"autopilot": "ardupilot"}), 12)
