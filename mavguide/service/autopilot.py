@@ -15,7 +15,8 @@ that must be right), how the thrust goes on the wire, and what arming needs.
   (PX4 does not clamp it) with no hover rescaling and no angle boost; no MOT_THST_HOVER: the hover
   thrust is vehicle.hover_throttle, else MPC_THR_HOVER (or 0.5) as a first guess that the take-off's
   climb measures (``Service._use_learnt_hover``); the setpoint stream must run before arming in
-  OFFBOARD (PX4 refuses to arm there without a setpoint younger than COM_OF_LOSS_T, 1 s).
+  OFFBOARD (PX4 refuses to arm there without a setpoint younger than COM_OF_LOSS_T, 1 s); on the
+  ground the plan's home is where the vehicle rests (PX4 moves its home there when it arms).
 
 Adapters do no I/O of their own except through the :class:`Link` they are handed, and hold no state
 that changes in flight.

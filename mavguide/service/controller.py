@@ -2,7 +2,11 @@
 
 One guidance step per new LOCAL_POSITION_NED sample (paced at T on the vehicle's ``time_boot_ms``),
 one SET_ATTITUDE_TARGET per step, sent from the reader callback the moment the sample arrives.
-Thrust is only ever sent while the last heartbeat says armed and in the configured guided mode.
+The guidance's commands are only ever sent while the last heartbeat says armed and in the guided
+mode. Everything autopilot-specific goes through ``self.ap`` (mavguide.service.autopilot); on PX4
+that adds the setpoint stream before arming (level, idle thrust on the ground, hover thrust in the
+air; PX4 flies it only in OFFBOARD and refuses to arm there without it), one per position sample
+until the first guidance step is sent.
 """
 
 from __future__ import annotations
