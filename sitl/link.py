@@ -491,7 +491,7 @@ class Link:
         self.sysid = autopilot.sysid
         #: the mission, fence and rally storage (kept across reboots) and the protocol over it
         self.store = store if store is not None else MissionStore()
-        self.mission = MissionProtocol(self.store, self.sysid, COMPID)
+        self.mission = MissionProtocol(self.store, self.sysid, COMPID, home_item=not self.px4)
         self.on_attitude_target = on_attitude_target
         self.unix_boot_s = time.time() if unix_time_at_boot_s is None else unix_time_at_boot_s
         self.channels: list[Channel] = []
@@ -587,7 +587,7 @@ class Link:
         self._cache_t = -1.0
         self._gcs_next_s = OTHER_GCS_PHASE_S
         # an upload that ran is lost with the autopilot's RAM; the storage stays
-        self.mission = MissionProtocol(self.store, self.sysid, COMPID)
+        self.mission = MissionProtocol(self.store, self.sysid, COMPID, home_item=not self.px4)
 
     # --- the fault filter -------------------------------------------------------------------------
     def _emit_down(self, ch: Channel, buf: bytes, dest: tuple[str, int]) -> None:

@@ -323,9 +323,14 @@ class _Upload:
 
 
 class MissionProtocol:
-    """ArduPilot's mission item protocol for the three types over one :class:`MissionStore`."""
+    """ArduPilot's mission item protocol for the three types over one :class:`MissionStore`.
 
-    def __init__(self, store: MissionStore, sysid: int, compid: int = 1) -> None:
+    ``home_item`` False (the PX4 personality): the mission has no home item: a download answers the
+    stored items as they are, item 0 being the first uploaded (PX4's mission protocol; measured on PX4
+    SITL with SIH: four waypoints uploaded, four downloaded, seq 0 the first waypoint)."""
+
+    def __init__(self, store: MissionStore, sysid: int, compid: int = 1, *, home_item: bool = True) -> None:
+        self.home_item = home_item
         self.store = store
         self.sysid = sysid
         self.compid = compid
@@ -389,7 +394,7 @@ class MissionProtocol:
         the vehicle has a home (measured on the real ArduCopter: 1 with nothing uploaded, 0 before
         home is set; docs/ardupilot-sitl.md, "Missions and fences on the real ArduCopter")."""
         n = self.store.count(mt)
-        if mt == MISSION and (home.lat_e7 != 0 or home.lon_e7 != 0):
+        if mt == MISSION and self.home_item and (home.lat_e7 != 0 or home.lon_e7 != 0):
             return max(n, 1)
         return n
 
@@ -424,7 +429,7 @@ class MissionProtocol:
 
     def _item_for_download(self, mt: int, seq: int, home: Home) -> StoredItem | None:
         items = self.store.items(mt)
-        if mt == MISSION and seq == 0:  # always readable: the current home
+        if mt == MISSION and seq == 0 and self.home_item:  # always readable: the current home
             return StoredItem(0, 0, CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0, home.lat_e7, home.lon_e7, home.alt_m)
         if not 0 <= seq < len(items):
             return None

@@ -273,6 +273,9 @@ class Sitl:
         #: the mission, fence and rally storage: the vehicle's EEPROM, kept across autopilot restarts
         self.store = MissionStore()
         for kind, items in ((MISSION, cfg.mission_items), (FENCE, cfg.fence_items), (RALLY, cfg.rally_items)):
+            if items and kind == MISSION and self.px4:
+                # PX4 has no home item: the file's home row is not stored, its items are from seq 0
+                items = [replace(it, seq=i) for i, it in enumerate(items[1:])]
             if items:
                 self.store.set_items(kind, items)
         #: simulated time of the autopilot's (last) boot: time_boot_ms counts from here

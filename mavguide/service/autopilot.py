@@ -26,9 +26,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Literal, Protocol
 
+from mavguide.files.vehicle_items import VehicleItem, VehicleMission
 from mavguide.service.config import (
     COPTER_MODES,
     PX4_FAILSAFE_MODES,
@@ -49,6 +50,7 @@ AUTOPILOT_IDS: dict[int, AutopilotName] = {MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupil
 
 LINK_RETRIES = 10           # 1 s tries of a parameter read/write: a lossy radio loses some
 GUID_OPTIONS_THRUST_AS_THRUST = 8
+MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT = 0, 16
 
 # PX4's main and sub modes (src/modules/commander/px4_custom_mode.h)
 PX4_MAIN_MODES: dict[int, str] = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
@@ -140,6 +142,10 @@ class AutopilotAdapter(Protocol):
         """The vehicle home the plan uses (relative altitudes are above it)."""
         ...
 
+    def vehicle_plan(self, plan: VehicleMission, home: LatLonAlt | None) -> VehicleMission:
+        """A downloaded mission as the planner reads it: item 0 the home (ArduPilot's convention)."""
+        ...
+
 
 async def apply_writes(link: Link, writes: tuple[ParamWrite, ...], out: Printer) -> None:
     """The parameter writes of a Preflight, each confirmed, else Refused."""
@@ -187,6 +193,9 @@ class ArduPilotAdapter:
     def home_for_plan(self, home: LatLonAlt | None, origin: LatLonAlt | None, p_ned: Any,
                       landed: bool | None) -> LatLonAlt | None:
         return home
+
+    def vehicle_plan(self, plan: VehicleMission, home: LatLonAlt | None) -> VehicleMission:
+        return plan       # item 0 is ArduPilot's home
 
     async def preflight(self, link: Link, out: Printer) -> Preflight:
         c = self.cfg
@@ -292,6 +301,19 @@ class Px4Adapter:
         if home is None or origin is None or p_ned is None or landed is not True:
             return home
         return (home[0], home[1], round(float(origin[2]) - float(p_ned[2]), 3))
+
+    def vehicle_plan(self, plan: VehicleMission, home: LatLonAlt | None) -> VehicleMission:
+        """PX4's mission has no home item (measured on PX4 SITL with SIH: 4 waypoints uploaded, 4
+        downloaded, seq 0 the first waypoint): the vehicle's home goes in front as item 0, as the
+        mission's home row."""
+        if home is None:
+            raise Refused("a mission from a PX4 vehicle needs its home (no HOME_POSITION): its items are "
+                          "placed relative to it")
+        lat, lon, alt = home
+        item0 = VehicleItem(0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0,
+                            round(lat * 1e7), round(lon * 1e7), float(alt))
+        items = (item0, *(replace(it, seq=it.seq + 1) for it in plan.items))
+        return VehicleMission(items, plan.fence_items)
 
     async def preflight(self, link: Link, out: Printer) -> Preflight:
         v = self.cfg.vehicle

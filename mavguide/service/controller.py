@@ -369,6 +369,8 @@ class Service:
             plan = await download_plan(self.link, progress=progress, timeouts=timeouts)
         except MissionDownloadError as e:
             raise Refused(f"could not download the mission from the vehicle: {e}") from None
+        s = self.tracker.state
+        plan = self.ap.vehicle_plan(plan, self.ap.home_for_plan(s.home, s.origin, s.p_ned, self._landed(s)))
         if not quiet:
             self.out(f"the vehicle holds a mission of {max(len(plan.items) - 1, 0)} items and a fence of "
                      f"{len(plan.fence_items)} (plan {plan.digest[:12]})")

@@ -199,6 +199,26 @@ def test_px4_service_killed_leaves_the_vehicle_to_px4s_offboard_loss(tmp_path: P
     assert 0.9 <= gap <= 1.2, gap
 
 
+def _mission_count_and_item_0_lat(gcs: Gcs) -> tuple[int, int]:
+    """MISSION_COUNT of a mission download and item 0's latitude (degE7), as a ground station asks."""
+    count = item0 = None
+    for _ in range(10):
+        gcs.c.mav.mission_request_list_send(1, 1, 0)
+        m = gcs.c.recv_match(type="MISSION_COUNT", blocking=True, timeout=1)
+        if m is not None:
+            count = int(m.count)
+            break
+    for _ in range(10):
+        gcs.c.mav.mission_request_int_send(1, 1, 0, 0)
+        m = gcs.c.recv_match(type="MISSION_ITEM_INT", blocking=True, timeout=1)
+        if m is not None:
+            item0 = int(m.x)
+            break
+    gcs.c.mav.mission_ack_send(1, 1, 0, 0)
+    assert count is not None and item0 is not None
+    return count, item0
+
+
 def test_px4_mission_and_obstacles_from_the_vehicle(tmp_path: Path, sitl_factory: Any) -> None:
     """mission.source: vehicle on PX4: the same mission protocol downloads what the vehicle holds."""
     sitl = sitl_factory("--autopilot", "px4", "--speedup", "5", "--home", PAPER_HOME, "--mission",
@@ -208,6 +228,12 @@ def test_px4_mission_and_obstacles_from_the_vehicle(tmp_path: Path, sitl_factory
                    f"mission: {{source: vehicle, obstacles: '{OBSTACLES}'}}\n"
                    "guidance: {profile: recommended}\n"
                    "behaviour: {end: hover, exit_when_hovering_s: 1}\nlog: {directory: logs}\n")
+    gcs = Gcs(sitl.port)
+    try:   # PX4 has no home item: the stored mission is the file's 4 waypoints, from seq 0
+        count, lat0 = _mission_count_and_item_0_lat(gcs)
+        assert count == 4 and abs(lat0 - round(-35.363251988 * 1e7)) <= 1      # w1, not the home row
+    finally:
+        gcs.close()
     out = run_until_exit_0(tmp_path, cfg)
     assert "the vehicle holds a mission of 4 items" in out and "mission complete" in out
     z = _truth(sitl)

@@ -185,3 +185,59 @@ def test_px4s_offboard_loss_when_the_service_dies_on_real_px4(tmp_path: Path, ne
         svc.signal(signal.SIGKILL)
         assert gcs.pump_until(PX4_AUTO_RTL, 10), gcs.modes
         print(f"AUTO.RTL seen {time.monotonic() - t_kill:.2f} s after the kill")
+
+
+def upload_mission(path: Path, timeout_s: float = 15.0) -> int:
+    """Upload a .waypoints file's items (its home row left out: PX4 has no home item) over PX4's
+    ground-station link, as QGroundControl does; the MISSION_ACK's type."""
+    from pymavlink import mavutil
+
+    c = mavutil.mavlink_connection("udpin:127.0.0.1:14550", source_system=255, source_component=190)
+    try:
+        c.wait_heartbeat(timeout=20)
+        rows = [line.split("\t") for line in path.read_text().splitlines()[2:]]
+        c.mav.mission_count_send(1, 1, len(rows), 0)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < timeout_s:
+            m = c.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], blocking=True,
+                             timeout=1)
+            if m is None:
+                continue
+            if m.get_type() == "MISSION_ACK":
+                return int(m.type)
+            r = rows[m.seq]
+            c.mav.mission_item_int_send(1, 1, m.seq, int(r[2]), int(r[3]), 0, 1, 0, 0, 0, 0,
+                                        round(float(r[8]) * 1e7), round(float(r[9]) * 1e7), float(r[10]), 0)
+        raise AssertionError("no MISSION_ACK for the upload")
+    finally:
+        c.close()
+
+
+def test_mission_from_the_vehicle_on_real_px4(tmp_path: Path, netns: Path) -> None:
+    """mission.source: vehicle: the paper mission uploaded to PX4 (no home item), downloaded and flown
+    by the service with the vehicle's home as its home row: all 4 waypoints in order. No obstacles:
+    the paper's are placed around the mission's home row, which a vehicle mission takes from the
+    vehicle's home, and PX4 SIH's home is off the paper's by its GPS noise (0.7 m in one run), enough
+    to put w2 and w3 within the detour clearance of a wall (refused, as it should be)."""
+    px4 = start_px4(netns, tmp_path / "px4")
+    svc = None
+    try:
+        px4.wait_for(r"Ready for takeoff|home set|mavlink.*14540", 60)
+        assert upload_mission(PAPER) == 0          # MAV_MISSION_ACCEPTED
+        cfg = tmp_path / "config.yaml"
+        cfg.write_text("link: {connection: 'udpin:127.0.0.1:14540'}\n"
+                       "mission: {source: vehicle}\n"
+                       "guidance: {profile: recommended}\n"
+                       "behaviour: {end: hover, exit_when_hovering_s: 2}\nlog: {directory: logs}\n")
+        svc = Proc([sys.executable, "-m", "mavguide", "run", "--config", str(cfg)], tmp_path / "service.out")
+        code = svc.wait(300)
+    finally:
+        _stop(svc, px4)
+    out = svc.text()
+    print(out[-3000:])
+    assert code == 0, out[-3000:]
+    assert "the vehicle holds a mission of 4 items" in out and "waypoint 4/4 reached: mission complete" in out
+    p = flight(tmp_path, out)["p_home"]
+    hits = [int(np.argmax(np.linalg.norm(p - w, axis=1) < LAMBDA + 1e-6)) for w in PAPER_W_HOME]
+    assert all(np.linalg.norm(p[i] - w) < LAMBDA + 1e-6 for i, w in zip(hits, PAPER_W_HOME, strict=True))
+    assert hits == sorted(hits)

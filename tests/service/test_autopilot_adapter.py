@@ -188,3 +188,23 @@ def test_only_ardupilot_vehicles_are_asked_for_atc_angle_boost() -> None:
     assert reads_angle_boost(_cfg(), 3) and not reads_angle_boost(_cfg(), 12)
     assert not reads_angle_boost(_cfg(vehicle={"autopilot": "px4"}), 3)
     assert reads_angle_boost(_cfg(vehicle={"autopilot": "ardupilot"}), 12)
+
+
+def test_a_px4_mission_gets_the_vehicle_home_as_its_item_0() -> None:
+    """PX4's mission has no home item (measured on PX4 SITL with SIH: the paper mission's 4 waypoints
+    uploaded, 4 downloaded, seq 0 = w1 at -35.3632519, 149.1652410, frame 6); ArduPilot's item 0 is its
+    home and stays as it is."""
+    from mavguide.files.vehicle_items import VehicleItem, VehicleMission
+
+    wps = tuple(VehicleItem(i, 6, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, lat, 1491652410, 1.0)
+                for i, lat in enumerate((-353632519, -353631483, -353631483, -353632519)))
+    plan = VehicleMission(wps)
+    home = (-35.363261, 149.165230, 584.0)
+    got = Px4Adapter(_cfg()).vehicle_plan(plan, home)
+    assert [it.seq for it in got.items] == [0, 1, 2, 3, 4]
+    assert (got.items[0].frame, got.items[0].command, got.items[0].x, got.items[0].y, got.items[0].z) == (
+        0, 16, -353632610, 1491652300, 584.0)
+    assert [it.x for it in got.items[1:]] == [it.x for it in wps]
+    assert ArduPilotAdapter(_cfg()).vehicle_plan(plan, home) is plan
+    with pytest.raises(Refused, match="needs its home"):
+        Px4Adapter(_cfg()).vehicle_plan(plan, None)
