@@ -211,7 +211,7 @@ class GroundTruthLog:
             "w_frd": state[:, 11:14],
             "q_target_frd2ned": state[:, 14:18],
             "throttle": state[:, 18],
-            "mode": state[:, 19].astype(np.int16),
+            "mode": state[:, 19].astype(np.int64),      # PX4 custom_mode values need 32 bits
             "armed": state[:, 20].astype(bool),
             "landed": state[:, 21].astype(bool),
             "cmd_t_s": cmds[:, 0],

@@ -239,7 +239,7 @@ def thrust_outside_offboard(truth: dict[str, Any], grace_s: float = 1.1) -> np.n
 
 def read_csv_truth_px4(path: Path) -> dict[str, np.ndarray]:
     """``read_csv_truth`` with the commands' thrust (``cmd_thrust``): the CSV log keeps PX4's whole
-    custom_mode (the NPZ log's int16 ``mode`` column cannot hold 0x03040000)."""
+    custom_mode, as the NPZ log does (its ``mode`` column is int64)."""
     z = read_csv_truth(path)
     commands = path.with_name(path.name[: -len(path.suffix)] + ".commands.csv")
     z["cmd_thrust"] = np.loadtxt(commands, delimiter=",", skiprows=1, usecols=(9,), ndmin=1)

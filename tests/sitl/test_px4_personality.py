@@ -399,3 +399,18 @@ def test_a_10_deg_tilt_for_2_s_gives_the_measured_speed(roll, pitch, axis, measu
         dv = s.reported().v_ned - v0
         assert dv[axis] == pytest.approx(measured, abs=0.2)  # measured: 1.49 m/s north, 1.45 m/s east
         assert abs(dv[1 - axis]) < 0.1
+
+
+def test_the_npz_truth_log_keeps_a_whole_px4_custom_mode(tmp_path: Any) -> None:
+    """PX4's custom_mode needs 32 bits (AUTO.LOITER is 0x03040000 in the measured heartbeat,
+    px4-notes.md): the NPZ log's ``mode`` column holds it whole, as the CSV log does."""
+    import numpy as np
+
+    from sitl.groundtruth import GroundTruthLog
+
+    log = GroundTruthLog(tmp_path / "truth.npz")
+    z3, q = np.zeros(3), np.array([1.0, 0.0, 0.0, 0.0])
+    for mode in (0x03040000, 0x00060000):
+        log.state(0.0, z3, z3, q, z3, q, 0.0, mode, False, True)
+    log.close()
+    assert np.load(tmp_path / "truth.npz")["mode"].tolist() == [0x03040000, 0x00060000]
