@@ -78,6 +78,16 @@ def inside_depth(p_home: np.ndarray) -> dict[str, float]:
     return depth
 
 
+def min_clearance(p_home: np.ndarray) -> float:
+    """The least Euclidean distance of the flown positions to any obstacle (m)."""
+    from mavguide.files.geodesy import GeoPoint
+    from mavguide.files.obstacles import load_obstacles
+    from mavguide.guidance.obstacles import distance
+
+    obs = [ob.polytope for ob in load_obstacles(PAPER_OBSTACLES, origin=GeoPoint(*HOME))]
+    return min(distance(o, x) for o in obs for x in p_home[::5])
+
+
 def _stop(*procs: Any) -> None:
     for p in procs:
         if p is not None:
@@ -113,6 +123,8 @@ def test_paper_mission_on_real_px4(tmp_path: Path, netns: Path) -> None:
     assert FLIGHT_LEVEL - 0.4 <= h.min() and h.max() <= FLIGHT_LEVEL + 0.5
     depth = inside_depth(p)
     assert max(depth.values()) <= 0.0, depth
+    end_m = float(np.linalg.norm(p[-1] - PAPER_W_HOME[3]))
+    print(f"least clearance {min_clearance(p):.2f} m; at the end {end_m:.2f} m from w4")
     q = np.column_stack([log["q_w"], log["q_x"], log["q_y"], log["q_z"]])
     tilt = np.degrees(np.arccos(np.clip(1.0 - 2.0 * (q[:, 1] ** 2 + q[:, 2] ** 2), -1.0, 1.0)))
     assert tilt.max() <= 35.0 + 0.5
