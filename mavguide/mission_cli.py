@@ -13,6 +13,11 @@ Exit codes: 0 written; 1 the vehicle refused (MISSION_ACK error) or sent values 
 written; 2 bad arguments, the connection cannot be opened or an output cannot be written; 3 no
 heartbeat from the vehicle; 4 the vehicle stopped answering or the download did not finish in
 time; 130 interrupted.
+
+The autopilot is the heartbeat's (HEARTBEAT.autopilot): PX4 (12) keeps no home item in its mission
+(item 0 is the first waypoint), so the vehicle's HOME_POSITION is put in front as item 0, the home row
+(:func:`mavguide.files.vehicle_items.with_home_item`, as the service does), and said; without a
+HOME_POSITION a PX4 mission is not written (exit 4). Any other autopilot is read as ArduPilot.
 """
 
 from __future__ import annotations
@@ -113,10 +118,11 @@ def write_atomically(path: Path, text: str) -> None:
 
 
 def wait_home(conn: Any, target_system: int, timeout_s: float,
-              clock: Callable[[], float] = time.monotonic) -> bool:
+              clock: Callable[[], float] = time.monotonic) -> tuple[float, float, float] | None:
     """Ask for HOME_POSITION (MAV_CMD_REQUEST_MESSAGE, again every second) until it comes or
     ``timeout_s`` passes: a booting ArduCopter has no home for its first seconds (20 s of vehicle time
-    on the real SITL), and its mission's item 0 is the home (docs/ardupilot-sitl.md)."""
+    on the real SITL), and its mission's item 0 is the home (docs/ardupilot-sitl.md); a PX4 mission's
+    home row is this home. Returns (degrees, degrees, m AMSL), None when none came."""
     from pymavlink import mavutil
 
     ml = mavutil.mavlink
@@ -130,8 +136,8 @@ def wait_home(conn: Any, target_system: int, timeout_s: float,
             asked = clock()
         m = conn.recv_match(type="HOME_POSITION", blocking=True, timeout=0.2)
         if m is not None and m.get_srcSystem() == target_system and (m.latitude or m.longitude):
-            return True
-    return False
+            return (m.latitude * 1e-7, m.longitude * 1e-7, m.altitude * 1e-3)
+    return None
 
 
 def wait_heartbeat(conn: Any, target_system: int, timeout_s: float, out: Callable[[str], None],
@@ -171,7 +177,8 @@ def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_
 
     Returns (VehicleMission, a note when there is no fence to have: unsupported or not downloadable);
     raises CliError (exit code and one line). ``need_fence``: a fence that cannot be downloaded is an
-    error rather than a note. Shared by ``mission download`` and ``check --vehicle``."""
+    error rather than a note. A PX4 vehicle's mission (HEARTBEAT.autopilot 12) gets its HOME_POSITION
+    in front as item 0 (module docstring). Shared by ``mission download`` and ``check --vehicle``."""
     os.environ.setdefault("MAVLINK20", "1")    # mission_type (fences) needs MAVLink 2
     from pymavlink import mavutil
 
@@ -180,6 +187,7 @@ def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_
         MISSION_TYPE_MISSION,
         VehicleItem,
         VehicleMission,
+        with_home_item,
     )
     from mavguide.service.mission_protocol import (
         MAV_MISSION_UNSUPPORTED,
@@ -198,8 +206,14 @@ def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_
         raise CliError(f"cannot open {connection!r}: {e}", EXIT_USAGE) from None
     try:
         out(f"waiting for the heartbeat of vehicle {target_system} on {connection} ...")
-        wait_heartbeat(conn, target_system, timeout_s, out)
-        if not wait_home(conn, target_system, min(timeout_s, HOME_WAIT_S)):
+        hb = wait_heartbeat(conn, target_system, timeout_s, out)
+        px4 = hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
+        home = wait_home(conn, target_system, min(timeout_s, HOME_WAIT_S))
+        if home is None and px4:
+            raise CliError(f"PX4: the mission has no home item and the vehicle sent no home (HOME_POSITION) "
+                           f"within {min(timeout_s, HOME_WAIT_S):g} s to put as its home row: wait for "
+                           "its position fix and try again", EXIT_TIMEOUT)
+        if home is None:
             out(f"the vehicle has no home yet (no HOME_POSITION within {min(timeout_s, HOME_WAIT_S):g} s): "
                 "its item 0 will be at latitude 0, longitude 0")
         out(f"vehicle {target_system} is there; downloading its mission")
@@ -237,7 +251,12 @@ def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_
                           else f"the fence could not be downloaded: {e}")
     finally:
         conn.close()
-    return VehicleMission(items, fence_items), fence_note
+    plan = VehicleMission(items, fence_items)
+    if px4 and home is not None:
+        out(f"PX4: the mission has no home item; home row from HOME_POSITION ({home[0]:.7f}, {home[1]:.7f}, "
+            f"{home[2]:.3f} m AMSL)")
+        plan = with_home_item(plan, home)
+    return plan, fence_note
 
 
 def download(args: argparse.Namespace) -> int:

@@ -7,7 +7,9 @@ by pymavlink's own ``has_location``; the fence has no home row). The rows it ser
 Mission Planner file by :func:`read_rows`, a plain split of the text written here, independent of
 the code under test. Faults the tests script: dropped requests and answers (deterministic patterns),
 duplicated items, answers as MISSION_ITEM, a refusal (MISSION_ACK error), silence after some items,
-slow answers, no heartbeat at all.
+slow answers, no heartbeat at all. ``autopilot`` and ``home`` script a PX4 vehicle: its heartbeat's
+autopilot (12) and the HOME_POSITION it answers MAV_CMD_REQUEST_MESSAGE with (PX4's mission has no
+home item: the rows are served as they are, item 0 the first waypoint).
 """
 
 from __future__ import annotations
@@ -62,6 +64,8 @@ class MissionVehicle:
     duplicate_items: bool = False                # every item sent twice
     silent_after: int | None = None              # stop answering item requests from this seq on
     item_delay_s: float = 0.0                    # a slow vehicle: each item this long after its request
+    autopilot: int = ml.MAV_AUTOPILOT_ARDUPILOTMEGA   # HEARTBEAT.autopilot (12: PX4)
+    home: tuple[int, int, int] | None = None     # HOME_POSITION (degE7, degE7, mm AMSL) when asked for it
     requests: list[tuple[str, int, int]] = field(default_factory=list)  # (type, mission_type, seq)
     acks: list[tuple[int, int]] = field(default_factory=list)           # (result, mission_type) received
     items_sent: int = 0
@@ -103,7 +107,7 @@ class MissionVehicle:
             now = time.monotonic()
             if self.heartbeat and now >= next_hb:
                 next_hb = now + 0.5
-                self._send("heartbeat_send", ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                self._send("heartbeat_send", ml.MAV_TYPE_QUADROTOR, self.autopilot,
                            ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0, ml.MAV_STATE_STANDBY)
             m = self.conn.recv_match(blocking=True, timeout=0.05)
             if m is None:
@@ -114,6 +118,11 @@ class MissionVehicle:
 
     def _handle(self, m: object) -> None:
         t = m.get_type()  # type: ignore[attr-defined]
+        if (t == "COMMAND_LONG" and self.home is not None
+                and m.command == ml.MAV_CMD_REQUEST_MESSAGE  # type: ignore[attr-defined]
+                and int(m.param1) == ml.MAVLINK_MSG_ID_HOME_POSITION):  # type: ignore[attr-defined]
+            self._send("home_position_send", *self.home, 0.0, 0.0, 0.0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0)
+            return
         if t == "MISSION_ACK":
             self.acks.append((int(m.type), int(m.mission_type)))  # type: ignore[attr-defined]
             return

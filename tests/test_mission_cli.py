@@ -176,3 +176,36 @@ def test_ctrl_c_mid_download_exits_130_and_leaves_nothing(tmp_path: Path) -> Non
                 proc.wait()
     assert proc.returncode == 130 and err.strip().splitlines()[-1] == "interrupted"
     assert list(tmp_path.iterdir()) == []
+
+
+def px4_rows() -> list[Row]:
+    """The mission file's items as PX4 holds them: no home item, the first waypoint is item 0."""
+    return [(float(i), *r[1:]) for i, r in enumerate(read_rows(MISSION_FILE)[1:])]
+
+
+def test_a_px4_mission_gets_the_vehicles_home_position_as_its_home_row(tmp_path: Path) -> None:
+    """HEARTBEAT.autopilot 12: the vehicle's HOME_POSITION is written as the home row (seq 0, frame 0,
+    command 16), the vehicle's items after it as seq 1, 2, ...; said on stderr."""
+    out = tmp_path / "px4.waypoints"
+    home = (-353632610, 1491652300, 584090)     # degE7, degE7, mm
+    with MissionVehicle({0: px4_rows(), 1: None}, autopilot=ml.MAV_AUTOPILOT_PX4, home=home) as vehicle:
+        r = mission_cli(vehicle.port, "-o", str(out))
+    assert r.returncode == 0, r.stderr
+    home_row: Row = (0.0, 0.0, 0.0, 16.0, 0.0, 0.0, 0.0, 0.0, -35.363261, 149.16523, 584.09, 1.0)
+    assert_same_rows(out, [home_row, *((float(i + 1), *r[1:]) for i, r in enumerate(px4_rows()))])
+    assert out.read_text().splitlines()[1] == "0\t0\t0\t16\t0\t0\t0\t0\t-35.3632610\t149.1652300\t584.09\t1"
+    assert "mission: 38/38 items" in r.stderr
+    assert ("PX4: the mission has no home item; home row from HOME_POSITION (-35.3632610, 149.1652300, "
+            "584.090 m AMSL)") in r.stderr
+    assert f"wrote {out}: home + 38 items" in r.stdout
+
+
+def test_a_px4_vehicle_without_a_home_position_exits_4_and_writes_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "px4.waypoints"
+    with MissionVehicle({0: px4_rows(), 1: None}, autopilot=ml.MAV_AUTOPILOT_PX4) as vehicle:
+        r = mission_cli(vehicle.port, "-o", str(out), "--timeout", "2")
+    assert r.returncode == 4, r.stderr
+    assert r.stderr.strip().splitlines()[-1] == (
+        "mavguide mission download: PX4: the mission has no home item and the vehicle sent no home "
+        "(HOME_POSITION) within 2 s to put as its home row: wait for its position fix and try again")
+    assert list(tmp_path.iterdir()) == [] and "Traceback" not in r.stderr

@@ -311,8 +311,9 @@ def apply_service_config(args: argparse.Namespace) -> None:
 
 
 def _vehicle_sources(args: argparse.Namespace) -> tuple[Mission, tuple[Any, ...]]:
-    """``--vehicle``: the mission (item 0, the vehicle's home, as the home row) and the fence items the
-    vehicle holds; ``args.mission`` becomes the vehicle's label, which every message names."""
+    """``--vehicle``: the mission (item 0, the vehicle's home, as the home row; PX4's has no home item,
+    so :func:`mavguide.mission_cli.fetch_vehicle_plan` puts its HOME_POSITION there) and the fence items
+    the vehicle holds; ``args.mission`` becomes the vehicle's label, which every message names."""
     from mavguide.files.vehicle_items import MISSION_TYPE_MISSION, mission_from_vehicle, vehicle_label
     from mavguide.mission_cli import CliError, fetch_vehicle_plan
     from mavguide.service.config import LinkConfig
@@ -720,7 +721,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--vehicle", metavar="CONNECTION",
         help="check the mission and fence the vehicle holds (downloaded over MAVLink, e.g. "
-        "udpout:127.0.0.1:14550 or /dev/ttyACM0) instead of files; its home (item 0) is the home row")
+        "udpout:127.0.0.1:14550 or /dev/ttyACM0) instead of files; its home (item 0; on PX4, "
+        "whose mission has none, its HOME_POSITION) is the home row")
     parser.add_argument("--timeout", type=float, default=30.0, metavar="S",
                         help="--vehicle: wait at most S s for its heartbeat and for each download")
     parser.add_argument("--obstacles", metavar="FILE", help="obstacle YAML file")

@@ -19,7 +19,8 @@ global items in the non-INT frames (0, 3, 10) with the x 1e7 integers all the sa
 mission_type 1 is rows of commands 5000-5004 (ArduPilot: frame 0, altitude 0, no home row).
 
 Item 0 of an ArduPilot mission (mission_type 0) is the vehicle's home: it is written as item 0
-(command 16), which :func:`parse_mission` takes as the home row.
+(command 16), which :func:`parse_mission` takes as the home row. A PX4 mission has no home item (its
+item 0 is the first waypoint): :func:`with_home_item` puts the vehicle's home in front as item 0.
 
 Refused with a :class:`MissionError` naming the item, before anything is written: a value that is
 NaN or infinite, beyond +-1e9 (the loader's limit), an integer field out of its MAVLink range, a
@@ -30,7 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -65,6 +66,7 @@ LOCATION_COMMANDS = frozenset({
 # MAV_FRAME values whose integer x/y are metres x 1e4 (the local frames)
 LOCAL_FRAMES = frozenset({1, 4, 7, 8, 9, 12, 20, 21})
 INT32_MAX = 2**31 - 1
+MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT = 0, 16
 
 XYEncoding = Literal["int", "float"]
 
@@ -133,6 +135,18 @@ class VehicleMission:
     def same_plan(self, other: VehicleMission) -> bool:
         """True when both hold the same plan (every field equal but ``current``)."""
         return self.digest == other.digest
+
+
+def with_home_item(plan: VehicleMission, home: tuple[float, float, float]) -> VehicleMission:
+    """A mission without a home item (PX4's: measured on PX4 SITL with SIH, 4 waypoints uploaded, 4
+    downloaded, seq 0 the first waypoint) with the vehicle's ``home`` (degrees, degrees, m AMSL:
+    HOME_POSITION) put in front as item 0 (frame 0, command 16), the mission's home row as on
+    ArduPilot; the other items move one seq up, the fence stays as it is."""
+    lat, lon, alt = home
+    item0 = VehicleItem(0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0,
+                        round(lat * 1e7), round(lon * 1e7), float(alt))
+    items = (item0, *(replace(it, seq=it.seq + 1) for it in plan.items))
+    return VehicleMission(items, plan.fence_items)
 
 
 def _canonical(v: object) -> str:
@@ -272,5 +286,5 @@ def fence_from_vehicle(
 __all__ = [
     "LOCATION_COMMANDS", "MISSION_TYPE_FENCE", "MISSION_TYPE_MISSION", "MISSION_TYPE_RALLY", "VehicleItem",
     "VehicleMission", "fence_from_vehicle", "item_problems", "items_to_wpl", "mission_from_vehicle",
-    "vehicle_label",
+    "vehicle_label", "with_home_item",
 ]

@@ -26,10 +26,10 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Literal, Protocol
 
-from mavguide.files.vehicle_items import VehicleItem, VehicleMission
+from mavguide.files.vehicle_items import VehicleMission, with_home_item
 from mavguide.service.config import (
     COPTER_MODES,
     PX4_FAILSAFE_MODES,
@@ -50,7 +50,6 @@ AUTOPILOT_IDS: dict[int, AutopilotName] = {MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupil
 
 LINK_RETRIES = 10           # 1 s tries of a parameter read/write: a lossy radio loses some
 GUID_OPTIONS_THRUST_AS_THRUST = 8
-MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT = 0, 16
 
 # PX4's main and sub modes (src/modules/commander/px4_custom_mode.h)
 PX4_MAIN_MODES: dict[int, str] = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD",
@@ -305,15 +304,11 @@ class Px4Adapter:
     def vehicle_plan(self, plan: VehicleMission, home: LatLonAlt | None) -> VehicleMission:
         """PX4's mission has no home item (measured on PX4 SITL with SIH: 4 waypoints uploaded, 4
         downloaded, seq 0 the first waypoint): the vehicle's home goes in front as item 0, as the
-        mission's home row."""
+        mission's home row (:func:`mavguide.files.vehicle_items.with_home_item`)."""
         if home is None:
             raise Refused("a mission from a PX4 vehicle needs its home (no HOME_POSITION): its items are "
                           "placed relative to it")
-        lat, lon, alt = home
-        item0 = VehicleItem(0, MAV_FRAME_GLOBAL, MAV_CMD_NAV_WAYPOINT, 0, 1, 0.0, 0.0, 0.0, 0.0,
-                            round(lat * 1e7), round(lon * 1e7), float(alt))
-        items = (item0, *(replace(it, seq=it.seq + 1) for it in plan.items))
-        return VehicleMission(items, plan.fence_items)
+        return with_home_item(plan, home)
 
     async def preflight(self, link: Link, out: Printer) -> Preflight:
         v = self.cfg.vehicle

@@ -29,6 +29,7 @@ from mavguide.files.vehicle_items import (  # noqa: E402
     items_to_wpl,
     mission_from_vehicle,
     vehicle_label,
+    with_home_item,
 )
 
 DATA = Path(__file__).parent / "data"
@@ -185,3 +186,19 @@ def test_any_item_values_give_a_mission_or_a_clear_error(items: list[VehicleItem
         assert (again.home, again.items) == (result.home, result.items)
     else:
         assert isinstance(result, FenceSet)
+
+
+def test_with_home_item_puts_the_home_in_front_of_a_px4_mission() -> None:
+    """PX4's mission has no home item: the home becomes item 0 (frame 0, NAV_WAYPOINT, the integers of
+    HOME_POSITION), the items move one seq up unchanged but for it, the fence stays; parse_mission reads
+    item 0 as the home row."""
+    wps = tuple(VehicleItem(i, 6, 16, int(i == 0), 1, 0.0, 0.0, 0.0, 0.0, lat, 1491652410, 1.0)
+                for i, lat in enumerate((-353632519, -353631483, -353631483)))
+    fence = (VehicleItem(0, 0, 5003, 0, 0, 30.0, 0.0, 0.0, 0.0, -353632610, 1491652300, 0.0, mission_type=1),)
+    got = with_home_item(VehicleMission(wps, fence), (-35.363261, 149.16523, 584.09))
+    assert got.items[0] == VehicleItem(0, 0, 16, 0, 1, 0.0, 0.0, 0.0, 0.0, -353632610, 1491652300, 584.09)
+    assert got.items[1:] == tuple(replace(it, seq=it.seq + 1) for it in wps) and got.fence_items == fence
+    m = mission_from_vehicle(got.items, LABEL)
+    assert m.home is not None
+    assert (m.home.x, m.home.y, m.home.z) == pytest.approx((-35.363261, 149.16523, 584.09))
+    assert [it.x for it in m.items] == pytest.approx([-35.3632519, -35.3631483, -35.3631483], abs=1e-9)
