@@ -58,6 +58,12 @@ EXTENDED_SYS_STATE_PERIOD_S = 0.2   # landed state: enough to see the take-off a
 
 LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a lossy radio loses some
 DISARM_CONFIRM_S = 0.5      # a disarm ends the run only if no restart shows up this soon after it
+# the guided mode at take-control: given up only once this many heartbeats (1 Hz of vehicle time) and
+# at least MODE_SWITCH_MIN_S have shown another mode, so that a lossy radio (lost heartbeats do not
+# count) or a SITL lagging on a busy machine gets more time; never longer than MODE_SWITCH_MAX_S
+MODE_SWITCH_HEARTBEATS = 5
+MODE_SWITCH_MIN_S = 5.0
+MODE_SWITCH_MAX_S = 30.0
 MSG_SYSTEM_TIME = 2
 STREAMS_RETRY_S = 1.0       # vehicle seconds without a position sample before the streams are asked again
 HANDOVER_HOLD_MAX_S = 15.0  # vehicle s of holding the last waypoint before a LAND/RTL hand-over at most
@@ -113,6 +119,7 @@ class Service:
         self.hb_watch = HeartbeatWatch(cfg.link.heartbeat_timeout_s, scale)
         self.phase = Phase.CONNECTING
         self.link_up = False
+        self.heartbeats = 0                # the vehicle's heartbeats seen (their count paces waits)
         self.setup: FlightSetup | None = None
         self.guidance: Any = None
         self.folder: Path | None = None
@@ -485,8 +492,7 @@ class Service:
         if c.behaviour.arm == "auto" and not s.armed and not self._pilot_had_it:
             if not s.in_mode(gm):
                 self.out(f"switching to {gname}")
-                self._set_mode(gm)
-                if not await self._wait_state(lambda st: st.in_mode(gm), 5.0, lambda: self._set_mode(gm)):
+                if not await self._switch_mode(gm):
                     raise Refused(f"the vehicle did not switch to {gname}")
             self.out("arming")
             res = await self._arm()
@@ -523,6 +529,20 @@ class Service:
                 # the guided mode with nothing commanded yet; never in the air
                 await self._vehicle_plan_changed(2.0)
         self._start_flying("flying the mission")
+
+    async def _switch_mode(self, mode: int) -> bool:
+        """Command ``mode`` (again every second) until a heartbeat shows it; False once
+        MODE_SWITCH_HEARTBEATS heartbeats and MODE_SWITCH_MIN_S have passed without it, or after
+        MODE_SWITCH_MAX_S."""
+        hb0, t0 = self.heartbeats, time.monotonic()
+
+        def settled(st: Any) -> bool:
+            return bool(st.in_mode(mode)) or (self.heartbeats - hb0 >= MODE_SWITCH_HEARTBEATS
+                                              and time.monotonic() - t0 >= MODE_SWITCH_MIN_S)
+
+        self._set_mode(mode)
+        await self._wait_state(settled, MODE_SWITCH_MAX_S, lambda: self._set_mode(mode))
+        return bool(self.tracker.state.in_mode(mode))
 
     async def _arm(self) -> int | None:
         """MAV_CMD_COMPONENT_ARM_DISARM(1) until its COMMAND_ACK; an autopilot whose checks settle after
@@ -781,6 +801,7 @@ class Service:
             self._finish(EXIT_REFUSED)
 
     def _on_heartbeat(self) -> None:
+        self.heartbeats += 1
         s = self.tracker.state
         gm, fm = self.ap.guided_mode, self.ap.failsafe_mode
         if self._failsafe_pending and self.phase == Phase.FAILSAFE:

@@ -98,6 +98,8 @@ class FakeVehicle:
     armed: bool = False
     freeze_position: bool = False
     ignore_mode_commands: bool = False
+    ignore_first_mode_commands: int = 0   # this many DO_SET_MODE rejected first (a lossy radio loses them)
+    heartbeat_every: int = 1        # only every k-th heartbeat is sent (a lossy radio loses the others)
     blackout: bool = False
     arming_delay_s: float = 0.0     # motors give no thrust this long after arming (ArduCopter: 2 s + spool)
     send_origin: bool = True        # answers a request for GPS_GLOBAL_ORIGIN (False: no EKF origin yet)
@@ -129,6 +131,7 @@ class FakeVehicle:
         self.positions_sent = 0
         self.armed_at: float | None = None
         self._mode_seen = self.mode
+        self._hb_count = 0
         self._have_target = False
         self.params = {"GUID_OPTIONS": float(self.guid_options), "MOT_THST_HOVER": self.hover,
                        "ANGLE_MAX": 3000.0}
@@ -175,10 +178,12 @@ class FakeVehicle:
                 self._send("timesync_send", time.monotonic_ns(), self._timesync_due.pop(0)[1])
             if self.t - last["hb"] >= 1.0:
                 last["hb"] = self.t
-                armed = ml.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
-                base = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
-                self._send("heartbeat_send", ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA, base,
-                           self.mode, ml.MAV_STATE_ACTIVE)
+                self._hb_count += 1
+                if (self._hb_count - 1) % self.heartbeat_every == 0:
+                    armed = ml.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0
+                    base = ml.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | armed
+                    self._send("heartbeat_send", ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_ARDUPILOTMEGA,
+                               base, self.mode, ml.MAV_STATE_ACTIVE)
             for mid, iv in list(self.intervals.items()):
                 if self.t - last_msg.get(mid, -1e9) >= iv - 1e-9:
                     last_msg[mid] = self.t
@@ -254,7 +259,7 @@ class FakeVehicle:
             elif c == ml.MAV_CMD_DO_SET_MODE:
                 self.modes_requested.append(int(p[1]))
                 self.mode_requests.append((int(p[1]), self.p.copy(), self.v.copy()))
-                if self.ignore_mode_commands:
+                if self.ignore_mode_commands or len(self.modes_requested) <= self.ignore_first_mode_commands:
                     result = ml.MAV_RESULT_TEMPORARILY_REJECTED
                 else:
                     self.mode = int(p[1])

@@ -742,11 +742,26 @@ def test_an_unreadable_mot_thst_hover_is_refused(tmp_path: Any, patched_plan: An
 def test_a_mode_change_the_vehicle_refuses_is_refused_and_it_is_never_armed(tmp_path: Any,
                                                                            patched_plan: Any) -> None:
     """`arm: auto`: the vehicle rejects GUIDED_NOGPS (COMMAND_ACK TEMPORARILY_REJECTED, as ArduCopter
-    with no position): asked again for 5 s, then refused; the arming is never asked for."""
+    with no position): asked again every second until 5 heartbeats and 5 s have shown another mode,
+    then refused; the arming is never asked for."""
     with FakeVehicle(speedup=SPEEDUP, ignore_mode_commands=True) as v:
         run_refused(v, tmp_path, "the vehicle did not switch to GUIDED_NOGPS")
     assert len(v.modes_requested) >= 2 and set(v.modes_requested) == {GUIDED_NOGPS}
     assert v.arm_requests == [] and v.mode == 0
+
+
+def test_the_mode_switch_waits_for_heartbeats_not_only_seconds(tmp_path: Any, patched_plan: Any) -> None:
+    """A lossy radio: only every 6th heartbeat arrives and the first 6 mode commands are lost (6 s of
+    resending). The switch is given up only after 5 heartbeats without the mode, not after 5 s, so
+    the 7th command takes the vehicle to GUIDED_NOGPS and the mission is flown."""
+    lines: list[str] = []
+    with FakeVehicle(speedup=SPEEDUP, heartbeat_every=6, ignore_first_mode_commands=6) as v:
+        svc = Service(make_cfg(v.port, tmp_path, exit_when_hovering_s=0.5), guidance_factory=toy_factory(),
+                      out=lines.append, startup_timeout_s=10)
+        code = asyncio.run(run_with(svc, timeout_s=90))
+    assert code == EXIT_OK, lines
+    assert len(v.modes_requested) >= 7 and set(v.modes_requested) == {GUIDED_NOGPS}, v.modes_requested
+    assert "arming" in lines and v.arm_requests[:1] == [1.0], lines
 
 
 def test_an_arming_the_vehicle_refuses_is_refused(tmp_path: Any, patched_plan: Any) -> None:
