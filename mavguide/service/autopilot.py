@@ -48,7 +48,7 @@ MAV_AUTOPILOT_ARDUPILOTMEGA = 3
 MAV_AUTOPILOT_PX4 = 12
 AUTOPILOT_IDS: dict[int, AutopilotName] = {MAV_AUTOPILOT_ARDUPILOTMEGA: "ardupilot", MAV_AUTOPILOT_PX4: "px4"}
 
-LINK_RETRIES = 10           # 1 s tries of a parameter read/write: a lossy radio loses some
+LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a lossy radio loses some
 GUID_OPTIONS_THRUST_AS_THRUST = 8
 
 # PX4's main and sub modes (src/modules/commander/px4_custom_mode.h)

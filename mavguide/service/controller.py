@@ -27,6 +27,7 @@ import numpy as np
 from mavguide.guidance.takeoff import Takeoff, TakeoffSettings
 from mavguide.guidance.types import Command
 from mavguide.service.autopilot import (
+    LINK_RETRIES,
     AutopilotAdapter,
     apply_writes,
     make_adapter,
@@ -56,7 +57,6 @@ MSG_LOCAL_POSITION_NED, MSG_ATTITUDE, MSG_GPS_GLOBAL_ORIGIN, MSG_HOME_POSITION =
 MSG_EXTENDED_SYS_STATE = 245
 EXTENDED_SYS_STATE_PERIOD_S = 0.2   # landed state: enough to see the take-off and the touchdown
 
-LINK_RETRIES = 10           # 1 s tries of a parameter read/write or command: a lossy radio loses some
 DISARM_CONFIRM_S = 0.5      # a disarm ends the run only if no restart shows up this soon after it
 # the guided mode at take-control: given up only once this many heartbeats (1 Hz of vehicle time) and
 # at least MODE_SWITCH_MIN_S have shown another mode, so that a lossy radio (lost heartbeats do not

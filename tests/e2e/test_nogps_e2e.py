@@ -16,6 +16,7 @@ import pytest
 from e2e_helpers import (
     assert_commanded_only_when_armed_and_guided,
     read_truth,
+    run_until_exit_0,
     start_service,
     waypoints_in_order,
 )
@@ -43,24 +44,13 @@ def config(tmp: Path, port: int, mission: Path, *, time_scale: float, obstacles:
     return cfg
 
 
-def fly(tmp: Path, sitl: Any, cfg: Path) -> str:
-    svc = start_service(tmp, cfg)
-    try:
-        code = svc.wait(240)
-    finally:
-        svc.stop()
-    out = svc.text()
-    assert code == 0, out[-3000:]
-    assert "Traceback" not in out
-    return out
-
-
 def test_an_indoor_local_ned_mission_flies_with_no_ekf_origin(tmp_path: Path, sitl_factory: Any) -> None:
     """No origin ever exists: the service plans the frame-1 mission and the ekf_origin obstacles as
     they stand, takes off in GUIDED_NOGPS and flies the 4 m square at 1 m/s to its end, outside the
     column; the vehicle never had an origin (the SITL announced none)."""
     sitl = sitl_factory("--quick-boot", "--no-gps", "--speedup", "4", log="truth.npz")
-    out = fly(tmp_path, sitl, config(tmp_path, sitl.port, INDOOR, time_scale=4.0, obstacles=INDOOR_OBSTACLES))
+    out = run_until_exit_0(tmp_path, config(tmp_path, sitl.port, INDOOR, time_scale=4.0,
+                                            obstacles=INDOOR_OBSTACLES))
     assert "EKF origin: unknown" in out and "no EKF origin (GPS-denied)" in out
     assert "mission: 4 waypoints, 2 obstacles" in out
     assert "waypoint 4/4 reached: mission complete" in out
@@ -88,7 +78,7 @@ def test_a_global_mission_flies_after_set_origin(tmp_path: Path, sitl_factory: A
     assert "nothing was commanded" in refused.text()
     run2 = tmp_path / "second"
     run2.mkdir()
-    out = fly(run2, sitl, config(run2, sitl.port, PAPER, time_scale=4.0,
+    out = run_until_exit_0(run2, config(run2, sitl.port, PAPER, time_scale=4.0,
                                  extra="vehicle: {set_origin: '-35.363261, 149.165230, 584'}\n"))
     assert "the vehicle has no EKF origin: setting it to -35.3632610, 149.1652300, 584.00 m" in out
     assert "EKF origin (GPS_GLOBAL_ORIGIN): -35.3632610, 149.1652300, 584.00 m AMSL" in out
