@@ -118,17 +118,24 @@ def write_atomically(path: Path, text: str) -> None:
 
 
 def wait_home(conn: Any, target_system: int, timeout_s: float,
-              clock: Callable[[], float] = time.monotonic) -> tuple[float, float, float] | None:
+              clock: Callable[[], float] = time.monotonic,
+              out: Callable[[str], None] | None = None) -> tuple[float, float, float] | None:
     """Ask for HOME_POSITION (MAV_CMD_REQUEST_MESSAGE, again every second) until it comes or
     ``timeout_s`` passes: a booting ArduCopter has no home for its first seconds (20 s of vehicle time
     on the real SITL), and its mission's item 0 is the home (docs/ardupilot-sitl.md); a PX4 mission's
-    home row is this home. Returns (degrees, degrees, m AMSL), None when none came."""
+    home row is this home. Returns (degrees, degrees, m AMSL), None when none came. When none came
+    within 2 s, ``out`` is told once that it is waiting, and for how long at most."""
     from pymavlink import mavutil
 
     ml = mavutil.mavlink
     start = clock()
     asked = -math.inf
+    said = False
     while clock() - start < timeout_s:
+        if out is not None and not said and clock() - start >= 2.0:
+            said = True
+            out(f"vehicle {target_system} has sent no home (HOME_POSITION) yet: waiting for it, at most "
+                f"{timeout_s:g} s")
         if clock() - asked >= 1.0:
             with contextlib.suppress(OSError):
                 conn.mav.command_long_send(target_system, 1, ml.MAV_CMD_REQUEST_MESSAGE, 0,
@@ -208,7 +215,7 @@ def fetch_vehicle_plan(connection: str, *, baud: int, system_id: int, component_
         out(f"waiting for the heartbeat of vehicle {target_system} on {connection} ...")
         hb = wait_heartbeat(conn, target_system, timeout_s, out)
         px4 = hb.autopilot == mavutil.mavlink.MAV_AUTOPILOT_PX4
-        home = wait_home(conn, target_system, min(timeout_s, HOME_WAIT_S))
+        home = wait_home(conn, target_system, min(timeout_s, HOME_WAIT_S), out=out)
         if home is None and px4:
             raise CliError(f"PX4: the mission has no home item and the vehicle sent no home (HOME_POSITION) "
                            f"within {min(timeout_s, HOME_WAIT_S):g} s to put as its home row: wait for "

@@ -7,9 +7,10 @@ by pymavlink's own ``has_location``; the fence has no home row). The rows it ser
 Mission Planner file by :func:`read_rows`, a plain split of the text written here, independent of
 the code under test. Faults the tests script: dropped requests and answers (deterministic patterns),
 duplicated items, answers as MISSION_ITEM, a refusal (MISSION_ACK error), silence after some items,
-slow answers, no heartbeat at all. ``autopilot`` and ``home`` script a PX4 vehicle: its heartbeat's
-autopilot (12) and the HOME_POSITION it answers MAV_CMD_REQUEST_MESSAGE with (PX4's mission has no
-home item: the rows are served as they are, item 0 the first waypoint).
+slow answers, no heartbeat at all, no home yet. An ArduPilot vehicle answers MAV_CMD_REQUEST_MESSAGE
+for HOME_POSITION with its item 0 (its home). ``autopilot`` and ``home`` script a PX4 vehicle: its
+heartbeat's autopilot (12) and the HOME_POSITION it answers with (PX4's mission has no home item: the
+rows are served as they are, item 0 the first waypoint).
 """
 
 from __future__ import annotations
@@ -66,11 +67,19 @@ class MissionVehicle:
     item_delay_s: float = 0.0                    # a slow vehicle: each item this long after its request
     autopilot: int = ml.MAV_AUTOPILOT_ARDUPILOTMEGA   # HEARTBEAT.autopilot (12: PX4)
     home: tuple[int, int, int] | None = None     # HOME_POSITION (degE7, degE7, mm AMSL) when asked for it
+    # ArduPilot's home is its mission's item 0: without ``home``, an ArduPilot vehicle answers with that
+    # row's position (as a real one does once it has a home); False: it has no home yet
+    home_from_item0: bool = True
     requests: list[tuple[str, int, int]] = field(default_factory=list)  # (type, mission_type, seq)
     acks: list[tuple[int, int]] = field(default_factory=list)           # (result, mission_type) received
     items_sent: int = 0
 
     def __post_init__(self) -> None:
+        rows = self.plans.get(0)
+        if (self.home is None and self.home_from_item0 and rows
+                and self.autopilot == ml.MAV_AUTOPILOT_ARDUPILOTMEGA):
+            r = rows[0]
+            self.home = (round(r[8] * 1e7), round(r[9] * 1e7), round(r[10] * 1e3))
         self.conn = mavutil.mavlink_connection("udpin:127.0.0.1:0", source_system=self.sysid,
                                                source_component=1, dialect="ardupilotmega")
         self.port: int = self.conn.port.getsockname()[1]

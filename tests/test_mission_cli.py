@@ -90,6 +90,18 @@ def test_a_vehicle_without_a_fence_is_said_and_no_fence_file_written(tmp_path: P
         assert said in r.stderr and out.exists() and not fence.exists()
 
 
+def test_an_ardupilot_vehicle_with_no_home_yet_is_said_and_its_mission_still_written(tmp_path: Path) -> None:
+    """No HOME_POSITION comes (a booting ArduCopter without a position fix): after the wait (bounded by
+    --timeout) the download goes on, saying that item 0 will be at 0, 0; the rows are the vehicle's."""
+    out = tmp_path / "m.waypoints"
+    with MissionVehicle(plans(), home_from_item0=False) as vehicle:
+        r = mission_cli(vehicle.port, "-o", str(out), "--timeout", "3")
+    assert r.returncode == 0, r.stderr
+    assert "vehicle 1 has sent no home (HOME_POSITION) yet: waiting for it, at most 3 s" in r.stderr
+    assert "the vehicle has no home yet (no HOME_POSITION within 3 s)" in r.stderr
+    assert_same_rows(out, read_rows(MISSION_FILE))
+
+
 def test_no_heartbeat_exits_3_and_writes_nothing(tmp_path: Path) -> None:
     out = tmp_path / "m.waypoints"
     with MissionVehicle(plans(), heartbeat=False, answer=False) as vehicle:
