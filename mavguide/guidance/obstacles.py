@@ -43,7 +43,7 @@ from typing import overload
 import numpy as np
 import numpy.typing as npt
 
-from mavguide.guidance.polytope import Polytope
+from mavguide.guidance.polytope import Polytope, PrismData
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -57,8 +57,8 @@ _LEG_CACHE = 64   # legs whose face selection (16)-(17) an ObstacleSet keeps
 def distance(poly: Polytope, p_ned: npt.ArrayLike) -> float:
     """Exact Euclidean distance (15) from ``p_ned`` to the closed polytope; 0 inside or on the boundary.
 
-    ``d = min_{A r <= b} |r - p|``. Boxes use the closed form; other polytopes the face / edge
-    candidates of :func:`_distance_outside`.
+    ``d = min_{A r <= b} |r - p|``. Boxes and vertical prisms use closed forms (:func:`_prism_distance`);
+    other polytopes the face / edge candidates of :func:`_distance_outside`.
     """
     p = np.asarray(p_ned, dtype=float).reshape(3)
     if poly.box_lo is not None:
@@ -66,6 +66,8 @@ def distance(poly: Polytope, p_ned: npt.ArrayLike) -> float:
     s = poly.A @ p - poly.b
     if s.max() <= 0.0:
         return 0.0
+    if poly.prism_data is not None:
+        return _prism_distance(poly.prism_data, p, s)
     return _distance_outside(poly, p, s)
 
 
@@ -77,6 +79,29 @@ def _box_distance(poly: Polytope, p: FloatArray) -> float:
     dy = max(float(lo[1]) - y, 0.0, y - float(hi[1]))
     dz = max(float(lo[2]) - z, 0.0, z - float(hi[2]))
     return math.sqrt(dx * dx + dy * dy + dz * dz)
+
+
+def _prism_distance(pr: PrismData, p: FloatArray, s: FloatArray) -> float:
+    """The closed form for a vertical prism (``s = A p - b``): the distance to the polygon in (N, E)
+    (0 when no side row is positive, else the nearest edge, the polygon being convex) and to the D
+    interval, combined as sqrt(d_ne^2 + d_d^2), exact for a product of sets."""
+    n, e, d = p.tolist()
+    dd = max(pr.d_min - d, 0.0, d - pr.d_max)
+    sl = s.tolist()
+    if max(sl[i] for i in pr.side_rows) <= 0.0:
+        return dd
+    x, y = n - pr.center_ne[0], e - pr.center_ne[1]
+    best = math.inf
+    for n0, e0, dn, de, inv in pr.edges:
+        rn, re = x - n0, y - e0
+        t = (rn * dn + re * de) * inv
+        t = 0.0 if t < 0.0 else 1.0 if t > 1.0 else t
+        rn -= t * dn
+        re -= t * de
+        r2 = rn * rn + re * re
+        if r2 < best:
+            best = r2
+    return math.sqrt(best + dd * dd)
 
 
 def _distance_outside(poly: Polytope, p: FloatArray, s: FloatArray) -> float:
@@ -226,6 +251,8 @@ def _perceived(obs: ObstacleSet, p: FloatArray, s_all: FloatArray, beta_m: float
         poly = obs[i]
         if obs.is_box[i]:
             d = _box_distance(poly, p)
+        elif poly.prism_data is not None:
+            d = _prism_distance(poly.prism_data, p, s_all[obs.starts[i]:obs.stops[i]])
         else:
             d = _distance_outside(poly, p, s_all[obs.starts[i]:obs.stops[i]])
         if d <= beta_m:

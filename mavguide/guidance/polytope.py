@@ -36,6 +36,23 @@ class DistanceData(NamedTuple):
     face_tol: FloatArray
 
 
+class PrismData(NamedTuple):
+    """A vertical prism's closed-form distance data (a convex polygon in (N, E) times a D interval;
+    the distance to a product of sets is the root of the sum of the squared distances to each), as
+    plain floats: the polygon's edges relative to its vertex centroid.
+
+    center_ne: (N, E) of the centroid; edges: per edge (n0, e0, dn, de, 1 / |d|^2), n0, e0 relative to
+    the centroid; side_rows: the rows of ``A`` with a horizontal normal (the polygon's sides,
+    redundant ones included); d_min, d_max: the D interval.
+    """
+
+    center_ne: tuple[float, float]
+    edges: tuple[tuple[float, float, float, float, float], ...]
+    side_rows: tuple[int, ...]
+    d_min: float
+    d_max: float
+
+
 class Polytope:
     """A bounded, non-empty convex polytope ``{p : A p <= b}`` (the paper's (4), Theta p <= theta).
 
@@ -44,7 +61,7 @@ class Polytope:
     works per row. Construction validates: finite, bounded and with a non-empty interior.
     """
 
-    __slots__ = ("A", "b", "vertices", "name", "edges", "box_lo", "box_hi", "distance_data")
+    __slots__ = ("A", "b", "vertices", "name", "edges", "box_lo", "box_hi", "distance_data", "prism_data")
 
     A: FloatArray
     b: FloatArray
@@ -57,6 +74,9 @@ class Polytope:
     box_lo: FloatArray | None
     box_hi: FloatArray | None
     distance_data: DistanceData
+    #: the closed-form distance data when the polytope is a vertical prism (every normal horizontal or
+    #: +-e_z), else None.
+    prism_data: PrismData | None
 
     def __init__(self, A: npt.ArrayLike, b: npt.ArrayLike, name: str = "") -> None:
         A_ = np.array(A, dtype=float)
@@ -87,6 +107,7 @@ class Polytope:
         self.edges = edges
         self.box_lo, self.box_hi = _box_bounds(self.A, self.b)
         self.distance_data = _distance_data(self.A, self.b, verts, edges)
+        self.prism_data = _prism_data(self.A, self.b, verts)
 
     # -- constructors ---------------------------------------------------------------------------------
     @classmethod
@@ -224,6 +245,49 @@ def _distance_data(A: FloatArray, b: FloatArray, verts: FloatArray, edges: Float
     for arr in out:
         arr.setflags(write=False)
     return out
+
+
+def _prism_data(A: FloatArray, b: FloatArray, verts: FloatArray) -> PrismData | None:
+    """:class:`PrismData` when every (unit) row is horizontal (|A_z| <= 1e-12) or +-e_z, else None. The
+    polygon is the convex hull of the vertices' (N, E) (each appears at the top and the bottom)."""
+    vertical = np.abs(np.abs(A[:, 2]) - 1.0) <= 1e-12
+    side = np.abs(A[:, 2]) <= 1e-12
+    if not np.all(vertical | side) or not side.any():
+        return None
+    up, down = vertical & (A[:, 2] > 0), vertical & (A[:, 2] < 0)     # D <= b, -D <= b
+    d_max, d_min = float(np.min(b[up])), float(-np.min(b[down]))
+    hull = _hull_2d([(float(n), float(e)) for n, e in verts[:, :2]])
+    cn = sum(p[0] for p in hull) / len(hull)
+    ce = sum(p[1] for p in hull) / len(hull)
+    edges = []
+    for (n0, e0), (n1, e1) in zip(hull, hull[1:] + hull[:1], strict=True):
+        dn, de = n1 - n0, e1 - e0
+        edges.append((n0 - cn, e0 - ce, dn, de, 1.0 / (dn * dn + de * de)))
+    return PrismData((cn, ce), tuple(edges), tuple(np.flatnonzero(side).tolist()), d_min, d_max)
+
+
+def _hull_2d(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
+    """The convex hull of 2-D points, counter-clockwise, without repeated or collinear points
+    (Andrew's monotone chain; points within 1e-9 of each other count as one)."""
+    pts: list[tuple[float, float]] = []
+    for p in sorted(points):
+        if not pts or abs(p[0] - pts[-1][0]) > 1e-9 or abs(p[1] - pts[-1][1]) > 1e-9:
+            pts.append(p)
+
+    def cross(o: tuple[float, float], a: tuple[float, float], c: tuple[float, float]) -> float:
+        return (a[0] - o[0]) * (c[1] - o[1]) - (a[1] - o[1]) * (c[0] - o[0])
+
+    lower: list[tuple[float, float]] = []
+    upper: list[tuple[float, float]] = []
+    for p in pts:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-12:
+            lower.pop()
+        lower.append(p)
+    for p in reversed(pts):
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-12:
+            upper.pop()
+        upper.append(p)
+    return lower[:-1] + upper[:-1]
 
 
 def _box_bounds(A: FloatArray, b: FloatArray) -> tuple[FloatArray | None, FloatArray | None]:

@@ -36,8 +36,10 @@ Formulation (the paper's problem, rewritten exactly; see docs/guidance.md):
 * The coupled QP by DAQP (``GuidanceConfig.qp_solver`` "auto", DAQP installed: the ``fast`` extra):
   DAQP (a dual active-set solver in C) solves the coupled QP hard, over the planned inputs only, with
   the input box as simple bounds, set up once per (coupled axes, row bucket) and afterwards only
-  updated (cost vector, rows, bounds; unused rows of a bucket ``e_0 x <= inf``, which DAQP ignores),
-  cold every step (its working set reset: the answer does not depend on the history). The answer is
+  updated (cost vector, rows, bounds; unused rows of a bucket ``e_0 x <= inf``, which DAQP ignores).
+  Its working set starts from a guess (a hot start; the optimum of a strictly convex QP does not
+  depend on it, only the iterations do): the previous step's plan shifted by one step, its inputs at
+  a bound of the box and its predicted positions on a face row taken as active. The answer is
   kept only with a KKT certificate checked here: primal feasible, stationary with DAQP's multipliers,
   each multiplier of the right sign and zero on inactive rows, and the multipliers of the rows of each
   slack summing below the penalty, so it is the softened QP's optimum too (the exact penalty above).
@@ -124,13 +126,15 @@ def daqp_available() -> bool:
 
 class _DaqpWork:
     """One DAQP workspace: the model set up for (coupled axes, row bucket) and its data buffers,
-    filled in place every step (A: the rows, row-major; bu/bl: the simple bounds then the rows)."""
+    filled in place every step (A: the rows, row-major; bu/bl: the simple bounds then the rows;
+    rows: how many rows the last step used, the others being padding)."""
 
-    __slots__ = ("model", "f", "A", "bu", "bl", "sense")
+    __slots__ = ("model", "P", "f", "A", "bu", "bl", "sense", "rows")
 
-    def __init__(self, model: Any, f: FloatArray, A: FloatArray, bu: FloatArray, bl: FloatArray,
-                 sense: npt.NDArray[np.int32]) -> None:
-        self.model, self.f, self.A, self.bu, self.bl, self.sense = model, f, A, bu, bl, sense
+    def __init__(self, model: Any, P: FloatArray, f: FloatArray, A: FloatArray, bu: FloatArray,
+                 bl: FloatArray, sense: npt.NDArray[np.int32]) -> None:
+        self.model, self.P, self.f, self.A, self.bu, self.bl, self.sense = model, P, f, A, bu, bl, sense
+        self.rows = 0
 
 
 
@@ -257,6 +261,11 @@ class MpcQp:
         self._AHi = np.ascontiguousarray(Aall @ self._Hinv)  # A H^-1 (rows taken per guess)
         self._Mall = np.ascontiguousarray(self._AHi @ Aall.T)  # A H^-1 A' (dual Hessian), symmetric
         self._active: list[npt.NDArray[np.bool_] | None] = [None, None, None]
+        # the previous step's activity for the coupled QP's hot start (_daqp_guess), kept only when a
+        # slanted face could bind in it (formulation relaxation or coupled*, else None): its
+        # per-axis rows at their bound (``act`` of solve), its predicted positions Y, its face set
+        # (face_n) and the face rows' residuals theta_f - n_f . y_i there
+        self._prev_plan: tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, FloatArray] | None = None
         self._dual_inv = _dual_cache(self._AHi, self._Mall)
         self._faces: dict[bytes, tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
                                        tuple[tuple[bool, ...], ...], dict[tuple[int, ...], _FaceBlock]]] = {}
@@ -276,6 +285,7 @@ class MpcQp:
         # the shifted previous active set of one axis: step i+1 becomes step i, the last one stays
         blk = np.concatenate([np.arange(1, n), [n - 1]])
         self._shift = np.concatenate([q * n + blk for q in range(4)])
+        self._shift2 = self._shift[: 2 * n].copy()         # the input-box rows of one axis, shifted
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
         # the coupled QP by DAQP (qp_solver "auto" and DAQP importable), PIQP when DAQP fails
         self.uses_daqp = config.qp_solver == "auto" and _daqp is not None
@@ -434,6 +444,7 @@ class MpcQp:
             need_face = rows.base @ rows.face_n.T + rows.face_reach < rows.face_t
         if faces_ok and all_ok:
             self._active = [None, None, None]
+            self._prev_plan = None
             return QpSolution(np.minimum(np.maximum(Uu[0], umin), umax), Uu, Yu, SolverStatus.UNCONSTRAINED,
                               0.0, 0, 0, "unconstrained", time.perf_counter() - t0)
         b = self._ball(rows)
@@ -459,11 +470,16 @@ class MpcQp:
                 alone[coupled] = True
                 U1, calls1, iters1 = self._solve_axes(rows, c, alone, Uu, r_u)
             result = (U1, calls1, iters1)
-            if U1 is not None and not (relaxed and self._faces_hold(rows, U1, rows.face_n[used][:, ax],
-                                                                      rows.face_t[used], ax)):
+            # where every coupled axis is unconstrained alone, the relaxation's plan there is U_u,
+            # which breaks a face row already (faces_ok): no need to check it again
+            holds = False
+            if relaxed and U1 is not None and (faces_ok or not all(ok_axis[a] for a in coupled)):
+                holds = self._faces_hold(rows, U1, rows.face_n[used][:, ax], rows.face_t[used], ax)
+            if U1 is not None and not holds:
                 formulation = "coupled"
-                G, h, sid = self._coupled_rows(rows, need_face, coupled)
-                Uc, calls2, iters2, by_daqp = self._solve_coupled(c, G, h, sid, coupled)
+                G, h, sid, flat = self._coupled_rows(rows, need_face, coupled)
+                warm = self._daqp_guess(rows, flat, h.size, coupled) if self.uses_daqp else None
+                Uc, calls2, iters2, by_daqp = self._solve_coupled(c, G, h, sid, coupled, warm)
                 if by_daqp:
                     formulation = "coupled_daqp"
                 if Uc is not None:
@@ -481,16 +497,19 @@ class MpcQp:
         Y = r[2 * n : 3 * n] + rows.hi
         viol = max(float(r[2 * n :].max()), 0.0)      # position rows (axis-aligned faces included)
         if rows.face_t.size:
-            viol = max(viol, float((rows.face_t - Y @ rows.face_n.T).max()))
+            face_r = rows.face_t - Y @ rows.face_n.T
+            viol = max(viol, float(face_r.max()))
         status = SolverStatus.SOFTENED if viol > _SOFT_TOL else SolverStatus.SOLVED
         act = r >= -_ACT_TOL                # remember the active sets for the next step's guess
         for a in range(3):
             self._active[a] = None if (ok_axis[a] or viol > _SOFT_TOL or a in coupled) else act[:, a]
+        self._prev_plan = (act, Y, rows.face_n, face_r) if coupled else None
         return QpSolution(U[0].copy(), U, Y, status, viol, calls, iters, formulation,
                           time.perf_counter() - t0)
 
     def _braking(self, v_ned: npt.ArrayLike, rows: _Rows | None, t0: float, calls: int,
                  iters: int) -> QpSolution:
+        self._prev_plan = None
         u = braking_accel(v_ned, self.u_min, self.u_max)
         U = np.tile(u, (self.n, 1))
         if rows is None:        # no usable state: no prediction either
@@ -663,9 +682,11 @@ class MpcQp:
         return S, inv, M_S, self._AHi.take(S, axis=0), groups
 
     def _coupled_rows(self, rows: _Rows, need_face: npt.NDArray[np.bool_], axes: list[int]
-                      ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.intp]]:
+                      ) -> tuple[FloatArray, FloatArray, npt.NDArray[np.intp] | None, npt.NDArray[np.intp]]:
         """The rows of the coupled problem over x = [U_a for a in axes] as ``G x <= h`` with the slack
-        id of each row (2q + 1: upper position rows of axis q, 2q: lower ones, 2 len(axes): faces):
+        id of each row (2q + 1: upper position rows of axis q, 2q: lower ones, 2 len(axes): faces;
+        None when every row is a face row, the usual case),
+        and ``flat``: the (face f, step i) of each face row, as f N + i (the last ``flat.size`` rows):
         the needed position rows (30) (:meth:`_needed`, on these axes) and face rows (31),
         ``-(n_f . W_i U) <= n_f . base_i - theta_f`` with n_f restricted to the coupled axes."""
         n = self.n
@@ -684,8 +705,13 @@ class MpcQp:
                     if idx.size:
                         pos.append((idx, sign, q, k))
                         m_pos += idx.size
+        if not m_pos:                                                   # face rows only
+            fb = self._face_block(rows, tuple(axes))
+            h = (fb.n_r @ rows.base.T).reshape(-1)[flat]
+            h -= fb.t_rep[flat]
+            return fb.G[flat], h, None, flat
         m = m_pos + mf
-        G = np.zeros((m, na * n)) if m_pos else np.empty((m, na * n))
+        G = np.zeros((m, na * n))
         h = np.empty(m)
         sid = np.full(m, 2 * na, dtype=np.intp)
         r0 = 0
@@ -701,7 +727,36 @@ class MpcQp:
             fb = self._face_block(rows, tuple(axes))
             G[r0:] = fb.G[flat]
             h[r0:] = (fb.n_r @ rows.base.T).reshape(-1)[flat] - fb.t_rep[flat]
-        return G, h, sid
+        return G, h, sid, flat
+
+    def _daqp_guess(self, rows: _Rows, flat: npt.NDArray[np.intp], m: int, axes: list[int]
+                    ) -> npt.NDArray[np.int32] | None:
+        """DAQP's starting working set for the coupled QP (its ``sense`` over the simple bounds and
+        the first ``m`` rows), from the previous step's answer shifted by one step (the receding
+        horizon: step i+1 becomes step i, the last stays): an input at its bound is active at that
+        bound (DAQP: 1 upper, 3 lower), a face row whose shifted predicted position lies on it (within
+        _ACT_TOL) is active; the position-box rows (seldom there) start inactive. None (cold) when no
+        slanted face could bind in the previous step: its active set says nothing of the face rows,
+        and its bounds alone start DAQP further away than nothing (36 iterations against 28 on the
+        slanted bench). Only the iterations depend on it: the optimum and its certificate do not."""
+        prev = self._prev_plan
+        if prev is None:
+            return None
+        act, Y, face_n, face_r = prev
+        n = self.n
+        na = len(axes)
+        sense = np.zeros(na * n + m, dtype=np.int32)
+        # rows 0..N: U <= u_max, N..2N: -U <= -u_min
+        box = act[self._shift2][:, _axes_index(axes)].T             # (na, 2N), shifted
+        sense[: na * n].reshape(na, n)[:] = np.minimum(box[:, :n] + 3 * box[:, n:], 3)  # never 4
+        if flat.size:
+            blk = self._shift2[:n]
+            if face_n is rows.face_n:                               # the same faces: their residuals
+                on = face_r[blk] >= -_ACT_TOL
+            else:
+                on = Y[blk] @ rows.face_n.T - rows.face_t <= _ACT_TOL
+            sense[na * n + m - flat.size :] = on.T.reshape(-1)[flat]
+        return sense
 
     def _face_block(self, rows: _Rows, axes: tuple[int, ...]) -> _FaceBlock:
         """The constant face rows of the coupled problem over ``axes`` (:class:`_FaceBlock`), made
@@ -742,14 +797,18 @@ class MpcQp:
                 flag = model.setup(P, f, A, bu, bl, sense)[0]
             except (ValueError, RuntimeError, TypeError):
                 flag = -1
-            w = _DaqpWork(model, f, A, bu, bl, sense) if flag >= 0 else _DAQP_FAILED
+            # the certificate's own copy of the Hessian (whatever DAQP does with the one it was given)
+            w = _DaqpWork(model, P.copy(), f, A, bu, bl, sense) if flag >= 0 else _DAQP_FAILED
             self._daqp_work[key] = w
         return w if isinstance(w, _DaqpWork) else None
 
-    def _solve_coupled_daqp(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp],
-                            axes: list[int]) -> tuple[FloatArray | None, int]:
-        """The coupled QP, hard, by DAQP (cold); the answer only with a KKT certificate of the
-        softened QP (see the module docstring), else (None, iterations) and PIQP solves it."""
+    def _solve_coupled_daqp(self, c: FloatArray, G: FloatArray, h: FloatArray,
+                            sid: npt.NDArray[np.intp] | None,
+                            axes: list[int], warm: npt.NDArray[np.int32] | None = None
+                            ) -> tuple[FloatArray | None, int]:
+        """The coupled QP, hard, by DAQP, from the working set ``warm`` (:meth:`_daqp_guess`; cold
+        without one); the answer only with a KKT certificate of the softened QP (see the module
+        docstring), else (None, iterations) and PIQP solves it."""
         n = self.n
         na = len(axes)
         nv = na * n
@@ -759,12 +818,18 @@ class MpcQp:
             return None, 0
         A, bu = w.A, w.bu
         A[:m] = G
-        A[m:] = 0.0
-        A[m:, 0] = 1.0                              # padding rows: e_0 x <= inf, never binding
         bu[nv : nv + m] = h
-        bu[nv + m :] = _DAQP_INF
-        w.f.reshape(na, n)[:] = c[:, axes].T
-        w.sense[:] = 0                              # cold: an empty working set
+        if w.rows > m:                              # padding rows: e_0 x <= inf, never binding
+            A[m : w.rows] = 0.0
+            A[m : w.rows, 0] = 1.0
+            bu[nv + m : nv + w.rows] = _DAQP_INF
+        w.rows = m
+        w.f.reshape(na, n)[:] = c[:, _axes_index(axes)].T
+        if warm is None:                            # cold: an empty working set, or the guess
+            w.sense[:] = 0
+        else:
+            w.sense[: warm.size] = warm
+            w.sense[warm.size :] = 0
         try:
             w.model.update(f=w.f, A=A, bupper=bu, blower=w.bl, sense=w.sense)
             x_, _, flag, info = w.model.solve()
@@ -782,29 +847,29 @@ class MpcQp:
         # multipliers makes d NaN and fails the first test (then the lists below hold no NaN).
         lr = lam[nv : nv + m]
         f = w.f
-        tol = _KKT_TOL * (1.0 + max(float(f.max()), -float(f.min())))
-        X = x.reshape(na, n)
-        g = (X @ self._H).reshape(-1) + f                       # H symmetric, block diagonal
+        tol = _KKT_TOL * (1.0 + float(np.abs(f).max()))
+        g = w.P @ x + f                                         # the block-diagonal Hessian
         if m:
             g += lr @ G
         d = x - np.minimum(np.maximum(x - g, w.bl[:nv]), bu[:nv])
-        if not max(float(d.max()), -float(d.min())) <= tol:
+        if not float(np.abs(d).max()) <= tol:
             return None, iters
         if m:
-            res = (G @ x - h).tolist()                          # <= 0: the rows hold
-            lrl = lr.tolist()
-            lr_sum = [0.0] * (2 * na + 1)                       # per slack: below the penalty
-            for k, v in zip(sid.tolist(), lrl, strict=True):
-                lr_sum[k] += v
-            if not (max(res) <= _KKT_TOL and min(lrl) >= -tol
-                    and abs(math.fsum(a * b for a, b in zip(lrl, res, strict=True)))
-                    <= _KKT_TOL * (1.0 + math.fsum(abs(v) for v in lrl))
-                    and max(lr_sum) < self.penalty):
+            res = G @ x - h                                     # <= 0: the rows hold
+            # per slack: the multipliers of its rows sum below the penalty (only the face slack
+            # when no position row is there: sid None)
+            # (every multiplier >= -tol, so their sum bounds the sum of their sizes to m tol)
+            total = float(lr.sum())
+            lr_sum = total if sid is None else float(np.bincount(sid, weights=lr, minlength=2 * na + 1).max())
+            if not (float(res.max()) <= _KKT_TOL and float(lr.min()) >= -tol
+                    and abs(float(lr @ res)) <= _KKT_TOL * (1.0 + abs(total) + 2.0 * m * tol)
+                    and lr_sum < self.penalty):
                 return None, iters
-        return X.T.copy(), iters
+        return x.reshape(na, n).T.copy(), iters
 
-    def _solve_coupled(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp],
-                       axes: list[int]) -> tuple[FloatArray | None, int, int, bool]:
+    def _solve_coupled(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp] | None,
+                       axes: list[int], warm: npt.NDArray[np.int32] | None = None
+                       ) -> tuple[FloatArray | None, int, int, bool]:
         """The axes a slanted face couples, together: by DAQP when it is used and certified
         (:meth:`_solve_coupled_daqp`), else with PIQP over x = [U_a for a in axes, slacks].
         Returns (U of the axes, solver calls, iterations, answered by DAQP).
@@ -813,7 +878,7 @@ class MpcQp:
         just the face slack, the position box being far away."""
         calls0 = iters0 = 0
         if self.uses_daqp:
-            Ud, iters0 = self._solve_coupled_daqp(c, G, h, sid, axes)
+            Ud, iters0 = self._solve_coupled_daqp(c, G, h, sid, axes, warm)
             if Ud is not None:
                 return Ud, 1, iters0, True
             calls0 = 1
@@ -821,11 +886,14 @@ class MpcQp:
         Up, calls, iters = self._solve_coupled_piqp(c, G, h, sid, axes)
         return Up, calls0 + calls, iters0 + iters, False
 
-    def _solve_coupled_piqp(self, c: FloatArray, G: FloatArray, h: FloatArray, sid: npt.NDArray[np.intp],
+    def _solve_coupled_piqp(self, c: FloatArray, G: FloatArray, h: FloatArray,
+                            sid: npt.NDArray[np.intp] | None,
                             axes: list[int]) -> tuple[FloatArray | None, int, int]:
         """The coupled QP, softened, with PIQP: x = [U_a for a in axes, slacks]."""
         n = self.n
         na = len(axes)
+        if sid is None:                                   # face rows only: the face slack
+            sid = np.full(h.size, 2 * na, dtype=np.intp)
         sids = sorted(set(sid.tolist()))
         ns = len(sids)
         nv = na * n + ns

@@ -88,6 +88,45 @@ def test_prism_distance_matches_scipy():
         assert distance(tri, p) == pytest.approx(_scipy_distance(tri, p), abs=1e-9)
 
 
+def test_vertical_prisms_take_the_closed_form_and_match_scipy_and_the_general_path():
+    """A vertical prism (given as a prism, or as plain rows with a redundant side and a repeated top) uses
+    the closed form (PrismData); its distances equal scipy's and those of the general face / edge path
+    (the same set with a far redundant slanted face, which is no prism); a tilted prism is no prism."""
+    quad = Polytope.prism([(13.5, 13.5), (14.2, 15.5), (15.5, 15.0), (15.0, 13.3)], -3.0, 0.0)
+    tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0)
+    side = np.array([0.0, -1.0, 0.0])              # E >= -2: redundant (the triangle has E >= 0)
+    rows = Polytope(np.vstack([tri.A, side, [0.0, 0.0, 1.0]]), np.concatenate([tri.b, [2.0, 0.5]]))
+    rng = np.random.default_rng(11)
+    for poly, lo, hi in ((quad, 10.0, 19.0), (tri, -3.0, 7.0), (rows, -3.0, 7.0)):
+        assert poly.prism_data is not None and poly.box_lo is None
+        general = _not_a_box(poly)
+        assert general.prism_data is None
+        points = np.column_stack([rng.uniform(lo, hi, size=(60, 2)), rng.uniform(-7.0, 3.0, size=60)])
+        for p in points:
+            d = distance(poly, p)
+            assert d == pytest.approx(_scipy_distance(poly, p), abs=1e-9)
+            assert d == pytest.approx(distance(general, p), abs=1e-12)
+    assert rows.prism_data is not None and rows.prism_data.d_min == -5.0 and rows.prism_data.d_max == 0.0
+    q, _ = np.linalg.qr(np.random.default_rng(5).normal(size=(3, 3)))
+    assert Polytope(tri.A @ q.T, tri.b).prism_data is None          # tilted: the general path
+
+
+def test_perceived_prisms_match_scipy_distances():
+    rng = np.random.default_rng(12)
+    hexagon = np.array([[0, 0], [2, 0], [3, 1.5], [2, 3], [0, 3], [-1, 1.5]])
+    polys = [Polytope.prism(hexagon * s + c, -3.0, 0.0)
+             for s, c in ((1.0, (0.0, 0.0)), (0.5, (5.0, -2.0)), (2.0, (-6.0, 4.0)))]
+    checked = 0
+    for p in rng.uniform(-9, 9, size=(60, 3)):
+        d = [_scipy_distance(o, p) for o in polys]
+        for beta in (0.7, 2.0, 5.0):
+            if any(abs(di - beta) < 1e-9 for di in d):
+                continue
+            assert perceived(polys, p, beta) == [i for i, di in enumerate(d) if di <= beta]
+            checked += 1
+    assert checked > 100
+
+
 def test_perceived_threshold_and_off():
     far = Polytope.box([10, 10, -3], [11, 11, 0])
     obstacles = [BOX, far]

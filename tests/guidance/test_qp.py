@@ -334,6 +334,47 @@ def test_daqp_answers_the_coupled_steps_of_the_slanted_bench_as_piqp_does() -> N
     assert fast.daqp_fallbacks == 0
 
 
+@needs_daqp
+def test_the_coupled_qp_hot_start_cuts_daqp_iterations_not_the_answer() -> None:
+    """Flown step after step, DAQP starts each coupled QP from the previous step's answer shifted by
+    one step: far fewer iterations than the same QPs solved cold (a fresh MpcQp each, with no previous
+    step), and the same answers."""
+    problems = _slanted_bench_coupled_problems()
+    cold = [_solve(MpcQp(CFG), prob) for prob, _ in problems]
+    warm_iters = sum(flown.iterations for _, flown in problems)
+    cold_iters = sum(c.iterations for c in cold)
+    assert 3 * warm_iters < cold_iters
+    for (_, flown), c in zip(problems, cold, strict=True):
+        assert flown.formulation == c.formulation == "coupled_daqp"
+        np.testing.assert_allclose(flown.U_ned, c.U_ned, atol=1e-9)
+        np.testing.assert_allclose(flown.Y_ned, c.Y_ned, atol=1e-9)
+
+
+@needs_daqp
+@pytest.mark.parametrize("guess", ["every-row", "upper-bounds"])
+def test_a_wrong_hot_start_guess_still_gives_the_optimum(guess: str) -> None:
+    """A previous step whose activity makes no sense for this QP (every input at both bounds and every
+    face row on, more than the variables; or every input at its upper bound): the answer is still
+    the optimum, equal to the PIQP path's, DAQP's or PIQP's after it."""
+    problems = _slanted_bench_coupled_problems(200)[:6]
+    assert problems
+    n = CFG.horizon_n
+    for prob, _ in problems:
+        qp = MpcQp(CFG)
+        act = np.zeros((4 * n, 3), dtype=bool)
+        act[: n if guess == "upper-bounds" else 2 * n] = True
+        if guess == "every-row":       # this QP's face set, every row at residual 0
+            rows = qp._rows(np.zeros((n, 3)), np.asarray(prob.normals, dtype=float).reshape(-1, 3),
+                            np.asarray(prob.offsets, dtype=float).reshape(-1))
+            qp._prev_plan = (act, np.zeros((n, 3)), rows.face_n, np.zeros((n, rows.face_t.size)))
+        else:
+            qp._prev_plan = (act, np.zeros((n, 3)), None, None)
+        a, b = _solve(qp, prob), _solve(MpcQp(PIQP_CFG), prob)
+        assert a.formulation in ("coupled_daqp", "coupled") and a.status == b.status == SolverStatus.SOLVED
+        np.testing.assert_allclose(a.accel_ned, b.accel_ned, atol=1e-6)
+        np.testing.assert_allclose(a.U_ned, b.U_ned, atol=1e-5)
+
+
 class _Wrapped:
     """A DAQP model whose solve() is replaced (the extension type's attributes are read-only)."""
 
