@@ -67,7 +67,7 @@ from mavguide.guidance.attitude import command_limits, force_to_attitude
 from mavguide.guidance.delay import DelayPredictor
 from mavguide.guidance.limits import brake_accel_mps2, stopping_distance_m, vehicle_limits
 from mavguide.guidance.model import Prediction
-from mavguide.guidance.obstacles import ObstacleSet, obstacle_constraints
+from mavguide.guidance.obstacles import as_obstacle_set, leg_face_sets, obstacle_constraints
 from mavguide.guidance.polytope import Polytope
 from mavguide.guidance.qp import MpcQp, QpSolution, braking_accel
 from mavguide.guidance.reference import WaypointSwitcher, approach_speeds, reference_trajectory
@@ -142,7 +142,8 @@ class Guidance:
         for i, o in enumerate(obs):
             if not isinstance(o, Polytope):
                 raise TypeError(f"obstacle {i} is a {type(o).__name__}, expected a Polytope")
-        self._obstacle_set = ObstacleSet(obs)     # faces stacked once: one matmul per step
+        # faces stacked once (one matmul per step), shared by every Guidance given the same polytopes
+        self._obstacle_set = as_obstacle_set(obs)
         self._config = config
         self._w = w
         self._w.setflags(write=False)
@@ -162,6 +163,7 @@ class Guidance:
             self._approach_v = approach_speeds(w, self._speed, hold, over, self._brake, config.response_lag_s)
         self.perception_radius_m = config.perception_m   # the radius (14) of the last step
         self._qp = MpcQp(config, _prediction(config.sample_time_s, config.horizon_n))
+        self._prepare_faces()
         self._t_min, self._t_max, self._tilt_max = command_limits(config)
         self._yaw_rad = math.radians(config.yaw_deg)
         self._g = np.array([0.0, 0.0, config.gravity_mps2])
@@ -301,6 +303,22 @@ class Guidance:
         if self._switcher.finished and status in (SolverStatus.SOLVED, SolverStatus.UNCONSTRAINED):
             status = SolverStatus.FINISHED
         return self._command(sol.accel_ned, status, sol.solve_time_s, sol.violation_m, avoiding=avoiding)
+
+    def _prepare_faces(self) -> None:
+        """Before flight, the face data of the rows (18) each leg after the first can give (one or two
+        obstacles within the perception radius, plus 1 m, of the straight leg; see
+        :func:`leg_face_sets`), so that the first step meeting them does not build them in flight. The
+        first leg starts where the first step is, not known yet; others are built when met."""
+        cfg = self._config
+        beta = cfg.perception_m
+        if not beta > 0.0 or not len(self._obstacle_set):
+            return
+        if cfg.perception_mode == "braking":      # the radius grows with the speed: 1.5x the fastest leg
+            fastest = 1.5 * float(np.max(self._speed))
+            beta = max(beta, stopping_distance_m(fastest, cfg) + cfg.perception_margin_m)
+        for j in range(1, self._w.shape[0]):
+            for rows in leg_face_sets(self._obstacle_set, self._w[j - 1], self._w[j], beta + 1.0):
+                self._qp.prepare_faces(rows.normals, rows.offsets)
 
     def _increment(self, x: FloatArray, x_prev: FloatArray) -> FloatArray:
         """dx_k = x_k - x_{k-1} of (10); on a position jump (see the module) its position part is

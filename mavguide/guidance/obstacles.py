@@ -212,27 +212,30 @@ class ObstacleSet(Sequence[Polytope]):
         return f"ObstacleSet({len(self._polys)} polytopes, {self.b.shape[0]} faces)"
 
 
-_TUPLE_CACHE: dict[int, tuple[tuple[Polytope, ...], ObstacleSet]] = {}
+_TUPLE_CACHE: dict[tuple[int, ...], tuple[tuple[Polytope, ...], ObstacleSet]] = {}
 _TUPLE_CACHE_SIZE = 16
 
 
 def as_obstacle_set(obstacles: Sequence[Polytope]) -> ObstacleSet:
     """``obstacles`` itself if it is already an ObstacleSet, else the stacked set.
 
-    Tuples (immutable, like the Polytopes in them) are memoised by identity in a small bounded cache
-    that keeps them alive, so a caller passing the same tuple every step stacks it once. Other
-    sequences (lists may change between calls) are stacked on every call.
+    Tuples (immutable, like the Polytopes in them) are memoised by the identities of their polytopes
+    in a small bounded cache that keeps them alive: a caller passing the same polytopes again (every
+    step, or each new Guidance of a campaign, of the bench's laps, of the daemon's next mission) gets
+    the same ObstacleSet, with its face selections (16)-(18) already made. Other sequences (lists may
+    change between calls) are stacked on every call.
     """
     if isinstance(obstacles, ObstacleSet):
         return obstacles
     if isinstance(obstacles, tuple):
-        hit = _TUPLE_CACHE.get(id(obstacles))
-        if hit is not None and hit[0] is obstacles:
+        key = tuple(id(o) for o in obstacles)
+        hit = _TUPLE_CACHE.get(key)
+        if hit is not None and all(a is b for a, b in zip(hit[0], obstacles, strict=True)):
             return hit[1]
         made = ObstacleSet(obstacles)
         if len(_TUPLE_CACHE) >= _TUPLE_CACHE_SIZE:
             _TUPLE_CACHE.pop(next(iter(_TUPLE_CACHE)))
-        _TUPLE_CACHE[id(obstacles)] = (obstacles, made)
+        _TUPLE_CACHE[key] = (obstacles, made)
         return made
     return ObstacleSet(obstacles)
 
@@ -345,3 +348,56 @@ def obstacle_constraints(
     starts, stops = obs.starts, obs.stops
     pick = tuple(-1 if sel_leg[i] else int(np.argmax(s_all[starts[i]:stops[i]])) for i in idx)
     return obs.leg_rows(key, idx, sel_leg, pick)
+
+
+def segment_distance(poly: Polytope, a_ned: npt.ArrayLike, b_ned: npt.ArrayLike,
+                     tol_m: float = 1e-3) -> float:
+    """Distance (15) from the segment [a, b] to the polytope, within ``tol_m``: the distance to a convex
+    set is convex along a line, so a golden-section search over the segment finds its minimum."""
+    a = np.asarray(a_ned, dtype=float).reshape(3)
+    b = np.asarray(b_ned, dtype=float).reshape(3)
+    d = b - a
+    length = float(np.sqrt(d @ d))
+    lo, hi = 0.0, 1.0
+    inv_phi = (math.sqrt(5.0) - 1.0) / 2.0
+    x1, x2 = hi - inv_phi * (hi - lo), lo + inv_phi * (hi - lo)
+    f1, f2 = distance(poly, a + x1 * d), distance(poly, a + x2 * d)
+    while (hi - lo) * length > tol_m:
+        if f1 <= f2:
+            hi, x2, f2 = x2, x1, f1
+            x1 = hi - inv_phi * (hi - lo)
+            f1 = distance(poly, a + x1 * d)
+        else:
+            lo, x1, f1 = x1, x2, f2
+            x2 = lo + inv_phi * (hi - lo)
+            f2 = distance(poly, a + x2 * d)
+    return min(f1, f2, distance(poly, a), distance(poly, b))
+
+
+def leg_face_sets(obs: ObstacleSet, w_prev_ned: npt.ArrayLike, w_next_ned: npt.ArrayLike, radius_m: float,
+                  limit: int = 32) -> list[ObstacleRows]:
+    """The rows (18) that :func:`obstacle_constraints` can give on the leg w_prev -> w_next when one or
+    two of the obstacles within ``radius_m`` of the leg are perceived: for building their face data
+    before flight. An obstacle with faces that hold both waypoints gives those; one without gives its
+    fallback face, which depends on the vehicle's position, so each of its faces is taken in turn. At
+    most ``limit`` sets, the single obstacles first; each set is memoised in ``obs`` as the flight will
+    ask for it."""
+    wp = np.asarray(w_prev_ned, dtype=float).reshape(3)
+    wn = np.asarray(w_next_ned, dtype=float).reshape(3)
+    key = wp.tobytes() + wn.tobytes()
+    _, sel = obs._leg(key, wp, wn)
+    near = []
+    for i, poly in enumerate(obs):
+        c = poly.distance_data.center
+        reach = float(np.max(np.linalg.norm(poly.vertices - c, axis=1)))
+        d = wn - wp
+        t = min(max(float((c - wp) @ d) / max(float(d @ d), 1e-12), 0.0), 1.0)
+        if float(np.linalg.norm(wp + t * d - c)) - reach > radius_m:     # bounding sphere: too far
+            continue
+        if segment_distance(poly, wp, wn) <= radius_m:
+            near.append(i)
+    picks = {i: [-1] if sel[i] else list(range(int(obs.stops[i] - obs.starts[i]))) for i in near}
+    sets: list[tuple[list[int], tuple[int, ...]]] = [([i], (f,)) for i in near for f in picks[i]]
+    sets += [([i, k], (f, g)) for n, i in enumerate(near) for k in near[n + 1:]
+             for f in picks[i] for g in picks[k]]
+    return [obs.leg_rows(key, idx, sel, pick) for idx, pick in sets[:limit]]

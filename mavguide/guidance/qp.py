@@ -94,6 +94,13 @@ _DualEntry = tuple[npt.NDArray[np.intp], FloatArray, FloatArray, FloatArray, lis
 # campaign or of the bench's laps) shares it; bounded like each cache (_DUAL_CACHE entries)
 _DUAL_CACHES: dict[bytes, dict[bytes, _DualEntry | None]] = {}
 _DUAL_CACHES_MAX = 8
+# the face-set data (_Rows' bounds, reach and coupled face rows per face set: MpcQp._face_bounds), one
+# cache per (W, input box, position box): shared likewise, so that a face set met again by another
+# Guidance with the same configuration (the next run of a campaign, the next lap of the bench, the next
+# mission of the daemon) is not built again in flight; bounded like each cache (_FACE_CACHE entries)
+_FaceData = tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray, tuple[tuple[bool, ...], ...],
+                  "dict[tuple[int, ...], _FaceBlock]"]
+_FACE_CACHES: dict[bytes, dict[bytes, _FaceData]] = {}
 _NO_FACE = np.zeros((0, 0), dtype=bool)   # need_face without face rows (never indexed)
 _NO_FACE.setflags(write=False)
 _DAQP_INF = 1e30        # DAQP's infinity: a bound at or beyond it is no bound
@@ -111,6 +118,16 @@ def _dual_cache(AHi: FloatArray, Mall: FloatArray) -> dict[bytes, _DualEntry | N
         if len(_DUAL_CACHES) >= _DUAL_CACHES_MAX:
             _DUAL_CACHES.pop(next(iter(_DUAL_CACHES)))
         cache = _DUAL_CACHES[key] = {}
+    return cache
+
+
+def _face_cache(key: bytes) -> dict[bytes, _FaceData]:
+    """The face-set cache shared by every MpcQp with this (W, input box, position box) (_FACE_CACHES)."""
+    cache = _FACE_CACHES.get(key)
+    if cache is None:
+        if len(_FACE_CACHES) >= _DUAL_CACHES_MAX:
+            _FACE_CACHES.pop(next(iter(_FACE_CACHES)))
+        cache = _FACE_CACHES[key] = {}
     return cache
 
 
@@ -267,8 +284,6 @@ class MpcQp:
         # (face_n) and the face rows' residuals theta_f - n_f . y_i there
         self._prev_plan: tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, FloatArray] | None = None
         self._dual_inv = _dual_cache(self._AHi, self._Mall)
-        self._faces: dict[bytes, tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-                                       tuple[tuple[bool, ...], ...], dict[tuple[int, ...], _FaceBlock]]] = {}
         self._b_template = np.vstack([np.tile(self.u_max, (n, 1)), np.tile(-self.u_min, (n, 1)),
                                       np.zeros((2 * n, 3))])
         self._W2T = np.ascontiguousarray(2.0 * W.T)
@@ -279,6 +294,8 @@ class MpcQp:
         self._hi0 = np.array(self._r_max)
         self._lo0.setflags(write=False)
         self._hi0.setflags(write=False)
+        self._faces = _face_cache(W.tobytes() + self.u_min.tobytes() + self.u_max.tobytes()
+                                  + self._lo0.tobytes() + self._hi0.tobytes())
         assert np.array_equal(D[0], np.eye(n)[0])          # dU_0 = U_0 - u_{k-1}
         self._two_rho = 2.0 * float(config.rho)
         self._K = self._step_map()
@@ -287,6 +304,7 @@ class MpcQp:
         self._shift = np.concatenate([q * n + blk for q in range(4)])
         self._shift2 = self._shift[: 2 * n].copy()         # the input-box rows of one axis, shifted
         self.warm_hits = 0          # axes answered by a certified warm active set (diagnostics)
+        self.face_sets_built = 0    # face sets whose data this MpcQp built (the others were cached)
         # the coupled QP by DAQP (qp_solver "auto" and DAQP importable), PIQP when DAQP fails
         self.uses_daqp = config.qp_solver == "auto" and _daqp is not None
         self.daqp_fallbacks = 0     # coupled QPs DAQP did not answer (certified), PIQP did (diagnostics)
@@ -360,15 +378,14 @@ class MpcQp:
         key = normals.tobytes() + offsets.tobytes()      # the faces recur for many steps (a leg)
         hit = self._faces.get(key)
         if hit is None:
+            self.face_sets_built += 1
             hit = self._face_bounds(normals, offsets)
             if len(self._faces) >= _FACE_CACHE:
                 self._faces.clear()
             self._faces[key] = hit
         return _Rows(base, *hit)
 
-    def _face_bounds(self, normals: FloatArray, offsets: FloatArray
-                     ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-                                tuple[tuple[bool, ...], ...], dict[tuple[int, ...], _FaceBlock]]:
+    def _face_bounds(self, normals: FloatArray, offsets: FloatArray) -> _FaceData:
         """lo, hi, face_n, face_t, face_reach, face_axes, face_blocks of :class:`_Rows` for these
         faces (read-only arrays)."""
         lo, hi = list(self._r_min), list(self._r_max)
@@ -391,6 +408,22 @@ class MpcQp:
             arr.setflags(write=False)
         face_axes = tuple(tuple(abs(v) > _ALIGN_TOL for v in nf) for nf in face_n.tolist())
         return (*arrays, face_axes, {})
+
+    def prepare_faces(self, normals: npt.ArrayLike, offsets: npt.ArrayLike) -> None:
+        """Build, before flight, what :meth:`solve` builds the first time it meets these face rows (18):
+        their bounds and reach, the coupled problem's face rows over the axes they involve and, with
+        DAQP, the workspace for that many rows; nothing else changes (the answers do not depend on it)."""
+        nn = np.asarray(normals, dtype=float).reshape(-1, 3)
+        oo = np.asarray(offsets, dtype=float).reshape(-1)
+        if not oo.shape[0]:
+            return
+        rows = self._rows(np.zeros((self.n, 3)), nn, oo)
+        axes = tuple(a for a in range(3) if any(m[a] for m in rows.face_axes))
+        if not axes:
+            return
+        self._face_block(rows, axes)
+        if self.uses_daqp:
+            self._daqp_workspace(axes, _key_bucket(rows.face_t.size * self.n))
 
     def violation(self, rows: _Rows, Y: FloatArray) -> float:
         """Largest violation (m) of a position or obstacle row by the predicted positions Y (N, 3)."""

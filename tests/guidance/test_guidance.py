@@ -300,3 +300,54 @@ def test_set_hover_throttle_scales_the_thrust_from_the_next_step() -> None:
     assert g.step(w[0], np.zeros(3)).thrust == pytest.approx(0.369, abs=1e-6)   # hover: t = t_hover
     with pytest.raises(ValueError):
         g.set_hover_throttle(1.5)
+
+
+@pytest.mark.parametrize("layout", ["corners", "slanted"])
+def test_the_face_data_a_lap_needs_is_built_before_flight_not_in_it(layout: str) -> None:
+    """A new Guidance builds the face data (18) its legs can give before the first step (the slanted
+    bench's first leg has a diamond with no face holding both waypoints: each of its faces, the
+    position-dependent fallback, is prepared): flying a lap from w1 builds no face set, and the lap is
+    flown as by a Guidance whose caches were empty (same commands)."""
+    import mavguide.guidance.obstacles as obstacles_module
+    import mavguide.guidance.qp as qp_module
+    from mavguide.bench import OBSTACLE_SETS, PAPER_WAYPOINTS_NED
+
+    qp_module._FACE_CACHES.clear()
+    obstacles_module._TUPLE_CACHE.clear()
+    cfg = GuidanceConfig()
+    obs = OBSTACLE_SETS[layout]()
+    g = Guidance(cfg, PAPER_WAYPOINTS_NED, obs)
+    before = g.qp.face_sets_built
+    assert before > 0
+    x0 = np.concatenate([PAPER_WAYPOINTS_NED[0], np.zeros(3)])
+    cmds = fly(g, x0, 400)[0]
+    assert g.finished and any(c.avoiding for c in cmds)
+    assert g.qp.face_sets_built == before            # nothing built in flight
+    # the same lap with the prepared data thrown away: built in flight, the same commands
+    qp_module._FACE_CACHES.clear()
+    obstacles_module._TUPLE_CACHE.clear()
+    cold = Guidance(cfg, PAPER_WAYPOINTS_NED, obs)
+    cold._qp._faces.clear()
+    cold._obstacle_set = obstacles_module.ObstacleSet(tuple(obs))
+    cmds_cold = fly(cold, x0, 400)[0]
+    assert cold.qp.face_sets_built > 0
+    assert len(cmds_cold) == len(cmds)
+    for a, b in zip(cmds, cmds_cold, strict=True):
+        np.testing.assert_array_equal(a.accel_ned, b.accel_ned)
+
+
+def test_guidances_given_the_same_polytopes_share_their_obstacle_set_and_face_data() -> None:
+    """Another Guidance with the same polytopes and configuration (a campaign's next run, the daemon's
+    next mission) reuses the stacked obstacles and the face data; other polytopes or another position
+    box do not."""
+    from mavguide.bench import PAPER_WAYPOINTS_NED, slanted_obstacles
+
+    cfg = GuidanceConfig()
+    obs = slanted_obstacles()
+    a, b = Guidance(cfg, PAPER_WAYPOINTS_NED, obs), Guidance(cfg, PAPER_WAYPOINTS_NED, list(obs))
+    assert a._obstacle_set is b._obstacle_set and a.qp._faces is b.qp._faces
+    assert b.qp.face_sets_built == 0
+    c = Guidance(cfg, PAPER_WAYPOINTS_NED, slanted_obstacles())          # equal, not the same objects
+    assert c._obstacle_set is not a._obstacle_set
+    other_box = GuidanceConfig(r_max_ned=(40.0, 40.0, 5.0))
+    assert Guidance(other_box, PAPER_WAYPOINTS_NED, obs).qp._faces is not a.qp._faces

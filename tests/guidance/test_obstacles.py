@@ -7,7 +7,15 @@ import pytest
 from scipy.optimize import nnls
 from scipy.spatial import ConvexHull
 
-from mavguide.guidance.obstacles import ObstacleRows, distance, obstacle_constraints, perceived
+from mavguide.guidance.obstacles import (
+    ObstacleRows,
+    ObstacleSet,
+    distance,
+    leg_face_sets,
+    obstacle_constraints,
+    perceived,
+    segment_distance,
+)
 from mavguide.guidance.polytope import Polytope
 from mavguide.guidance.reference import WaypointSwitcher
 
@@ -290,3 +298,40 @@ def test_distance_far_from_the_origin_keeps_its_precision():
     out = edge_mid + 1e-6 * (tri.edges[0, 0] - tri.vertices.mean(axis=0)) / np.linalg.norm(
         tri.edges[0, 0] - tri.vertices.mean(axis=0))
     assert distance(moved, out + off) == pytest.approx(distance(tri, out), abs=1e-9)
+
+
+def test_segment_distance_is_the_smallest_distance_along_the_segment():
+    """Golden-section search against a dense sampling of (15) along the segment (within its 1 mm)."""
+    rng = np.random.default_rng(13)
+    tri = Polytope.prism([[0, 0], [4, 0], [1, 3]], -5.0, 0.0)
+    for poly in (BOX, tri, _not_a_box(tri)):
+        for _ in range(15):
+            a, b = rng.uniform(-6, 8, size=(2, 3))
+            sampled = min(distance(poly, a + t * (b - a)) for t in np.linspace(0.0, 1.0, 4001))
+            got = segment_distance(poly, a, b)
+            assert sampled - 2e-3 <= got <= sampled + 1e-9 * (1 + sampled)
+    assert segment_distance(BOX, [-1, 1, -1], [3, 1, -1]) == 0.0          # through the box
+
+
+def test_leg_face_sets_give_the_rows_the_flight_asks_for():
+    """On a leg beside a box (a face holds both waypoints) and a diamond prism (none does: every face is
+    a possible fallback), the sets prepared include every row set obstacle_constraints gives along the
+    leg, as the same memoised objects; an obstacle far from the leg gives none."""
+    diamond = Polytope.prism([(6.0, 1.9), (7.0, 2.9), (6.0, 3.9), (5.0, 2.9)], -3.0, 0.0)
+    box = Polytope.box([2.0, -2.0, -3.0], [3.0, -1.5, 0.0])
+    far = Polytope.box([30.0, 30.0, -3.0], [31.0, 31.0, 0.0])
+    obs = ObstacleSet([diamond, box, far])
+    w0, w1 = np.array([1.0, 1.0, -1.0]), np.array([12.5, 1.0, -1.0])
+    sets = leg_face_sets(obs, w0, w1, 2.5)
+    assert {int(i) for r in sets for i in r.obstacle_index} == {0, 1}
+    assert sum(1 for r in sets if r.obstacle_index.tolist() == [0]) == diamond.A.shape[0]   # each face
+    prepared = {id(r) for r in sets}
+    checked = 0
+    for t in np.linspace(0.0, 1.0, 200):
+        for offset in (-1.0, -0.5, 0.0, 0.5, 1.0):
+            p = w0 + t * (w1 - w0) + np.array([0.0, offset, 0.0])
+            rows = obstacle_constraints(obs, p, w0, w1, 1.5)
+            if rows.count and len(set(rows.obstacle_index.tolist())) <= 2:
+                assert id(rows) in prepared, (p, rows)
+                checked += 1
+    assert checked > 50
