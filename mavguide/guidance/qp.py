@@ -58,7 +58,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, NamedTuple, cast
+from typing import Any, NamedTuple, TypeVar, cast
 
 import numpy as np
 import numpy.typing as npt
@@ -109,25 +109,17 @@ _DAQP_PRIMAL_TOL = 1e-9  # DAQP's primal feasibility tolerance (m; its default i
 _DAQP_FAILED = ("daqp-failed",)   # a _DaqpWork slot whose setup failed: PIQP only for that shape
 
 
-def _dual_cache(AHi: FloatArray, Mall: FloatArray) -> dict[bytes, _DualEntry | None]:
-    """The dual cache shared by every MpcQp whose A H^-1 and A H^-1 A' are these (see _DUAL_CACHES);
-    its entries are read only."""
-    key = AHi.tobytes() + Mall.tobytes()
-    cache = _DUAL_CACHES.get(key)
-    if cache is None:
-        if len(_DUAL_CACHES) >= _DUAL_CACHES_MAX:
-            _DUAL_CACHES.pop(next(iter(_DUAL_CACHES)))
-        cache = _DUAL_CACHES[key] = {}
-    return cache
+_V = TypeVar("_V")
 
 
-def _face_cache(key: bytes) -> dict[bytes, _FaceData]:
-    """The face-set cache shared by every MpcQp with this (W, input box, position box) (_FACE_CACHES)."""
-    cache = _FACE_CACHES.get(key)
+def _shared_cache(caches: dict[bytes, dict[bytes, _V]], key: bytes) -> dict[bytes, _V]:
+    """The cache of ``caches`` shared by every MpcQp whose matrices give ``key`` (_DUAL_CACHES: A H^-1
+    and A H^-1 A'; _FACE_CACHES: W and the boxes), made on first use; at most _DUAL_CACHES_MAX kept."""
+    cache = caches.get(key)
     if cache is None:
-        if len(_FACE_CACHES) >= _DUAL_CACHES_MAX:
-            _FACE_CACHES.pop(next(iter(_FACE_CACHES)))
-        cache = _FACE_CACHES[key] = {}
+        if len(caches) >= _DUAL_CACHES_MAX:
+            caches.pop(next(iter(caches)))
+        cache = caches[key] = {}
     return cache
 
 
@@ -283,7 +275,7 @@ class MpcQp:
         # per-axis rows at their bound (``act`` of solve), its predicted positions Y, its face set
         # (face_n) and the face rows' residuals theta_f - n_f . y_i there
         self._prev_plan: tuple[npt.NDArray[np.bool_], FloatArray, FloatArray, FloatArray] | None = None
-        self._dual_inv = _dual_cache(self._AHi, self._Mall)
+        self._dual_inv = _shared_cache(_DUAL_CACHES, self._AHi.tobytes() + self._Mall.tobytes())
         self._b_template = np.vstack([np.tile(self.u_max, (n, 1)), np.tile(-self.u_min, (n, 1)),
                                       np.zeros((2 * n, 3))])
         self._W2T = np.ascontiguousarray(2.0 * W.T)
@@ -294,8 +286,8 @@ class MpcQp:
         self._hi0 = np.array(self._r_max)
         self._lo0.setflags(write=False)
         self._hi0.setflags(write=False)
-        self._faces = _face_cache(W.tobytes() + self.u_min.tobytes() + self.u_max.tobytes()
-                                  + self._lo0.tobytes() + self._hi0.tobytes())
+        self._faces = _shared_cache(_FACE_CACHES, W.tobytes() + self.u_min.tobytes() + self.u_max.tobytes()
+                                    + self._lo0.tobytes() + self._hi0.tobytes())
         assert np.array_equal(D[0], np.eye(n)[0])          # dU_0 = U_0 - u_{k-1}
         self._two_rho = 2.0 * float(config.rho)
         self._K = self._step_map()
