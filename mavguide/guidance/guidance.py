@@ -76,6 +76,8 @@ from mavguide.guidance.types import Command, SolverStatus
 FloatArray = npt.NDArray[np.float64]
 
 
+# face sets (18) whose data a new Guidance builds before flight, at most (see _prepare_faces)
+_PREPARED_FACE_SETS = 128
 APPROACH_LEAD = 2.0
 """approach 'decelerate' brakes as if each waypoint were this many response lags' travel nearer:
 one lag for the vehicle's answer, one for the MPC's, whose model has no lag and brakes late
@@ -308,7 +310,8 @@ class Guidance:
         """Before flight, the face data of the rows (18) each leg after the first can give (one or two
         obstacles within the perception radius, plus 1 m, of the straight leg; see
         :func:`leg_face_sets`), so that the first step meeting them does not build them in flight. The
-        first leg starts where the first step is, not known yet; others are built when met."""
+        first leg starts where the first step is, not known yet; others are built when met, and so
+        are the sets of the legs beyond the first _PREPARED_FACE_SETS prepared (a long mission)."""
         cfg = self._config
         beta = cfg.perception_m
         if not beta > 0.0 or not len(self._obstacle_set):
@@ -316,8 +319,13 @@ class Guidance:
         if cfg.perception_mode == "braking":      # the radius grows with the speed: 1.5x the fastest leg
             fastest = 1.5 * float(np.max(self._speed))
             beta = max(beta, stopping_distance_m(fastest, cfg) + cfg.perception_margin_m)
+        budget = _PREPARED_FACE_SETS              # the caches keep twice as many (qp, obstacles)
         for j in range(1, self._w.shape[0]):
-            for rows in leg_face_sets(self._obstacle_set, self._w[j - 1], self._w[j], beta + 1.0):
+            if budget <= 0:
+                break
+            sets = leg_face_sets(self._obstacle_set, self._w[j - 1], self._w[j], beta + 1.0, min(32, budget))
+            budget -= len(sets)
+            for rows in sets:
                 self._qp.prepare_faces(rows.normals, rows.offsets)
 
     def _increment(self, x: FloatArray, x_prev: FloatArray) -> FloatArray:

@@ -51,7 +51,7 @@ BoolArray = npt.NDArray[np.bool_]
 
 _FACE_TOL = 1e-9  # feasibility tolerance of a face-plane projection (relative to 1 + |b|)
 _SIDE_TOL = 1e-9  # a waypoint on a face plane counts as inside that face's external halfspace
-_LEG_CACHE = 64   # legs whose face selection (16)-(17) an ObstacleSet keeps
+_LEG_CACHE = 256  # legs whose face selection (16)-(17), and row sets (18), an ObstacleSet keeps
 
 
 def distance(poly: Polytope, p_ned: npt.ArrayLike) -> float:
@@ -135,7 +135,7 @@ class ObstacleSet(Sequence[Polytope]):
     ObstacleSet to skip that. Indices are those of the sequence given.
     """
 
-    __slots__ = ("_polys", "A", "b", "starts", "stops", "is_box", "_tol", "_legs", "_rows")
+    __slots__ = ("_polys", "A", "b", "starts", "stops", "is_box", "_tol", "_legs", "_rows", "_near")
 
     def __init__(self, obstacles: Iterable[Polytope]) -> None:
         self._polys = tuple(obstacles)
@@ -153,6 +153,7 @@ class ObstacleSet(Sequence[Polytope]):
             arr.setflags(write=False)
         self._legs: dict[bytes, tuple[BoolArray, list[list[int]]]] = {}
         self._rows: dict[tuple[bytes, tuple[int, ...]], ObstacleRows] = {}
+        self._near: dict[tuple[bytes, float], list[int]] = {}     # leg_face_sets: per leg and radius
 
     def both_outside(self, w_prev: FloatArray, w_next: FloatArray) -> BoolArray:
         """Per face: its closed external halfspace holds both waypoints (16)-(17), with the
@@ -381,21 +382,26 @@ def leg_face_sets(obs: ObstacleSet, w_prev_ned: npt.ArrayLike, w_next_ned: npt.A
     before flight. An obstacle with faces that hold both waypoints gives those; one without gives its
     fallback face, which depends on the vehicle's position, so each of its faces is taken in turn. At
     most ``limit`` sets, the single obstacles first; each set is memoised in ``obs`` as the flight will
-    ask for it."""
+    ask for it, and so are the obstacles near each leg."""
     wp = np.asarray(w_prev_ned, dtype=float).reshape(3)
     wn = np.asarray(w_next_ned, dtype=float).reshape(3)
     key = wp.tobytes() + wn.tobytes()
     _, sel = obs._leg(key, wp, wn)
-    near = []
-    for i, poly in enumerate(obs):
-        c = poly.distance_data.center
-        reach = float(np.max(np.linalg.norm(poly.vertices - c, axis=1)))
-        d = wn - wp
-        t = min(max(float((c - wp) @ d) / max(float(d @ d), 1e-12), 0.0), 1.0)
-        if float(np.linalg.norm(wp + t * d - c)) - reach > radius_m:     # bounding sphere: too far
-            continue
-        if segment_distance(poly, wp, wn) <= radius_m:
-            near.append(i)
+    near = obs._near.get((key, radius_m))
+    if near is None:
+        near = []
+        for i, poly in enumerate(obs):
+            c = poly.distance_data.center
+            reach = float(np.max(np.linalg.norm(poly.vertices - c, axis=1)))
+            d = wn - wp
+            t = min(max(float((c - wp) @ d) / max(float(d @ d), 1e-12), 0.0), 1.0)
+            if float(np.linalg.norm(wp + t * d - c)) - reach > radius_m:     # bounding sphere: too far
+                continue
+            if segment_distance(poly, wp, wn) <= radius_m:
+                near.append(i)
+        if len(obs._near) >= _LEG_CACHE:
+            obs._near.clear()
+        obs._near[(key, radius_m)] = near
     picks = {i: [-1] if sel[i] else list(range(int(obs.stops[i] - obs.starts[i]))) for i in near}
     sets: list[tuple[list[int], tuple[int, ...]]] = [([i], (f,)) for i in near for f in picks[i]]
     sets += [([i, k], (f, g)) for n, i in enumerate(near) for k in near[n + 1:]

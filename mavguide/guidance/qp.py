@@ -83,7 +83,7 @@ _PAD_H = 1.0            # padding row 0 x <= 1: finite bound that cannot bind
 _BUCKETS = (4, 8, 12, 16, 24, 32, 48, 64)
 _ACT_TOL = 1e-7         # a bound or row within this of binding belongs to the recorded active set
 _KKT_TOL = 1e-8         # primal and dual tolerance of the warm active-set certificate
-_FACE_CACHE = 64        # face sets whose bounds and slanted rows (_Rows) an MpcQp keeps
+_FACE_CACHE = 256       # face sets whose bounds and slanted rows (_Rows) a face-set cache keeps
 _DUAL_CACHE = 256       # inverses of (A H^-1 A')_SS kept, keyed by the active set S
 _MISSING: Any = object()
 _PDAS_STEPS = 4         # primal-dual active-set steps tried after the two warm guesses

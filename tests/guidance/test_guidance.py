@@ -351,3 +351,21 @@ def test_guidances_given_the_same_polytopes_share_their_obstacle_set_and_face_da
     assert c._obstacle_set is not a._obstacle_set
     other_box = GuidanceConfig(r_max_ned=(40.0, 40.0, 5.0))
     assert Guidance(other_box, PAPER_WAYPOINTS_NED, obs).qp._faces is not a.qp._faces
+
+
+def test_a_long_mission_among_many_obstacles_prepares_a_bounded_number_of_face_sets() -> None:
+    """30 obstacles and a 12-waypoint zigzag through them: at most _PREPARED_FACE_SETS face sets are
+    built before flight, and the face-set cache (which keeps twice as many) holds them all."""
+    import mavguide.guidance.guidance as guidance_module
+    import mavguide.guidance.obstacles as obstacles_module
+    import mavguide.guidance.qp as qp_module
+    from mavguide.bench import detour_layout
+
+    qp_module._FACE_CACHES.clear()
+    obstacles_module._TUPLE_CACHE.clear()
+    wps = np.array([(2.0 + 26.0 * (i % 2), 2.0 + 2.3 * i, -2.0) for i in range(12)])
+    g = Guidance(GuidanceConfig(), wps, detour_layout(1, 30))
+    prepared = g.qp.face_sets_built
+    assert 0 < prepared <= guidance_module._PREPARED_FACE_SETS
+    assert prepared <= qp_module._FACE_CACHE // 2
+    assert len(g.qp._faces) == prepared
