@@ -414,8 +414,10 @@ class MpcQp:
         if not axes:
             return
         self._face_block(rows, axes)
-        if self.uses_daqp:
-            self._daqp_workspace(axes, _key_bucket(rows.face_t.size * self.n))
+        if self.uses_daqp:                # every row bucket the needed face rows (at most k N) can take
+            top = _key_bucket(rows.face_t.size * self.n)
+            for b in sorted({*(b for b in _BUCKETS if b < top), *range(96, top + 1, 32), top}):
+                self._daqp_workspace(axes, b)
 
     def violation(self, rows: _Rows, Y: FloatArray) -> float:
         """Largest violation (m) of a position or obstacle row by the predicted positions Y (N, 3)."""

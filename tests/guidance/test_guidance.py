@@ -318,11 +318,13 @@ def test_the_face_data_a_lap_needs_is_built_before_flight_not_in_it(layout: str)
     obs = OBSTACLE_SETS[layout]()
     g = Guidance(cfg, PAPER_WAYPOINTS_NED, obs)
     before = g.qp.face_sets_built
+    workspaces = set(g.qp._daqp_work)
     assert before > 0
     x0 = np.concatenate([PAPER_WAYPOINTS_NED[0], np.zeros(3)])
     cmds = fly(g, x0, 400)[0]
     assert g.finished and any(c.avoiding for c in cmds)
     assert g.qp.face_sets_built == before            # nothing built in flight
+    assert set(g.qp._daqp_work) == workspaces        # no DAQP set up in flight either
     # the same lap with the prepared data thrown away: built in flight, the same commands
     qp_module._FACE_CACHES.clear()
     obstacles_module._TUPLE_CACHE.clear()
