@@ -390,11 +390,12 @@ def leg_face_sets(obs: ObstacleSet, w_prev_ned: npt.ArrayLike, w_next_ned: npt.A
     near = obs._near.get((key, radius_m))
     if near is None:
         near = []
+        d = wn - wp
+        dd = max(float(d @ d), 1e-12)
         for i, poly in enumerate(obs):
             c = poly.distance_data.center
             reach = float(np.max(np.linalg.norm(poly.vertices - c, axis=1)))
-            d = wn - wp
-            t = min(max(float((c - wp) @ d) / max(float(d @ d), 1e-12), 0.0), 1.0)
+            t = min(max(float((c - wp) @ d) / dd, 0.0), 1.0)
             if float(np.linalg.norm(wp + t * d - c)) - reach > radius_m:     # bounding sphere: too far
                 continue
             if segment_distance(poly, wp, wn) <= radius_m:

@@ -256,7 +256,7 @@ def _prism_data(A: FloatArray, b: FloatArray, verts: FloatArray) -> PrismData | 
         return None
     up, down = vertical & (A[:, 2] > 0), vertical & (A[:, 2] < 0)     # D <= b, -D <= b
     d_max, d_min = float(np.min(b[up])), float(-np.min(b[down]))
-    hull = _hull_2d([(float(n), float(e)) for n, e in verts[:, :2]])
+    hull = [(float(n), float(e)) for n, e in hull_ne(verts[:, :2])]
     cn = sum(p[0] for p in hull) / len(hull)
     ce = sum(p[1] for p in hull) / len(hull)
     edges = []
@@ -266,28 +266,26 @@ def _prism_data(A: FloatArray, b: FloatArray, verts: FloatArray) -> PrismData | 
     return PrismData((cn, ce), tuple(edges), tuple(np.flatnonzero(side).tolist()), d_min, d_max)
 
 
-def _hull_2d(points: list[tuple[float, float]]) -> list[tuple[float, float]]:
-    """The convex hull of 2-D points, counter-clockwise, without repeated or collinear points
-    (Andrew's monotone chain; points within 1e-9 of each other count as one)."""
-    pts: list[tuple[float, float]] = []
-    for p in sorted(points):
-        if not pts or abs(p[0] - pts[-1][0]) > 1e-9 or abs(p[1] - pts[-1][1]) > 1e-9:
-            pts.append(p)
+def hull_ne(points: npt.ArrayLike) -> FloatArray:
+    """Convex hull of (N, E) points, counter-clockwise in N-E, without repeated (to 12 decimals) or
+    collinear points, by the monotone chain: (n, 2). Shared by the prism distance and the detour
+    planner's footprints."""
+    pts = np.array(sorted({(round(float(p[0]), 12), round(float(p[1]), 12)) for p in np.asarray(points)}))
 
-    def cross(o: tuple[float, float], a: tuple[float, float], c: tuple[float, float]) -> float:
-        return (a[0] - o[0]) * (c[1] - o[1]) - (a[1] - o[1]) * (c[0] - o[0])
+    def cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
+        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
 
-    lower: list[tuple[float, float]] = []
-    upper: list[tuple[float, float]] = []
+    lower: list[FloatArray] = []
+    upper: list[FloatArray] = []
     for p in pts:
         while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-12:
             lower.pop()
         lower.append(p)
-    for p in reversed(pts):
+    for p in pts[::-1]:
         while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-12:
             upper.pop()
         upper.append(p)
-    return lower[:-1] + upper[:-1]
+    return np.array(lower[:-1] + upper[:-1], dtype=float)
 
 
 def _box_bounds(A: FloatArray, b: FloatArray) -> tuple[FloatArray | None, FloatArray | None]:

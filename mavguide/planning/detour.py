@@ -75,7 +75,7 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
-from mavguide.guidance.polytope import Polytope
+from mavguide.guidance.polytope import Polytope, hull_ne
 
 FloatArray = npt.NDArray[np.float64]
 IntArray = npt.NDArray[np.int64]
@@ -114,30 +114,10 @@ def _shift(x: FloatArray, k: int) -> FloatArray:
     return np.concatenate((x[k:], x[:k]))
 
 
-def _hull(points: FloatArray) -> FloatArray:
-    """Convex hull (counter-clockwise in N-E, no collinear points) by the monotone chain."""
-    pts = np.array(sorted({(round(float(p[0]), 12), round(float(p[1]), 12)) for p in points}))
-
-    def cross(o: FloatArray, a: FloatArray, b: FloatArray) -> float:
-        return float((a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0]))
-
-    lower: list[FloatArray] = []
-    upper: list[FloatArray] = []
-    for p in pts:
-        while len(lower) >= 2 and cross(lower[-2], lower[-1], p) <= 1e-12:
-            lower.pop()
-        lower.append(p)
-    for p in pts[::-1]:
-        while len(upper) >= 2 and cross(upper[-2], upper[-1], p) <= 1e-12:
-            upper.pop()
-        upper.append(p)
-    return np.array(lower[:-1] + upper[:-1], dtype=float)
-
-
 def _grown_normals(poly: Polytope) -> tuple[FloatArray, FloatArray]:
     """Outward unit normals (G, 2) of the bevelled clearance polygon, in order, and the footprint's
     support ``max_p n.p`` (G,) along each: the polygon grown by r is ``{x : n.x <= support + r}``."""
-    hull = _hull(poly.vertices[:, :2])
+    hull = hull_ne(poly.vertices[:, :2])
     edges = _shift(hull, 1) - hull
     normals = np.stack([edges[:, 1], -edges[:, 0]], axis=1)       # outward for counter-clockwise
     normals /= np.linalg.norm(normals, axis=1)[:, None]
